@@ -60,6 +60,18 @@ class SourceError(VenibotError):
     """A frame source cannot be opened or read (bad URI, corrupt file, lost link)."""
 
 
+class SourceTimeoutError(SourceError):
+    """No frame came within ``timeout_s``, but the source may still deliver one later.
+
+    Raised by ``read()`` of a live source that is (re)connecting or silent, or of a paused
+    replay; ``status()`` says which. Callers that poll catch this and read again.
+    """
+
+
+class PublishError(VenibotError):
+    """Data cannot be published to an OpenIGTLink peer (bad array, port in use)."""
+
+
 class RecordingError(VenibotError):
     """A recording cannot be written or read."""
 
