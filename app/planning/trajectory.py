@@ -64,3 +64,46 @@ class SampledTrajectory:
 
     def __len__(self) -> int:
         return int(self.time_s.shape[0])
+
+
+def concatenate(parts: tuple[SampledTrajectory, ...] | list[SampledTrajectory], name: str = "") -> SampledTrajectory:
+    """Join trajectories end to start into one (e.g. the phases of a puncture).
+
+    Each part must start where the previous one ends (same axes, same rate); the
+    duplicate joining sample is dropped and times are offset by the previous durations.
+
+    Raises
+    ------
+    PlanningError
+        If ``parts`` is empty, or the axes, rates or joining positions disagree.
+    """
+    if not parts:
+        raise PlanningError("nothing to concatenate")
+    first = parts[0]
+    times = [first.time_s]
+    cols = {f: [getattr(first, f)] for f in ("position", "velocity", "acceleration", "jerk")}
+    offset = first.duration_s
+    for prev, part in zip(parts[:-1], parts[1:], strict=True):
+        if part.axes != first.axes or part.rate_hz != first.rate_hz:
+            raise PlanningError(
+                f"cannot join {part.name!r} (axes {part.axes}, {part.rate_hz} Hz) to {first.name!r} "
+                f"(axes {first.axes}, {first.rate_hz} Hz)"
+            )
+        gap = np.max(np.abs(part.position[0] - prev.position[-1])) if len(part) else 0.0
+        if gap > 1e-9:
+            raise PlanningError(f"{part.name!r} starts {gap:.3g} away from the end of {prev.name!r}")
+        times.append(part.time_s[1:] + offset)
+        for f, chunks in cols.items():
+            chunks.append(getattr(part, f)[1:])
+        offset += part.duration_s
+    return SampledTrajectory(
+        axes=first.axes,
+        time_s=np.concatenate(times),
+        position=np.concatenate(cols["position"]),
+        velocity=np.concatenate(cols["velocity"]),
+        acceleration=np.concatenate(cols["acceleration"]),
+        jerk=np.concatenate(cols["jerk"]),
+        rate_hz=first.rate_hz,
+        duration_s=offset,
+        name=name,
+    )
