@@ -1,0 +1,78 @@
+"""``venibot dataset``: simulate, import, inspect vein-segmentation datasets; draw the contact sheet."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("dataset", help="simulate / import / inspect vein-segmentation datasets")
+    sub = p.add_subparsers(dest="dataset_command", metavar="VERB", required=True)
+
+    s = sub.add_parser("simulate", help="simulate a forearm dataset (.npz: frames, masks, volunteer, labeled)")
+    s.add_argument("--out", required=True, help="output .npz file")
+    s.add_argument("--volunteers", type=int, default=40, help="simulated volunteers (default 40)")
+    s.add_argument("--frames", type=int, default=30, help="frames per volunteer (default 30)")
+    s.add_argument("--labeled", type=int, default=10, help="the first N volunteers are labeled (default 10)")
+    s.add_argument("--seed", type=int, default=0, help="population seed (default 0)")
+    s.add_argument("--no-progress", action="store_true", help="no progress bar")
+    s.set_defaults(func=_simulate)
+
+    i = sub.add_parser("import", help="convert a folder VOLUNTEER/NAME.png [+ NAME_mask.png] to a dataset")
+    i.add_argument("folder", help="folder with one sub-folder per volunteer")
+    i.add_argument("--out", required=True, help="output .npz file")
+    i.add_argument("--no-progress", action="store_true", help="no progress bar")
+    i.set_defaults(func=_import)
+
+    n = sub.add_parser("info", help="validate a dataset file and print its counts (JSON)")
+    n.add_argument("path")
+    n.set_defaults(func=_info)
+
+    c = sub.add_parser("contact-sheet", help="draw simulated frames per condition with mask contours (PNG)")
+    c.add_argument("--out", default="docs/contact_sheet.png", help="output PNG (default docs/contact_sheet.png)")
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--columns", type=int, default=4, help="volunteers per condition (default 4)")
+    c.set_defaults(func=_contact_sheet)
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from app.errors import ConfigError
+    from app.imaging.dataset import simulate_dataset
+
+    if args.volunteers < 1 or args.frames < 1 or not 0 <= args.labeled <= args.volunteers:
+        raise ConfigError(
+            f"need --volunteers >= 1, --frames >= 1 and 0 <= --labeled <= --volunteers; got "
+            f"{args.volunteers}, {args.frames}, {args.labeled}"
+        )
+    show = not args.no_progress and sys.stderr.isatty()
+    path = simulate_dataset(
+        args.out, volunteers=args.volunteers, frames=args.frames, labeled=args.labeled, seed=args.seed, progress=show
+    )
+    print(f"wrote {path}: {args.volunteers * args.frames} frames, {args.labeled} labeled volunteers")
+    return 0
+
+
+def _import(args: argparse.Namespace) -> int:
+    from app.imaging.dataset import import_folder, load_dataset
+
+    path = import_folder(args.folder, args.out, progress=not args.no_progress and sys.stderr.isatty())
+    ds = load_dataset(path)
+    print(f"wrote {path}: {len(ds)} frames, {int(ds.labeled.sum())} labeled, {len(ds.volunteer_names)} volunteers")
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from app.imaging.dataset import load_dataset
+
+    print(json.dumps(load_dataset(args.path).summary(), indent=2))
+    return 0
+
+
+def _contact_sheet(args: argparse.Namespace) -> int:
+    from app.imaging.contact_sheet import write_contact_sheet
+
+    path = write_contact_sheet(args.out, seed=args.seed, columns=args.columns)
+    print(f"wrote {path}")
+    return 0

@@ -1,0 +1,661 @@
+"""Forearm B-mode ultrasound simulator: 70x70 uint8 frames with ground-truth vein masks.
+
+Physics, kept fast enough for the live path (>= 300 frames/s on one core):
+
+* **Complex baseband (IQ).** Random complex scatterers (unit variance, amplitude per
+  tissue) plus coherent specular interfaces are convolved with a separable Gaussian
+  point-spread function; the 7.5 MHz carrier is never sampled. The axial width follows
+  the pulse-echo bandwidth, the lateral width the receive aperture (0.3 mm pitch) and the
+  focus; it widens away from the focus. ``|IQ|`` is the envelope: fully developed
+  (Rayleigh) speckle where scatterers are dense.
+* **Attenuation and TGC.** Two-way attenuation integrated along each beam from a
+  per-sample map (tissue ~0.5-0.9 dB/cm/MHz, blood 0.18, bone a shadow); the TGC assumes
+  a nominal coefficient, so compensation is close but not exact. Low attenuation in the
+  lumen is what produces the posterior acoustic enhancement under vessels.
+* **Log compression** to uint8 with the volunteer's gain and dynamic range, after an
+  electronic noise floor.
+* **Pressure.** The probe indentation compresses the tissue above the bone, flattens the
+  vein (aspect ratio and area decrease) until it collapses (empty mask); the artery keeps
+  its (pulsating) size. Where the flat probe does not reach the curved arm through the
+  gel, the beam meets air: the column goes black apart from lens reverberations.
+* **Needle.** An in-plane needle is a bright specular line with a reverberation tail.
+
+Per volunteer the tissue maps, PSF kernels and TGC error are computed once
+(:class:`ForearmSimulator`); per frame only the geometry-dependent steps run. A frame is
+deterministic from ``(volunteer.seed, volunteer.index, state)``.
+
+Image coordinates: row 0 at the probe face, ``x_mm`` lateral from the image centre
+(column 0 at ``-width/2``), ``z_mm`` depth below the probe face. Pixel centre
+``(col, row)`` lies at ``x = (col + 0.5) * dx - width/2``, ``z = (row + 0.5) * dz``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from app.errors import ConfigError
+from app.imaging.anatomy import BLOOD_ATTENUATION_DB_CM_MHZ, TissueGrid, Volunteer, tissue_maps
+from app.paths import resource
+
+#: Speed of sound assumed by the scanner, m/s.
+SOUND_SPEED_M_S = 1540.0
+
+
+@dataclass(frozen=True, slots=True)
+class ProbeGeometry:
+    """The linear probe and the image it delivers (ST-1C-like: 7.5 MHz, 48 x 0.3 mm).
+
+    Lengths in mm, frequency in MHz. ``fractional_bandwidth`` is the -6 dB pulse-echo
+    bandwidth over the centre frequency.
+    """
+
+    rows: int = 70
+    cols: int = 70
+    width_mm: float = 14.4  # 48 elements x 0.3 mm pitch
+    depth_mm: float = 24.0
+    center_frequency_mhz: float = 7.5
+    pitch_mm: float = 0.3
+    elements: int = 48
+    focus_mm: float = 12.0
+    receive_aperture_mm: float = 4.8  # 16 active elements
+    fractional_bandwidth: float = 0.45
+    axial_oversample: int = 3  # simulation samples per image row
+    lateral_sample_mm: float = 0.15  # two simulation columns per element
+
+    def __post_init__(self) -> None:
+        for name in ("width_mm", "depth_mm", "center_frequency_mhz", "pitch_mm", "focus_mm", "receive_aperture_mm"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"probe {name} must be a positive number, got {value!r}")
+        if self.rows < 8 or self.cols < 8 or self.axial_oversample < 1:
+            raise ValueError(f"probe image {self.rows}x{self.cols} (oversample {self.axial_oversample}) is too small")
+        if not 0.1 <= self.fractional_bandwidth <= 1.5:
+            raise ValueError(f"fractional bandwidth {self.fractional_bandwidth} is outside 0.1-1.5")
+
+    @property
+    def dx_mm(self) -> float:
+        """Lateral pixel size, mm."""
+        return self.width_mm / self.cols
+
+    @property
+    def dz_mm(self) -> float:
+        """Axial pixel size, mm."""
+        return self.depth_mm / self.rows
+
+    @property
+    def wavelength_mm(self) -> float:
+        """Wavelength at the centre frequency, mm (0.205 mm at 7.5 MHz)."""
+        return SOUND_SPEED_M_S / (self.center_frequency_mhz * 1e6) * 1e3
+
+    @property
+    def axial_sigma_mm(self) -> float:
+        """Standard deviation of the Gaussian axial PSF envelope, mm.
+
+        A Gaussian pulse with -6 dB full bandwidth ``B f0`` has spectral sigma
+        ``B f0 / 2.355`` and temporal sigma ``1 / (2 pi sigma_f)``; depth is ``c t / 2``.
+        """
+        sigma_f_hz = self.fractional_bandwidth * self.center_frequency_mhz * 1e6 / 2.355
+        sigma_t_s = 1.0 / (2 * math.pi * sigma_f_hz)
+        return SOUND_SPEED_M_S * sigma_t_s / 2 * 1e3
+
+    def lateral_sigma_mm(self, depth_mm: float | np.ndarray) -> float | np.ndarray:
+        """Lateral PSF sigma at ``depth_mm``: ~lambda F# at the focus, wider elsewhere."""
+        fwhm_focus = self.wavelength_mm * self.focus_mm / self.receive_aperture_mm
+        spread = 1.0 + 1.2 * np.minimum(((np.asarray(depth_mm) - self.focus_mm) / self.focus_mm) ** 2, 1.0)
+        return fwhm_focus * spread / 2.355
+
+    def pixel_to_mm(self, col: float, row: float) -> tuple[float, float]:
+        """Pixel (col, row) -> image (x_mm, z_mm)."""
+        return (col + 0.5) * self.dx_mm - self.width_mm / 2, (row + 0.5) * self.dz_mm
+
+    def mm_to_pixel(self, x_mm: float, z_mm: float) -> tuple[float, float]:
+        """Image (x_mm, z_mm) -> pixel (col, row), fractional."""
+        return (x_mm + self.width_mm / 2) / self.dx_mm - 0.5, z_mm / self.dz_mm - 0.5
+
+    @classmethod
+    def load(cls, path: str | None = None) -> ProbeGeometry:
+        """The probe geometry from ``resources/probe.toml`` if it has an image section, else defaults.
+
+        Reads ``[image]`` keys ``rows``, ``cols``, ``width_mm``, ``depth_mm`` when present
+        (the calibration the kinematics module ships); the acoustic parameters keep
+        their defaults unless given.
+        """
+        from app.config import read_toml
+
+        p = resource("probe.toml") if path is None else path
+        try:
+            raw = read_toml(p)
+        except ConfigError:
+            if path is not None:
+                raise
+            return cls()
+        section = raw.get("image", raw.get("probe", {}))
+        if not isinstance(section, dict):
+            return cls()
+        kwargs = {}
+        for name in cls.__dataclass_fields__:
+            if name in section:
+                kwargs[name] = section[name]
+        try:
+            return cls(**kwargs)
+        except (TypeError, ValueError) as exc:
+            raise ConfigError(f"probe geometry: {exc}", p) from None
+
+
+@dataclass(frozen=True, slots=True)
+class ProbePose:
+    """Where the probe is on the arm.
+
+    Attributes
+    ----------
+    indentation_mm : float
+        Probe face below the arm's crest, mm; > 0 presses into the arm, < 0 is an air
+        gap (bridged by gel up to ``ScanState.gel_mm``).
+    lateral_mm : float
+        Image centre across the arm from its crest, mm.
+    along_mm : float
+        Position along the arm (vein axis), mm.
+    yaw_deg : float
+        Rotation of the image plane away from the vein's cross-section, degrees.
+    """
+
+    indentation_mm: float = 1.0
+    lateral_mm: float = 0.0
+    along_mm: float = 0.0
+    yaw_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("indentation_mm", "lateral_mm", "along_mm", "yaw_deg"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"probe pose {name} must be finite, got {getattr(self, name)!r}")
+        if abs(self.yaw_deg) > 75.0:
+            raise ValueError(
+                f"probe yaw {self.yaw_deg:.1f} deg is outside +-75 deg (the image would be a long section)"
+            )
+        if self.indentation_mm > 15.0:
+            raise ValueError(f"probe indentation {self.indentation_mm:.1f} mm exceeds 15 mm")
+
+
+@dataclass(frozen=True, slots=True)
+class NeedleInPlane:
+    """A needle in (or near) the image plane, in image mm.
+
+    ``tip_mm`` = (x, z); ``direction`` = unit vector from the tip back towards the hub
+    (in image x, z); ``elevation_mm`` = out-of-plane distance (the needle fades when it
+    leaves the ~1 mm thick slice).
+    """
+
+    tip_mm: tuple[float, float]
+    direction: tuple[float, float]
+    elevation_mm: float = 0.0
+    diameter_mm: float = 0.8  # 21 G
+
+    def __post_init__(self) -> None:
+        values = (*self.tip_mm, *self.direction, self.elevation_mm, self.diameter_mm)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(f"needle geometry must be finite, got tip {self.tip_mm} direction {self.direction}")
+        if abs(math.hypot(*self.direction) - 1.0) > 1e-3:
+            raise ValueError(f"needle direction {self.direction} must be a unit vector")
+        if not 0.1 <= self.diameter_mm <= 3.0:
+            raise ValueError(f"needle diameter {self.diameter_mm} mm is outside 0.1-3 mm")
+
+    @classmethod
+    def at_angle(
+        cls, tip_x_mm: float, tip_z_mm: float, angle_deg: float = 17.0, from_left: bool = True
+    ) -> NeedleInPlane:
+        """A needle whose shaft rises at ``angle_deg`` from the tip towards the left (or right)."""
+        a = math.radians(angle_deg)
+        ux = -math.cos(a) if from_left else math.cos(a)
+        return cls(tip_mm=(tip_x_mm, tip_z_mm), direction=(ux, -math.sin(a)))
+
+
+@dataclass(frozen=True, slots=True)
+class ScanState:
+    """Everything that changes from frame to frame.
+
+    ``frame_index`` seeds the per-frame speckle decorrelation (``decorrelation`` is the
+    fraction of fresh scatterer signal, 0 = frozen tissue); ``time_s`` drives the
+    arterial pulse; ``gel_mm`` is the largest gap the coupling gel bridges;
+    ``gain_offset_db`` adds to the volunteer's gain (operator drift).
+    """
+
+    pose: ProbePose = field(default_factory=ProbePose)
+    frame_index: int = 0
+    time_s: float = 0.0
+    gel_mm: float = 0.6
+    gain_offset_db: float = 0.0
+    decorrelation: float = 0.2
+    needle: NeedleInPlane | None = None
+
+    def __post_init__(self) -> None:
+        if self.frame_index < 0:
+            raise ValueError(f"frame index must be >= 0, got {self.frame_index}")
+        for name in ("time_s", "gel_mm", "gain_offset_db", "decorrelation"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"scan state {name} must be finite, got {getattr(self, name)!r}")
+        if not 0.0 <= self.decorrelation <= 1.0 or self.gel_mm < 0:
+            raise ValueError(f"decorrelation {self.decorrelation} must be in 0-1 and gel {self.gel_mm} mm >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class VesselGeometry:
+    """A vessel lumen in the image, as an axis-aligned ellipse (pixels: col, row)."""
+
+    center_px: tuple[float, float]
+    half_width_px: float
+    half_height_px: float
+    center_mm: tuple[float, float]  # image (x, z)
+    half_width_mm: float
+    half_height_mm: float
+
+    @property
+    def aspect_ratio(self) -> float:
+        """Height over width (1 = round, -> 0 when flattened)."""
+        return self.half_height_mm / self.half_width_mm
+
+    @property
+    def area_mm2(self) -> float:
+        return math.pi * self.half_width_mm * self.half_height_mm
+
+
+@dataclass(frozen=True, slots=True)
+class SimFrame:
+    """One simulated frame and its ground truth.
+
+    Attributes
+    ----------
+    image : (70, 70) uint8
+    mask : (70, 70) uint8 in {0, 1}
+        Visible vein lumen (empty when collapsed or out of contact).
+    centroid_px : (x, y) | None
+        Mean (col, row) of the mask pixels, as the paper defines the vein centre.
+    vein : VesselGeometry | None
+        The lumen ellipse (``None`` when collapsed).
+    artery_mask : (70, 70) uint8
+        Artery lumen (never part of ``mask``).
+    contact_fraction : float
+        Fraction of image columns in acoustic contact.
+    vein_indentation_mm : float
+        Probe indentation of the tissue above the vein, mm.
+    collapsed : bool
+    """
+
+    image: np.ndarray
+    mask: np.ndarray
+    centroid_px: tuple[float, float] | None
+    vein: VesselGeometry | None
+    artery_mask: np.ndarray
+    contact_fraction: float
+    vein_indentation_mm: float
+    collapsed: bool
+
+
+#: Lumen narrower than this (axial half-height, mm) counts as collapsed.
+COLLAPSED_HALF_HEIGHT_MM = 0.12
+#: Elevational decorrelation length of the speckle when moving along the arm, mm.
+ELEVATION_DECORRELATION_MM = 1.5
+#: Lateral half-extent of the per-volunteer tissue maps, mm.
+ARM_HALF_EXTENT_MM = 30.0
+
+
+def _gaussian_kernel(sigma_samples: float) -> np.ndarray:
+    half = max(1, int(math.ceil(3.0 * sigma_samples)))
+    t = np.arange(-half, half + 1, dtype=np.float64)
+    k = np.exp(-0.5 * (t / max(sigma_samples, 1e-3)) ** 2)
+    return (k / np.sqrt(np.sum(k**2))).astype(np.float32)  # unit energy: speckle power = echo^2
+
+
+class ForearmSimulator:
+    """B-mode simulator of one volunteer's forearm.
+
+    Parameters
+    ----------
+    volunteer : Volunteer
+    probe : ProbeGeometry, optional
+        Defaults to :meth:`ProbeGeometry.load` (``resources/probe.toml`` or built-in).
+
+    Examples
+    --------
+    >>> sim = ForearmSimulator(Volunteer.sample(seed=0, index=3))
+    >>> frame = sim.render(ScanState(pose=ProbePose(indentation_mm=1.0, lateral_mm=sim.volunteer.vein_x_mm)))
+    >>> frame.image.shape, frame.mask.dtype
+    ((70, 70), dtype('uint8'))
+    """
+
+    def __init__(self, volunteer: Volunteer, probe: ProbeGeometry | None = None):
+        self.volunteer = volunteer
+        self.probe = probe if probe is not None else ProbeGeometry.load()
+        p = self.probe
+        self._nz = p.rows * p.axial_oversample
+        self._nx = max(p.cols // 2, int(round(p.width_mm / p.lateral_sample_mm)))
+        self._dzs = p.depth_mm / self._nz
+        self._dxs = p.width_mm / self._nx
+        self._zs = (np.arange(self._nz) + 0.5) * self._dzs  # image depth of sim rows, mm
+        self._xs = (np.arange(self._nx) + 0.5) * self._dxs - p.width_mm / 2
+        self._zp = (np.arange(p.rows) + 0.5) * p.dz_mm  # pixel centres
+        self._xp = (np.arange(p.cols) + 0.5) * p.dx_mm - p.width_mm / 2
+
+        # Tissue maps deep enough for the deepest compressed view.
+        n_z_t = int(math.ceil((p.depth_mm + 16.0) / self._dzs))
+        n_x_t = int(math.ceil(2 * ARM_HALF_EXTENT_MM / self._dxs)) + 1
+        self._grid = TissueGrid(dx_mm=self._dxs, dz_mm=self._dzs, x_min_mm=-ARM_HALF_EXTENT_MM, n_x=n_x_t, n_z=n_z_t)
+        self._maps = tissue_maps(volunteer, self._grid)
+        m = self._maps
+        self._echo_flat = m.echo.ravel()
+        self._spec_flat = m.specular.ravel()
+        self._att_flat = m.attenuation.ravel()
+        self._wa_flat = m.scatter_a.ravel()
+        self._wb_flat = m.scatter_b.ravel()
+
+        self._k_axial = _gaussian_kernel(p.axial_sigma_mm / self._dzs)
+        self._k_lat_focus = _gaussian_kernel(float(p.lateral_sigma_mm(p.focus_mm)) / self._dxs)
+        self._k_lat_far = _gaussian_kernel(float(p.lateral_sigma_mm(0.0)) / self._dxs)
+        sig_focus = float(p.lateral_sigma_mm(p.focus_mm))
+        sig_far = float(p.lateral_sigma_mm(0.0))
+        w = (p.lateral_sigma_mm(self._zs) - sig_focus) / max(sig_far - sig_focus, 1e-9)
+        self._far_weight = np.clip(w, 0.0, 1.0).astype(np.float32)[:, None, None]
+
+        rng = np.random.default_rng([volunteer.seed & 0xFFFFFFFF, volunteer.index & 0xFFFFFFFF, 0x7C6])
+        z_cm = self._zs / 10.0
+        f0 = p.center_frequency_mhz
+        phase = rng.uniform(0, 2 * np.pi, 2)
+        tgc_error_db = 1.5 * np.sin(2 * np.pi * self._zs / p.depth_mm * 0.8 + phase[0]) + 0.8 * np.sin(
+            2 * np.pi * self._zs / p.depth_mm * 1.9 + phase[1]
+        )
+        focal_gain_db = 2.0 * np.exp(-0.5 * ((self._zs - p.focus_mm) / 5.0) ** 2)
+        self._tgc_db = (2 * f0 * volunteer.tgc_attenuation_db_cm_mhz * z_cm + tgc_error_db + focal_gain_db).astype(
+            np.float32
+        )[:, None]
+        self._att_scale = np.float32(2 * f0 * self._dzs / 10.0)  # two-way dB per (dB/cm/MHz) per sample
+        # Lens reverberation seen where the probe faces air: decaying horizontal lines.
+        lens_mm = rng.uniform(0.8, 1.3)
+        rev = np.zeros(self._nz, np.float32)
+        for k in range(1, 5):
+            rev += 1.2 * 0.5**k * np.exp(-0.5 * ((self._zs - k * lens_mm) / 0.08) ** 2)
+        self._reverb = rev[:, None].astype(np.complex64)
+        # Electronic noise, in receive units before the TGC: 3 dB above black at full depth.
+        dr = volunteer.dynamic_range_db
+        self._floor_db = -1.0 - 0.43 * dr  # grey 0
+        self._noise = np.float32(10 ** ((self._floor_db + 3.0 - float(self._tgc_db.max())) / 20))
+        self._compressible_mm = max(volunteer.bone_depth_mm, 12.0)
+
+    # ----------------------------------------------------------------- geometry
+    def _sag_mm(self, x_t: np.ndarray) -> np.ndarray:
+        """Depth of the undeformed skin below the arm crest at lateral ``x_t`` (inf off the arm)."""
+        r = self.volunteer.arm_radius_mm
+        inside = np.abs(x_t) < 0.97 * r
+        sag = np.full(np.shape(x_t), np.inf)
+        xi = np.asarray(x_t)[inside]
+        sag[inside] = r - np.sqrt(r * r - xi * xi)
+        return sag
+
+    def _tissue_to_image_depth(self, z_t: float, d_mm: float) -> float:
+        h = self._compressible_mm
+        if d_mm >= 0:
+            return z_t * (h - d_mm) / h if z_t < h else z_t - d_mm
+        return z_t - d_mm
+
+    def _vein_course(self, along_mm: float) -> tuple[float, float, float]:
+        """Lateral position, depth and size scale of the vein at ``along_mm`` (arm coordinates)."""
+        v = self.volunteer
+        ph = (v.seed * 7919 + v.index * 104729) % 1000 / 1000.0 * 2 * np.pi
+        x = v.vein_x_mm + v.vein_wander_mm * math.sin(2 * math.pi * along_mm / 60.0 + ph)
+        z = v.vein_depth_mm + 0.6 * math.sin(2 * math.pi * along_mm / 45.0 + 2 * ph)
+        s = 1.0 + 0.12 * math.sin(2 * math.pi * along_mm / 35.0 + 3 * ph)
+        return x, z, s
+
+    def vein_geometry(self, pose: ProbePose) -> tuple[VesselGeometry | None, float]:
+        """The vein lumen ellipse in the image for ``pose`` and the indentation above it.
+
+        Returns ``(None, d)`` when the vein has collapsed. Flattening with indentation
+        ``d`` (fraction ``f = d / vein_collapse_mm``): half-height ``b0 (1 - f)``,
+        half-width ``a0 (1 + 0.6 f)``, so area and aspect ratio both fall monotonically.
+        """
+        v = self.volunteer
+        p = self.probe
+        cos_yaw = math.cos(math.radians(pose.yaw_deg))
+        x_v, z_v, scale = self._vein_course(pose.along_mm)
+        d = float(pose.indentation_mm - self._sag_mm(np.array([x_v]))[0])
+        a0 = v.vein_half_width_mm * scale
+        b0 = v.vein_half_height_mm * scale
+        f = min(max(d / v.vein_collapse_mm, 0.0), 1.0) if d > 0 else 0.0
+        h = self._compressible_mm
+        comp = (h - d) / h if d > 0 else 1.0
+        b = b0 * (1.0 - f) * comp
+        a = a0 * (1.0 + 0.6 * f) / cos_yaw
+        if b < COLLAPSED_HALF_HEIGHT_MM or not math.isfinite(d):
+            return None, d
+        z_bottom = self._tissue_to_image_depth(z_v + b0, d)
+        zc = z_bottom - b
+        xc = (x_v - pose.lateral_mm) / cos_yaw
+        col, row = p.mm_to_pixel(xc, zc)
+        return (
+            VesselGeometry(
+                center_px=(col, row),
+                half_width_px=a / p.dx_mm,
+                half_height_px=b / p.dz_mm,
+                center_mm=(xc, zc),
+                half_width_mm=a,
+                half_height_mm=b,
+            ),
+            d,
+        )
+
+    def artery_geometry(self, pose: ProbePose, time_s: float) -> VesselGeometry | None:
+        """The artery lumen (round, pulsating, incompressible), or ``None`` without one."""
+        v = self.volunteer
+        if not v.artery:
+            return None
+        p = self.probe
+        cos_yaw = math.cos(math.radians(pose.yaw_deg))
+        x_a = v.artery_x_mm + 0.4 * math.sin(2 * math.pi * pose.along_mm / 70.0)
+        d = float(pose.indentation_mm - self._sag_mm(np.array([x_a]))[0])
+        if not math.isfinite(d):
+            return None
+        beat = (time_s * v.heart_rate_hz) % 1.0
+        pulse = math.exp(-0.5 * ((beat - 0.15) / 0.08) ** 2)  # systolic distension
+        r = v.artery_radius_mm * (1.0 + 0.08 * pulse)
+        zc = self._tissue_to_image_depth(v.artery_depth_mm, d)
+        xc = (x_a - pose.lateral_mm) / cos_yaw
+        col, row = p.mm_to_pixel(xc, zc)
+        return VesselGeometry((col, row), r / cos_yaw / p.dx_mm, r / p.dz_mm, (xc, zc), r / cos_yaw, r)
+
+    # ----------------------------------------------------------------- rendering
+    def render(self, state: ScanState | None = None) -> SimFrame:
+        """Simulate one frame for ``state`` (default: nominal pose over the vein)."""
+        if state is None:
+            state = ScanState(pose=ProbePose(lateral_mm=self.volunteer.vein_x_mm))
+        v, p, g = self.volunteer, self.probe, self._grid
+        pose = state.pose
+        nz, nx = self._nz, self._nx
+        cos_yaw = math.cos(math.radians(pose.yaw_deg))
+
+        # Per column: local indentation and contact; per sample: tissue depth.
+        x_t = pose.lateral_mm + self._xs * cos_yaw
+        d_col = pose.indentation_mm - self._sag_mm(x_t)
+        d_c = np.where(np.isfinite(d_col), d_col, -100.0)[None, :]
+        h = self._compressible_mm
+        zs = self._zs[:, None]
+        dpos = np.maximum(d_c, 0.0)
+        z_t = np.where(zs < h - dpos, zs * h / (h - dpos), zs + dpos)
+        z_t = np.where(d_c >= 0, z_t, zs + d_c)
+        gel = z_t < 0
+        ri = np.clip(np.rint(z_t / g.dz_mm), 0, g.n_z - 1).astype(np.intp)
+        ci = np.clip(np.rint((x_t - g.x_min_mm) / g.dx_mm), 0, g.n_x - 1).astype(np.intp)
+
+        # Elevational decorrelation along the arm: blend two fields, re-drawing each one
+        # (by a column shift) only while its weight is zero, so the blend is continuous.
+        phi = math.pi / 2 * pose.along_mm / ELEVATION_DECORRELATION_MM
+        shift_a = (math.floor((phi + math.pi / 2) / math.pi) * 211) % g.n_x
+        shift_b = (math.floor(phi / math.pi) * 173) % g.n_x
+        flat = ri * g.n_x + ci[None, :]
+        row_base = ri * g.n_x
+        wa = self._wa_flat[row_base + (ci[None, :] + shift_a) % g.n_x]
+        wb = self._wb_flat[row_base + (ci[None, :] + shift_b) % g.n_x]
+        scat = wa * np.complex64(math.cos(phi)) + wb * np.complex64(math.sin(phi))
+        if state.decorrelation > 0:
+            rng = np.random.default_rng([v.seed & 0xFFFFFFFF, v.index & 0xFFFFFFFF, state.frame_index, 0xF4])
+            fresh = rng.standard_normal((nz, nx, 2), dtype=np.float32).view(np.complex64)[..., 0]
+            rho = state.decorrelation
+            scat = scat * np.complex64(math.sqrt(1 - rho * rho)) + fresh * np.complex64(rho * math.sqrt(0.5))
+        echo = self._echo_flat[flat]
+        att = self._att_flat[flat]
+        iq = echo * scat + self._spec_flat[flat]
+        iq[gel] = 0
+        att[gel] = 0.0
+
+        vein, d_vein = self.vein_geometry(pose)
+        artery = self.artery_geometry(pose, state.time_s)
+        if vein is not None:
+            self._draw_vessel(iq, att, scat, vein, wall_mm=v.vein_wall_mm, wall_amp=1.4, around=0.06)
+        elif math.isfinite(d_vein) and d_vein > 0:
+            self._draw_collapsed(iq, pose, d_vein)
+        if artery is not None:
+            self._draw_vessel(iq, att, scat, artery, wall_mm=v.artery_wall_mm, wall_amp=2.0, around=0.35)
+        if state.needle is not None:
+            self._draw_needle(iq, att, state.needle)
+
+        # Coupling fades over the last 0.3 mm of gel gap; the uncoupled part of the face
+        # rings (lens reverberation) instead of insonifying tissue.
+        coupling = np.clip((np.where(np.isfinite(d_col), d_col, -100.0) + state.gel_mm) / 0.3, 0.0, 1.0)
+        if (coupling < 1.0).any():
+            c = coupling.astype(np.float32)[None, :]
+            iq *= c
+            iq += self._reverb * (1.0 - c)
+            att *= c
+
+        # Two-way attenuation integrated along each beam, applied to the scatterers before
+        # the PSF so that the beam's lateral spread carries attenuated signal (a bright
+        # streak would appear at contact edges otherwise).
+        cum_db = np.cumsum(att, axis=0) * self._att_scale
+        iq *= np.power(np.float32(10.0), -cum_db / 20.0)
+
+        # PSF: axial pass then two lateral passes (focal / far) blended by depth.
+        iq2 = iq.view(np.float32).reshape(nz, nx, 2)
+        ax = cv2.sepFilter2D(iq2, -1, np.ones(1, np.float32), self._k_axial, borderType=cv2.BORDER_REFLECT)
+        lat_f = cv2.sepFilter2D(ax, -1, self._k_lat_focus, np.ones(1, np.float32), borderType=cv2.BORDER_REFLECT)
+        lat_w = cv2.sepFilter2D(ax, -1, self._k_lat_far, np.ones(1, np.float32), borderType=cv2.BORDER_REFLECT)
+        out = lat_f + (lat_w - lat_f) * self._far_weight
+        power = out[..., 0] ** 2 + out[..., 1] ** 2
+
+        # Electronic noise floor, TGC, gain, log compression.
+        disp_db = 10.0 * np.log10(power + self._noise**2) + self._tgc_db
+        gain = v.gain_db + state.gain_offset_db
+        grey = (disp_db + (gain - self._floor_db)) * (255.0 / v.dynamic_range_db)
+        grey = cv2.resize(grey.astype(np.float32), (p.cols, p.rows), interpolation=cv2.INTER_AREA)
+        image = np.clip(grey, 0, 255).astype(np.uint8)
+
+        # Ground truth at pixel resolution: the lumen where the probe couples (> half).
+        contact_px = (pose.indentation_mm - self._sag_mm(pose.lateral_mm + self._xp * cos_yaw)) + state.gel_mm > 0.15
+        mask = self._ellipse_mask(vein) & contact_px[None, :] if vein is not None else np.zeros((p.rows, p.cols), bool)
+        amask = self._ellipse_mask(artery) & contact_px[None, :] if artery is not None else np.zeros_like(mask)
+        mask &= ~amask
+        centroid = None
+        if mask.any():
+            rows, cols = np.nonzero(mask)
+            centroid = (float(cols.mean()), float(rows.mean()))
+        return SimFrame(
+            image=image,
+            mask=mask.astype(np.uint8),
+            centroid_px=centroid,
+            vein=vein,
+            artery_mask=amask.astype(np.uint8),
+            contact_fraction=float(contact_px.mean()),
+            vein_indentation_mm=d_vein,
+            collapsed=vein is None and math.isfinite(d_vein),
+        )
+
+    def _ellipse_mask(self, ves: VesselGeometry) -> np.ndarray:
+        xc, zc = ves.center_mm
+        u = (self._xp[None, :] - xc) / ves.half_width_mm
+        w = (self._zp[:, None] - zc) / ves.half_height_mm
+        return u * u + w * w < 1.0
+
+    def _bbox(self, xc: float, zc: float, hx: float, hz: float) -> tuple[slice, slice] | None:
+        c0 = int(max(0, math.floor((xc - hx + self.probe.width_mm / 2) / self._dxs)))
+        c1 = int(min(self._nx, math.ceil((xc + hx + self.probe.width_mm / 2) / self._dxs) + 1))
+        r0 = int(max(0, math.floor((zc - hz) / self._dzs)))
+        r1 = int(min(self._nz, math.ceil((zc + hz) / self._dzs) + 1))
+        if c0 >= c1 or r0 >= r1:
+            return None
+        return slice(r0, r1), slice(c0, c1)
+
+    def _draw_vessel(self, iq, att, scat, ves: VesselGeometry, wall_mm: float, wall_amp: float, around: float):
+        """Anechoic lumen with low attenuation, and a specular wall brightest top and bottom."""
+        xc, zc = ves.center_mm
+        a, b = ves.half_width_mm, ves.half_height_mm
+        box = self._bbox(xc, zc, a + wall_mm + 0.3, b + wall_mm + 0.3)
+        if box is None:
+            return
+        rs, cs = box
+        x = self._xs[cs][None, :] - xc
+        z = self._zs[rs][:, None] - zc
+        rho = np.sqrt((x / a) ** 2 + (z / b) ** 2)
+        gx, gz = x / (a * a), z / (b * b)
+        grad = np.sqrt(gx * gx + gz * gz) / np.maximum(rho, 1e-6)
+        dist = (rho - 1.0) / np.maximum(grad, 1e-6)  # ~signed distance to the wall, mm
+        lumen = rho < 1.0
+        nz_abs = np.abs(gz) / np.maximum(np.sqrt(gx * gx + gz * gz), 1e-9)
+        wall = np.exp(-0.5 * ((dist - wall_mm / 2) / (wall_mm / 2.355 + 0.03)) ** 2)
+        strength = wall_amp * (around + (1 - around) * nz_abs**2)
+        sub = iq[rs, cs]
+        sub = np.where(lumen, self.volunteer.lumen_echo * scat[rs, cs], sub) + (wall * strength).astype(np.float32)
+        iq[rs, cs] = sub
+        att_sub = att[rs, cs]
+        att_sub[lumen] = BLOOD_ATTENUATION_DB_CM_MHZ
+        att[rs, cs] = att_sub
+
+    def _draw_collapsed(self, iq, pose: ProbePose, d_mm: float) -> None:
+        """A collapsed vein: its two walls touch, one short bright flat line."""
+        v = self.volunteer
+        x_v, z_v, scale = self._vein_course(pose.along_mm)
+        cos_yaw = math.cos(math.radians(pose.yaw_deg))
+        xc = (x_v - pose.lateral_mm) / cos_yaw
+        zc = self._tissue_to_image_depth(z_v + v.vein_half_height_mm * scale, d_mm)
+        a = v.vein_half_width_mm * scale * 1.6 / cos_yaw
+        box = self._bbox(xc, zc, a, 0.5)
+        if box is None:
+            return
+        rs, cs = box
+        x = self._xs[cs][None, :] - xc
+        z = self._zs[rs][:, None] - zc
+        line = np.exp(-0.5 * (z / 0.12) ** 2) * np.clip(1.0 - (x / a) ** 2, 0, None)
+        iq[rs, cs] += (2.0 * line).astype(np.float32)
+
+    def _draw_needle(self, iq, att, needle: NeedleInPlane) -> None:
+        """Specular shaft with a comet-tail reverberation below it and a partial shadow."""
+        vis = math.exp(-0.5 * (needle.elevation_mm / 0.6) ** 2)
+        if vis < 0.02:
+            return
+        tx, tz = needle.tip_mm
+        ux, uz = needle.direction
+        length = 60.0
+        hx, hz = tx + ux * length, tz + uz * length
+        box = self._bbox((tx + hx) / 2, (tz + hz) / 2, abs(hx - tx) / 2 + 1.0, abs(hz - tz) / 2 + 4.0)
+        if box is None:
+            return
+        rs, cs = box
+        x = self._xs[cs][None, :] - tx
+        z = self._zs[rs][:, None] - tz
+        s = x * ux + z * uz  # along the shaft from the tip, mm
+        n = x * uz - z * ux  # across the shaft, mm
+        on = (s >= 0) & (s <= length)
+        r = needle.diameter_mm / 2
+        amp = 9.0 * vis
+        shaft = np.where(
+            on, np.exp(-0.5 * (np.abs(n) - r) ** 2 / 0.06**2 * (np.abs(n) > r)) * (np.abs(n) < r + 0.3), 0.0
+        )
+        tail = np.zeros_like(shaft)
+        dz_rev = needle.diameter_mm * 1.1
+        for k in range(1, 6):
+            zk = z - k * dz_rev
+            nk = x * uz - zk * ux
+            tail += 0.55**k * np.exp(-0.5 * (nk / 0.09) ** 2) * on
+        iq[rs, cs] += (amp * (shaft + tail)).astype(np.float32)
+        att_sub = att[rs, cs]
+        att_sub += (np.abs(n) < r) * on * np.float32(6.0 * vis)
+        att[rs, cs] = att_sub
