@@ -286,9 +286,10 @@ def joint_origins() -> dict[str, tuple[tuple[float, float, float], tuple[float, 
 
 # --- URDF -------------------------------------------------------------------------------
 def _f(x: float) -> str:
-    """Deterministic short float text (12 significant digits, no negative zero)."""
-    text = f"{float(x):.12g}"
-    return "0" if text in ("-0", "0") else text
+    """Deterministic float text: the shortest exact round trip (so limits equal axes.toml
+    bit for bit), with values below 1e-12 (rounding noise of the geometry) written as 0."""
+    x = float(x)
+    return "0" if abs(x) < 1e-12 else repr(x)
 
 
 def _v(values, scale: float = 1.0) -> str:

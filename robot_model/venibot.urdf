@@ -3,28 +3,28 @@
      Do not edit by hand; see robot_model/README.md for the geometry and its sources. -->
 <robot name="venibot">
   <material name="white">
-    <color rgba="0.92 0.92 0.92 1"/>
+    <color rgba="0.92 0.92 0.92 1.0"/>
   </material>
   <material name="blue">
-    <color rgba="0.15 0.35 0.8 1"/>
+    <color rgba="0.15 0.35 0.8 1.0"/>
   </material>
   <material name="red">
-    <color rgba="0.8 0.12 0.12 1"/>
+    <color rgba="0.8 0.12 0.12 1.0"/>
   </material>
   <material name="purple">
-    <color rgba="0.55 0.25 0.7 1"/>
+    <color rgba="0.55 0.25 0.7 1.0"/>
   </material>
   <material name="steel">
-    <color rgba="0.75 0.75 0.78 1"/>
+    <color rgba="0.75 0.75 0.78 1.0"/>
   </material>
   <material name="black">
-    <color rgba="0.08 0.08 0.08 1"/>
+    <color rgba="0.08 0.08 0.08 1.0"/>
   </material>
   <link name="base_link">
     <inertial>
-      <origin xyz="0 0 0.175" rpy="0 0 0"/>
-      <mass value="6"/>
-      <inertia ixx="0.12605" ixy="0" ixz="0" iyy="0.14125" iyz="0" izz="0.1448"/>
+      <origin xyz="0 0 0.17500000000000002" rpy="0 0 0"/>
+      <mass value="6.0"/>
+      <inertia ixx="0.12605" ixy="0" ixz="0" iyy="0.14125000000000004" iyz="0" izz="0.1448"/>
     </inertial>
     <visual name="base_link_white">
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -49,9 +49,9 @@
   </link>
   <link name="x_carriage">
     <inertial>
-      <origin xyz="0 -0.008 -0.06" rpy="0 0 0"/>
+      <origin xyz="0 -0.008000000000000002 -0.060000000000000005" rpy="0 0 0"/>
       <mass value="0.9"/>
-      <inertia ixx="0.0019227" ixy="0" ixz="0" iyy="0.001875" iyz="0" izz="0.0004227"/>
+      <inertia ixx="0.0019227000000000005" ixy="0" ixz="0" iyy="0.0018750000000000008" iyz="0" izz="0.0004227000000000001"/>
     </inertial>
     <visual name="x_carriage_blue">
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -63,9 +63,9 @@
   </link>
   <link name="z_slide">
     <inertial>
-      <origin xyz="0 0.03 -0.014" rpy="0 0 0"/>
+      <origin xyz="0 0.03 -0.013999999999999999" rpy="0 0 0"/>
       <mass value="0.8"/>
-      <inertia ixx="0.00208026666667" ixy="0" ixz="0" iyy="0.000260266666667" iyz="0" izz="0.00203333333333"/>
+      <inertia ixx="0.002080266666666667" ixy="0" ixz="0" iyy="0.0002602666666666667" iyz="0" izz="0.0020333333333333336"/>
     </inertial>
     <visual name="z_slide_blue">
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -79,7 +79,7 @@
     <inertial>
       <origin xyz="0 0 -0.02" rpy="0 0 0"/>
       <mass value="0.5"/>
-      <inertia ixx="0.000170833333333" ixy="0" ixz="0" iyy="0.000133333333333" iyz="0" izz="0.000170833333333"/>
+      <inertia ixx="0.00017083333333333336" ixy="0" ixz="0" iyy="0.00013333333333333334" iyz="0" izz="0.00017083333333333336"/>
     </inertial>
     <visual name="y_carriage_blue">
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -93,7 +93,7 @@
     <inertial>
       <origin xyz="0 0 -0.005" rpy="0 0 0"/>
       <mass value="0.25"/>
-      <inertia ixx="5.41666666667e-05" ixy="0" ixz="0" iyy="5.41666666667e-05" iyz="0" izz="0.000104166666667"/>
+      <inertia ixx="5.416666666666667e-05" ixy="0" ixz="0" iyy="5.416666666666667e-05" iyz="0" izz="0.00010416666666666669"/>
     </inertial>
     <visual name="yaw_link_blue">
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -105,9 +105,9 @@
   </link>
   <link name="imaging_unit">
     <inertial>
-      <origin xyz="0 -0.02 -0.0475" rpy="0 0 0"/>
+      <origin xyz="0 -0.020000000000000004 -0.0475" rpy="0 0 0"/>
       <mass value="0.3"/>
-      <inertia ixx="0.000263125" ixy="0" ixz="0" iyy="0.000163125" iyz="0" izz="0.000145"/>
+      <inertia ixx="0.00026312500000000007" ixy="0" ixz="0" iyy="0.00016312500000000005" iyz="0" izz="0.000145"/>
     </inertial>
     <visual name="imaging_unit_purple">
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -124,9 +124,9 @@
       <material name="black"/>
     </visual>
     <collision>
-      <origin xyz="0 0 -0.059" rpy="0 0 0"/>
+      <origin xyz="0 0 -0.059000000000000004" rpy="0 0 0"/>
       <geometry>
-        <box size="0.022 0.012 0.052"/>
+        <box size="0.022 0.012 0.052000000000000005"/>
       </geometry>
     </collision>
   </link>
@@ -134,7 +134,7 @@
     <inertial>
       <origin xyz="0 0.088 -0.025" rpy="0 0 0"/>
       <mass value="0.6"/>
-      <inertia ixx="0.000925" ixy="0" ixz="0" iyy="0.00016" iyz="0" izz="0.000925"/>
+      <inertia ixx="0.000925" ixy="0" ixz="0" iyy="0.00015999999999999999" iyz="0" izz="0.000925"/>
     </inertial>
     <visual name="puncturing_unit_red">
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -146,9 +146,9 @@
   </link>
   <link name="needle_carriage">
     <inertial>
-      <origin xyz="-0.0005 -0.00518476220185 -0.0203252190239" rpy="0 0 0"/>
+      <origin xyz="-0.0005000000000000004 -0.005184762201848228 -0.02032521902385214" rpy="0 0 0"/>
       <mass value="0.45"/>
-      <inertia ixx="0.000473521746505" ixy="0" ixz="0" iyy="0.000159242507791" iyz="0" izz="0.000440354238714"/>
+      <inertia ixx="0.00047352174650496344" ixy="0" ixz="0" iyy="0.0001592425077909124" iyz="0" izz="0.0004403542387140511"/>
     </inertial>
     <visual name="needle_carriage_red">
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -160,9 +160,9 @@
   </link>
   <link name="needle_slider">
     <inertial>
-      <origin xyz="-0.00775 0 0.0335" rpy="0 0 0"/>
+      <origin xyz="-0.007750000000000001 0 0.0335" rpy="0 0 0"/>
       <mass value="0.08"/>
-      <inertia ixx="4.72333333333e-05" ixy="0" ixz="0" iyy="4.87283333333e-05" iyz="0" izz="4.10833333333e-06"/>
+      <inertia ixx="4.723333333333333e-05" ixy="0" ixz="0" iyy="4.872833333333332e-05" iyz="0" izz="4.1083333333333335e-06"/>
     </inertial>
     <visual name="needle_slider_red">
       <origin xyz="0 0 0" rpy="0 0 0"/>
@@ -193,48 +193,48 @@
     <parent link="base_link"/>
     <child link="x_carriage"/>
     <origin xyz="-0.05 -0.05 0.3" rpy="0 0 0"/>
-    <axis xyz="1 0 0"/>
-    <limit lower="0" upper="0.1" velocity="0.05" effort="100"/>
+    <axis xyz="1.0 0 0"/>
+    <limit lower="0" upper="0.1" velocity="0.05" effort="100.0"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <joint name="axis2_z" type="prismatic">
     <parent link="x_carriage"/>
     <child link="z_slide"/>
     <origin xyz="0 0 -0.02" rpy="0 0 0"/>
-    <axis xyz="0 0 -1"/>
-    <limit lower="0" upper="0.1" velocity="0.05" effort="100"/>
+    <axis xyz="0 0 -1.0"/>
+    <limit lower="0" upper="0.1" velocity="0.05" effort="100.0"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <joint name="axis3_y" type="prismatic">
     <parent link="z_slide"/>
     <child link="y_carriage"/>
     <origin xyz="0 0.05 -0.03" rpy="0 0 0"/>
-    <axis xyz="0 1 0"/>
-    <limit lower="0" upper="0.1" velocity="0.05" effort="100"/>
+    <axis xyz="0 1.0 0"/>
+    <limit lower="0" upper="0.1" velocity="0.05" effort="100.0"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <joint name="axis4_yaw" type="revolute">
     <parent link="y_carriage"/>
     <child link="yaw_link"/>
     <origin xyz="0 0 -0.04" rpy="0 0 0"/>
-    <axis xyz="0 0 1"/>
-    <limit lower="-1.57079632679" upper="1.57079632679" velocity="1.57079632679" effort="0.5"/>
+    <axis xyz="0 0 1.0"/>
+    <limit lower="-1.5707963267948966" upper="1.5707963267948966" velocity="1.5707963267948966" effort="0.5"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <joint name="axis5_depth" type="prismatic">
     <parent link="puncturing_unit"/>
     <child link="needle_carriage"/>
     <origin xyz="0 0.06 -0.045" rpy="0 0 0"/>
-    <axis xyz="0 1 0"/>
-    <limit lower="0" upper="0.05" velocity="0.02" effort="80"/>
+    <axis xyz="0 1.0 0"/>
+    <limit lower="0" upper="0.05" velocity="0.02" effort="80.0"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <joint name="axis6_needle" type="prismatic">
     <parent link="needle_carriage"/>
     <child link="needle_slider"/>
-    <origin xyz="0 0.0187228566972 -0.0160721221458" rpy="1.86750229963 0 0"/>
-    <axis xyz="0 0 1"/>
-    <limit lower="0" upper="0.06" velocity="0.02" effort="80"/>
+    <origin xyz="0 0.018722856697227657 -0.016072122145794746" rpy="1.8675022996339325 0 0"/>
+    <axis xyz="0 0 1.0"/>
+    <limit lower="0" upper="0.06" velocity="0.02" effort="80.0"/>
     <dynamics damping="0.0" friction="0.0"/>
   </joint>
   <joint name="imaging_mount" type="fixed">
@@ -255,16 +255,16 @@
   <joint name="probe_face_joint" type="fixed">
     <parent link="imaging_unit"/>
     <child link="probe_face"/>
-    <origin xyz="0 0 -0.085" rpy="3.14159265359 0 0"/>
+    <origin xyz="0 0 -0.085" rpy="3.141592653589793 0 0"/>
   </joint>
   <joint name="us_image_joint" type="fixed">
     <parent link="probe_face"/>
     <child link="us_image"/>
-    <origin xyz="-0.00709714285714 0 0.000171428571429" rpy="1.57079632679 0 0"/>
+    <origin xyz="-0.007097142857142857 0 0.00017142857142857143" rpy="1.5707963267948966 0 0"/>
   </joint>
   <joint name="nir_camera_joint" type="fixed">
     <parent link="imaging_unit"/>
     <child link="nir_camera"/>
-    <origin xyz="0 -0.04 -0.045" rpy="3.14159265359 0 0"/>
+    <origin xyz="0 -0.04 -0.045" rpy="3.141592653589793 0 0"/>
   </joint>
 </robot>

@@ -160,7 +160,7 @@ class RobotModel:
         model.frames[fid].placement = placement
         # Pinocchio also keeps the fixed joint that created the link as a frame; move it too
         # so both names agree.
-        prev = model.frames[fid].previousFrame
+        prev = model.frames[fid].parentFrame
         if 0 <= prev < len(model.frames) and model.frames[prev].type == pin.FrameType.FIXED_JOINT:
             model.frames[prev].placement = placement
         return RobotModel(model, self.urdf_path, self.axes, self.axis_joints, self.frame_ids, model.createData())

@@ -36,6 +36,8 @@ TIP_TOLERANCE_MM = 0.01
 LATERAL_TOLERANCE_MM = 0.005
 #: Axes of the positioning unit, and the two moved by the lateral correction.
 POSITIONING_AXES = (1, 2, 3, 4)
+#: Targets this close beyond a limit (floating-point noise, mm or deg) are put on the limit.
+LIMIT_SNAP = 1e-9
 LATERAL_AXES = (1, 3)
 
 
@@ -348,8 +350,15 @@ class Kinematics:
         o, cx, cy = g.img_o, g.img_cx, g.img_cy
         return (o[0] + col * cx[0] + row * cy[0], o[1] + col * cx[1] + row * cy[1], o[2] + col * cx[2] + row * cy[2])
 
-    def _check_axis(self, axis: int, value: float, what: str) -> None:
+    def _check_axis(self, axis: int, value: float, what: str) -> float:
+        """``value`` if within travel (rounding noise up to LIMIT_SNAP is snapped onto the limit)."""
         lo, hi = self._limits[axis]
+        if lo <= value <= hi:
+            return value
+        if lo - LIMIT_SNAP <= value < lo:
+            return lo
+        if hi < value <= hi + LIMIT_SNAP:
+            return hi
         if not lo <= value <= hi:
             unit = self.robot.axes[axis].unit
             raise UnreachableError(
@@ -378,8 +387,8 @@ class Kinematics:
                     reason="lateral_offset",
                 )
             q1, q3 = q1 + dq1, q3 + dq3
-            self._check_axis(1, q1, what + " (lateral correction)")
-            self._check_axis(3, q3, what + " (lateral correction)")
+            q1 = self._check_axis(1, q1, what + " (lateral correction)")
+            q3 = self._check_axis(3, q3, what + " (lateral correction)")
             # the world target stays put; in Y it moves by -R^T (dq1 u1 + dq3 u3)
             _, rot = self._base_T_y(pos)
             u1, u3 = g.u[0], g.u[2]
@@ -389,8 +398,8 @@ class Kinematics:
         q5 = _dot(g.k5, r)
         q6 = _dot(g.k6, r)
         if check:
-            self._check_axis(5, q5, what)
-            self._check_axis(6, q6, what)
+            q5 = self._check_axis(5, q5, what)
+            q6 = self._check_axis(6, q6, what)
         return q5, q6, off, q1, q3
 
     def _lateral_correction(self, pos, off: float):
