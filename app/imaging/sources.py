@@ -1,0 +1,1347 @@
+"""Frame sources behind one factory: files, image folders, recordings, cameras, and dispatch.
+
+``open_source(uri)`` turns a URI into an opened :class:`~app.imaging.source.FrameSource`:
+
+========================  =====================================================================
+URI                       Source
+========================  =====================================================================
+``sim:...``               the forearm simulator coupled to the twin (``app.imaging.sim_source``)
+``PATH.npz``              ``frames`` (N, H, W[, C]), optional ``masks``, ``timestamps_s``, ``fps``
+``PATH.mp4`` (any video)  OpenCV ``VideoCapture``, replayed at the file's fps
+``DIR/``                  a folder of images (recursively, natural order; ``X_mask.png`` = mask)
+``DIR/`` with manifest    a session recording (``app.imaging.recording``)
+``igtl://HOST[:PORT]``    an OpenIGTLink client (``app.imaging.igtl``), ``?device=NAME``
+``camera:N``              a frame grabber / camera via OpenCV ``VideoCapture(N)``
+========================  =====================================================================
+
+File sources take ``?fps=F`` (0 = as fast as possible), ``?loop=1`` and ``?paused=1`` in the
+URI or as keyword arguments, and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
+rehearsal. Every source delivers (70, 70) uint8 grey frames: other sizes are resized with
+``INTER_AREA`` (logged once, original size in ``Frame.meta["original_shape"]``), colour is
+converted to grey, 16-bit and float images are scaled to 0–255. A frame with NaN or inf
+pixels is doubtful: it is dropped (counted in ``status().message``), never passed on.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+import threading
+import time
+import urllib.parse
+import zipfile
+import zlib
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.errors import SourceError, SourceTimeoutError
+from app.imaging.source import FRAME_SHAPE, Frame, FrameSource, GroundTruth, SourceState, SourceStatus
+
+log = logging.getLogger(__name__)
+
+#: Replay rate of files that carry no timing of their own (npz without fps, image folders), in Hz.
+DEFAULT_FPS = 30.0
+#: Video file extensions handed to OpenCV ``VideoCapture``.
+VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".mpg", ".mpeg", ".m4v", ".wmv", ".webm", ".ogv"})
+#: Image file extensions read by the folder source (``cv2.imread``).
+IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"})
+#: What ``open_source`` understands, for error messages.
+SUPPORTED_URIS = (
+    "sim:..., a .npz file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), a folder of images, "
+    "a recording folder, igtl://HOST[:PORT][?device=NAME], camera:N"
+)
+
+StatusListener = Callable[[SourceStatus], None]
+
+
+# --------------------------------------------------------------------------------------------
+# Image normalisation
+# --------------------------------------------------------------------------------------------
+
+
+class NonFiniteFrameError(SourceError):
+    """A frame holds NaN or inf pixels; it is dropped, never passed on."""
+
+
+def natural_key(text: str) -> list:
+    """Sort key ordering ``img2`` before ``img10``."""
+    return [int(part) if part.isdigit() else part.lower() for part in re.split(r"(\d+)", text)]
+
+
+def mask_centroid_px(mask: np.ndarray) -> tuple[float, float] | None:
+    """Centroid (x = column, y = row) of the nonzero pixels of ``mask``, or ``None`` if empty."""
+    rows, cols = np.nonzero(mask)
+    if rows.size == 0:
+        return None
+    return float(cols.mean()), float(rows.mean())
+
+
+class ImageNormalizer:
+    """Turns the arrays a source receives into (70, 70) uint8 grey frames.
+
+    The intensity mapping of 16-bit and float images is chosen from the first frame (or
+    from a whole file with :meth:`calibrate`) and kept, widened only when a later frame
+    exceeds it, so that the brightness of a stream does not flicker from frame to frame.
+
+    Parameters
+    ----------
+    uri : str
+        The source, for log lines and errors.
+    channel_order : {"bgr", "rgb"}
+        Channel order of colour arrays (OpenCV reads BGR; npz and OpenIGTLink carry RGB).
+    """
+
+    def __init__(self, uri: str, channel_order: str = "rgb"):
+        if channel_order not in ("bgr", "rgb"):
+            raise ValueError(f"channel_order must be 'bgr' or 'rgb', got {channel_order!r}")
+        self.uri = uri
+        self.channel_order = channel_order
+        self._noted: set[str] = set()
+        self._int_full_scale: float | None = None
+        self._float_range: tuple[float, float] | None = None
+
+    def _note_once(self, key: str, message: str) -> None:
+        if key not in self._noted:
+            self._noted.add(key)
+            log.warning("%s: %s", self.uri, message)
+
+    def calibrate(self, array: np.ndarray) -> None:
+        """Fix the intensity mapping from a whole stack of frames (any leading shape)."""
+        a = np.asarray(array)
+        if a.size == 0:
+            return
+        if np.issubdtype(a.dtype, np.floating):
+            finite = a[np.isfinite(a)]
+            if finite.size:
+                self._float_range = self._choose_float_range(float(finite.min()), float(finite.max()))
+        elif np.issubdtype(a.dtype, np.integer) and a.dtype.itemsize > 1:
+            self._int_full_scale = self._choose_full_scale(int(a.max()))
+
+    @staticmethod
+    def _choose_full_scale(max_value: int) -> float:
+        # A 12-bit scanner stored in uint16 must not come out 16x too dark: pick the
+        # smallest usual bit depth holding the data.
+        for bits in (8, 10, 12, 14, 16, 24, 32, 64):
+            if max_value < 2**bits:
+                return float(2**bits - 1)
+        return float(max_value)
+
+    @staticmethod
+    def _choose_float_range(lo: float, hi: float) -> tuple[float, float]:
+        if lo >= 0.0 and hi <= 1.0:
+            return 0.0, 1.0
+        if lo >= 0.0 and hi <= 255.0:
+            return 0.0, 255.0
+        return lo, hi if hi > lo else lo + 1.0
+
+    def _scale(self, a: np.ndarray, meta: dict) -> np.ndarray:
+        """Map any dtype to float32 0–255 (or return uint8 unchanged)."""
+        if a.dtype == np.uint8:
+            return a
+        if a.dtype == np.bool_:
+            return a.astype(np.uint8) * np.uint8(255)
+        if np.issubdtype(a.dtype, np.integer):
+            if a.dtype.itemsize == 1:  # int8: shift into 0..255
+                return (a.astype(np.int16) + 128).astype(np.uint8)
+            lo = int(a.min()) if a.size else 0
+            if lo < 0:
+                self._note_once("negative", f"negative pixel values (min {lo}) clipped to 0")
+            hi = int(a.max()) if a.size else 0
+            if self._int_full_scale is None or hi > self._int_full_scale:
+                self._int_full_scale = self._choose_full_scale(hi)
+                self._note_once(
+                    f"int{self._int_full_scale}",
+                    f"{a.dtype} pixels scaled to 8 bits with full scale {self._int_full_scale:g}",
+                )
+            meta["intensity_full_scale"] = self._int_full_scale
+            return np.clip(a.astype(np.float32) * (255.0 / self._int_full_scale), 0.0, 255.0)
+        if np.issubdtype(a.dtype, np.floating):
+            finite = np.isfinite(a)
+            if not finite.all():
+                raise NonFiniteFrameError(f"{self.uri}: frame has {int((~finite).sum())} NaN/inf pixels")
+            lo, hi = float(a.min()), float(a.max())
+            if self._float_range is None:
+                self._float_range = self._choose_float_range(lo, hi)
+            elif lo < self._float_range[0] or hi > self._float_range[1]:
+                self._float_range = self._choose_float_range(
+                    min(lo, self._float_range[0]), max(hi, self._float_range[1])
+                )
+            r_lo, r_hi = self._float_range
+            self._note_once(f"float{self._float_range}", f"float pixels mapped from [{r_lo:g}, {r_hi:g}] to 0–255")
+            meta["intensity_range"] = self._float_range
+            return np.clip((a.astype(np.float32) - r_lo) * (255.0 / (r_hi - r_lo)), 0.0, 255.0)
+        raise SourceError(f"{self.uri}: unsupported pixel type {a.dtype}; expected an integer, float or bool image")
+
+    def _to_planar(self, a: np.ndarray, meta: dict) -> np.ndarray:
+        """Reduce to (rows, cols) or (rows, cols, channels)."""
+        # OpenIGTLink delivers a 2-D frame as (1, rows, cols) (PLUS, Slicer) or (rows, cols, 1)
+        # (pyigtl's own 2-D packing), colour as (1, rows, cols, 3): drop the singleton slices.
+        while a.ndim > 2 and a.shape[0] == 1:
+            a = a[0]
+        if a.ndim == 3 and a.shape[-1] == 1:
+            a = a[..., 0]
+        if a.ndim == 3 and a.shape[-1] not in (3, 4):
+            if a.shape[0] in (3, 4) and a.shape[-1] > 4:
+                a = np.moveaxis(a, 0, -1)  # channel-first colour
+            else:
+                k = a.shape[0]
+                self._note_once("volume", f"received a volume of {k} slices; using the middle slice {k // 2}")
+                meta["volume_slice"] = k // 2
+                a = a[k // 2]
+                while a.ndim > 2 and a.shape[-1] == 1:
+                    a = a[..., 0]
+        if a.ndim == 4 and a.shape[0] > 1:
+            k = a.shape[0]
+            self._note_once("volume", f"received a volume of {k} slices; using the middle slice {k // 2}")
+            meta["volume_slice"] = k // 2
+            a = a[k // 2]
+        if a.ndim == 2 or (a.ndim == 3 and a.shape[-1] in (3, 4)):
+            if min(a.shape[:2]) < 1:
+                raise SourceError(f"{self.uri}: empty image of shape {a.shape}")
+            return a
+        raise SourceError(
+            f"{self.uri}: cannot read an image of shape {a.shape}; expected (rows, cols), "
+            "(rows, cols, 3|4), (1, rows, cols) or (1, rows, cols, 3|4)"
+        )
+
+    def __call__(self, array: Any) -> tuple[np.ndarray, dict]:
+        """Normalise one image.
+
+        Returns
+        -------
+        image : ndarray, shape (70, 70), uint8
+        meta : dict
+            Notes on what was done (``original_shape``, ``converted``, intensity mapping).
+
+        Raises
+        ------
+        SourceError
+            If the array is not an image (wrong rank, object dtype, empty); a subclass if
+            it holds NaN or inf pixels (the caller drops the frame).
+        """
+        a = np.asarray(array)
+        if a.dtype == object or a.ndim < 2:
+            raise SourceError(f"{self.uri}: cannot read an image of shape {a.shape} and type {a.dtype}")
+        meta: dict = {}
+        a = self._to_planar(a, meta)
+        a = self._scale(a, meta)
+        if a.ndim == 3:
+            self._note_once("colour", "colour frames converted to grey (ITU-R BT.601 weights)")
+            meta["converted"] = "colour_to_grey"
+            r, g, b = (2, 1, 0) if self.channel_order == "bgr" else (0, 1, 2)
+            a = 0.299 * a[..., r].astype(np.float32) + 0.587 * a[..., g] + 0.114 * a[..., b]
+        if a.shape != FRAME_SHAPE:
+            import cv2
+
+            self._note_once(
+                "resize",
+                f"frames of {a.shape[0]}x{a.shape[1]} px resized to {FRAME_SHAPE[0]}x{FRAME_SHAPE[1]} (INTER_AREA)",
+            )
+            meta["original_shape"] = (int(a.shape[0]), int(a.shape[1]))
+            a = cv2.resize(np.ascontiguousarray(a), (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=cv2.INTER_AREA)
+        if a.dtype != np.uint8:
+            a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
+        return np.ascontiguousarray(a), meta
+
+    def mask(self, array: Any) -> np.ndarray:
+        """Normalise a mask to (70, 70) uint8 in {0, 1} (nearest-neighbour resize)."""
+        m = np.asarray(array)
+        while m.ndim > 2 and m.shape[0] == 1:
+            m = m[0]
+        if m.ndim == 3:
+            m = m.max(axis=-1)
+        if m.ndim != 2:
+            raise SourceError(f"{self.uri}: cannot read a mask of shape {np.asarray(array).shape}")
+        if np.issubdtype(m.dtype, np.floating):
+            m = np.nan_to_num(m, nan=0.0)
+        m = (m > 0).astype(np.uint8)
+        if m.shape != FRAME_SHAPE:
+            import cv2
+
+            m = cv2.resize(m, (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=cv2.INTER_NEAREST)
+        return m
+
+
+# --------------------------------------------------------------------------------------------
+# Base class: state, listeners, iterator and context-manager plumbing
+# --------------------------------------------------------------------------------------------
+
+
+class _RateMeter:
+    """Frames per second over a sliding window of recent frame times."""
+
+    def __init__(self, window: int = 30):
+        self._times: list[float] = []
+        self._window = window
+
+    def tick(self, now: float) -> None:
+        self._times.append(now)
+        if len(self._times) > self._window:
+            del self._times[0]
+
+    def rate(self, now: float) -> float:
+        if len(self._times) < 2 or now - self._times[-1] > 2.0:
+            return 0.0
+        span = self._times[-1] - self._times[0]
+        return (len(self._times) - 1) / span if span > 0 else 0.0
+
+
+class BaseSource:
+    """Plumbing shared by the sources: state, status snapshots, listeners, iteration.
+
+    Subclasses implement ``_open()``, ``_close()`` and ``_read(timeout_s)`` and report
+    state changes through ``_set_state``. ``read`` on a closed source raises
+    :class:`SourceError`; iteration opens the source if needed and ends when ``read``
+    returns ``None``, waiting through :class:`SourceTimeoutError` (a paused replay or a
+    reconnecting link) as long as the source is open.
+    """
+
+    def __init__(self, uri: str):
+        self.uri = uri
+        self._lock = threading.RLock()
+        self._cond = threading.Condition(self._lock)
+        self._state = SourceState.CLOSED
+        self._message = ""
+        self._frames_read = 0
+        self._dropped_nonfinite = 0
+        self._dropped_damaged = 0
+        self._rate = _RateMeter()
+        self._listeners: list[StatusListener] = []
+
+    # -- subclass hooks ------------------------------------------------------------------
+    def _open(self) -> None:
+        raise NotImplementedError
+
+    def _close(self) -> None:
+        raise NotImplementedError
+
+    def _read(self, timeout_s: float) -> Frame | None:
+        raise NotImplementedError
+
+    # -- state ---------------------------------------------------------------------------
+    def _set_state(self, state: SourceState, message: str | None = None) -> None:
+        with self._lock:
+            changed = state is not self._state or (message is not None and message != self._message)
+            self._state = state
+            if message is not None:
+                self._message = message
+            self._cond.notify_all()
+        if changed:
+            self._notify()
+
+    def _notify(self) -> None:
+        if not self._listeners:
+            return
+        snapshot = self.status()
+        for listener in list(self._listeners):
+            try:
+                listener(snapshot)
+            except Exception:  # a broken view must not stop the stream
+                log.exception("%s: status listener %r failed", self.uri, listener)
+
+    def subscribe(self, listener: StatusListener) -> Callable[[], None]:
+        """Call ``listener(status)`` on every state change (from the source's threads).
+
+        Returns a function that unsubscribes it.
+        """
+        self._listeners.append(listener)
+
+        def unsubscribe() -> None:
+            if listener in self._listeners:
+                self._listeners.remove(listener)
+
+        return unsubscribe
+
+    def _status_message(self) -> str:
+        parts = [self._message] if self._message else []
+        if self._dropped_nonfinite:
+            parts.append(f"dropped {self._dropped_nonfinite} frame(s) with NaN/inf pixels")
+        if self._dropped_damaged:
+            parts.append(f"skipped {self._dropped_damaged} damaged frame(s)")
+        return "; ".join(parts)
+
+    def status(self) -> SourceStatus:
+        """Snapshot for views and logs; never raises."""
+        try:
+            with self._lock:
+                return SourceStatus(
+                    uri=self.uri,
+                    state=self._state,
+                    frames_read=self._frames_read,
+                    fps=self._rate.rate(time.monotonic()),
+                    message=self._status_message(),
+                )
+        except Exception as exc:  # status must never raise
+            return SourceStatus(uri=self.uri, state=SourceState.ERROR, message=f"status unavailable: {exc}")
+
+    @property
+    def state(self) -> SourceState:
+        return self._state
+
+    # -- public API ----------------------------------------------------------------------
+    def open(self) -> None:
+        """Open the source; a no-op if it is already open.
+
+        Raises
+        ------
+        SourceError
+            If it cannot be opened (missing or corrupt file, absent camera); the state
+            becomes ERROR with the reason in ``status().message``.
+        """
+        with self._lock:
+            if self._state is not SourceState.CLOSED:
+                return
+            self._frames_read = 0
+            self._dropped_nonfinite = 0
+            self._dropped_damaged = 0
+            self._message = ""
+        self._set_state(SourceState.CONNECTING)
+        try:
+            self._open()
+        except SourceError as exc:
+            self._safe_close()
+            self._set_state(SourceState.ERROR, str(exc))
+            raise
+        except Exception as exc:  # a library failing in an unforeseen way is still a source error
+            self._safe_close()
+            self._set_state(SourceState.ERROR, f"cannot open: {exc}")
+            raise SourceError(f"{self.uri}: cannot open: {type(exc).__name__}: {exc}") from exc
+
+    def _safe_close(self) -> None:
+        try:
+            self._close()
+        except Exception:
+            log.exception("%s: error while closing", self.uri)
+
+    def close(self) -> None:
+        """Release the source; safe to call twice."""
+        with self._lock:
+            if self._state is SourceState.CLOSED:
+                return
+        self._safe_close()
+        self._set_state(SourceState.CLOSED, "")
+
+    def read(self, timeout_s: float = 1.0) -> Frame | None:
+        """Next frame, or ``None`` when a finite source has ended.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Longest wait, in s (>= 0).
+
+        Raises
+        ------
+        SourceTimeoutError
+            If no frame came within ``timeout_s`` but one may come later (paused replay,
+            reconnecting or silent link); ``status()`` says which.
+        SourceError
+            If the source is closed, or a file is corrupt.
+        """
+        if not (isinstance(timeout_s, int | float) and math.isfinite(timeout_s) and timeout_s >= 0):
+            raise SourceError(f"{self.uri}: timeout_s must be a finite number >= 0, got {timeout_s!r}")
+        if self._state is SourceState.CLOSED:
+            raise SourceError(f"{self.uri}: source is closed; call open() first")
+        frame = self._read(float(timeout_s))
+        if frame is not None:
+            with self._lock:
+                self._frames_read += 1
+                self._rate.tick(time.monotonic())
+        return frame
+
+    def __iter__(self) -> Iterator[Frame]:
+        if self._state is SourceState.CLOSED:
+            self.open()
+        while True:
+            try:
+                frame = self.read(1.0)
+            except SourceTimeoutError:
+                if self._state is SourceState.CLOSED:
+                    return
+                continue
+            if frame is None:
+                return
+            yield frame
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.uri!r}, state={self._state.value})"
+
+
+# --------------------------------------------------------------------------------------------
+# Replay of finite, seekable sources
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(slots=True)
+class RawItem:
+    """One frame as a reader stores it, before normalisation."""
+
+    image: np.ndarray | None  # None: a damaged frame the reader could not read; skipped
+    timestamp_s: float | None = None  # source clock, reported in Frame.timestamp_s
+    mask: np.ndarray | None = None
+    media_s: float | None = None  # replay clock when it differs from timestamp_s (recordings)
+    index: int | None = None  # Frame.index when it differs from the position in the file
+    truth: GroundTruth | None = None  # complete truth, when the file stores it (recordings)
+    meta: dict = field(default_factory=dict)
+
+
+class FrameReader:
+    """Random access to the frames of a file; used by :class:`ReplaySource`."""
+
+    #: The file's own frame rate in Hz, when it has one (video fps, npz ``fps``).
+    native_fps: float | None = None
+    #: ``"rgb"`` or ``"bgr"``: channel order of colour images.
+    channel_order: str = "rgb"
+
+    def __len__(self) -> int:
+        """Number of frames, when known (a video may only know it once read through)."""
+        raise NotImplementedError
+
+    def known_length(self) -> int | None:
+        try:
+            return len(self)
+        except TypeError:
+            return None
+
+    def get(self, index: int) -> RawItem | None:
+        """Frame ``index``, or ``None`` past the end. Raises SourceError on a corrupt frame."""
+        raise NotImplementedError
+
+    def calibrate(self, normalizer: ImageNormalizer) -> None:
+        """Let the normaliser see the whole file before the first frame (optional)."""
+
+    def close(self) -> None:
+        """Release files."""
+
+
+class ReplaySource(BaseSource):
+    """Replays a file at its own rate or a chosen one, with pause / step / seek / loop.
+
+    Parameters
+    ----------
+    uri : str
+        The file, for status and errors.
+    reader_factory : callable
+        Opens the file and returns a :class:`FrameReader` (called by ``open``).
+    fps : float | None
+        Replay rate in Hz; ``None`` = the file's own timing (recorded timestamps, video
+        fps, npz ``fps``, else 30 Hz); ``0`` = as fast as the caller reads.
+    loop : bool
+        Start again at frame 0 after the last frame (timestamps keep increasing).
+    paused : bool
+        Open paused at frame 0 (``step`` / ``resume`` to go on).
+
+    Notes
+    -----
+    Replay never drops frames: a slow reader gets every frame, late. ``Frame.index`` is
+    the index in the file; ``Frame.meta["loop"]`` counts completed loops.
+    """
+
+    def __init__(
+        self,
+        uri: str,
+        reader_factory: Callable[[], FrameReader],
+        fps: float | None = None,
+        loop: bool = False,
+        paused: bool = False,
+    ):
+        super().__init__(uri)
+        self._reader_factory = reader_factory
+        self._reader: FrameReader | None = None
+        self._fps = self._check_fps(fps)
+        self._loop = bool(loop)
+        self._start_paused = bool(paused)
+        self._normalizer = ImageNormalizer(uri)
+        self._next = 0
+        self._steps = 0
+        self._playing = True
+        self._ended = False
+        self._loops = 0
+        self._loop_offset_s = 0.0
+        self._last_ts: float | None = None
+        self._anchor: tuple[float, float] | None = None  # (wall_s, media_s) pairing the two clocks
+        self._pending: tuple[int, RawItem | None] | None = None  # item loaded but not yet due
+
+    def _check_fps(self, fps: float | None) -> float | None:
+        if fps is None:
+            return None
+        if isinstance(fps, bool) or not isinstance(fps, int | float) or not math.isfinite(fps) or fps < 0:
+            raise SourceError(f"{self.uri}: fps must be a number >= 0 (0 = as fast as possible), got {fps!r}")
+        return float(fps)
+
+    # -- hooks ---------------------------------------------------------------------------
+    def _open(self) -> None:
+        self._reader = self._reader_factory()
+        self._normalizer.channel_order = self._reader.channel_order
+        self._reader.calibrate(self._normalizer)
+        self._next = 0
+        self._steps = 0
+        self._loops = 0
+        self._loop_offset_s = 0.0
+        self._last_ts = None
+        self._ended = False
+        self._playing = not self._start_paused
+        self._anchor = None
+        self._pending = None
+        self._set_state(SourceState.STREAMING if self._playing else SourceState.PAUSED, self._describe())
+
+    def _describe(self) -> str:
+        n = self._reader.known_length() if self._reader else None
+        rate = "as fast as possible" if self._fps == 0 else f"{self._effective_fps():g} fps"
+        return f"{'?' if n is None else n} frames, replay at {rate}{', looping' if self._loop else ''}"
+
+    def _close(self) -> None:
+        if self._reader is not None:
+            self._reader.close()
+            self._reader = None
+
+    def _file_fps(self) -> float:
+        """The file's own rate (timestamps of files without timing are index / this)."""
+        native = self._reader.native_fps if self._reader else None
+        return native if native and math.isfinite(native) and native > 0 else DEFAULT_FPS
+
+    def _effective_fps(self) -> float:
+        """The replay rate (0 = unpaced)."""
+        return self._fps if self._fps is not None else self._file_fps()
+
+    def _media_time(self, index: int, item: RawItem | None) -> float:
+        """Where frame ``index`` sits on the replay clock, in s."""
+        if self._fps is None and item is not None:
+            if item.media_s is not None:
+                return float(item.media_s)
+            if item.timestamp_s is not None:
+                return float(item.timestamp_s)
+        return index / self._effective_fps()
+
+    # -- controls ------------------------------------------------------------------------
+    @property
+    def position(self) -> int:
+        """Index of the frame the next ``read`` returns."""
+        return self._next
+
+    @property
+    def length(self) -> int | None:
+        """Number of frames, when known."""
+        return self._reader.known_length() if self._reader else None
+
+    @property
+    def fps(self) -> float | None:
+        """Chosen replay rate (``None`` = the file's own, 0 = as fast as possible)."""
+        return self._fps
+
+    def set_fps(self, fps: float | None) -> None:
+        """Change the replay rate; takes effect from the next frame."""
+        with self._lock:
+            self._fps = self._check_fps(fps)
+            self._anchor = None
+            self._cond.notify_all()
+
+    def pause(self) -> None:
+        """Stop delivering frames; ``read`` then waits for ``step`` / ``resume``."""
+        with self._lock:
+            self._require_open()
+            self._playing = False
+            self._steps = 0
+        self._set_state(self._derived_state())
+
+    def resume(self) -> None:
+        """Continue at the replay rate from the current position."""
+        with self._lock:
+            self._require_open()
+            self._playing = True
+            self._steps = 0
+            self._anchor = None
+        self._set_state(self._derived_state())
+
+    def step(self, n: int = 1) -> None:
+        """Pause (if playing) and let the next ``n`` reads each return one frame at once."""
+        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+            raise SourceError(f"{self.uri}: step count must be an integer >= 1, got {n!r}")
+        with self._lock:
+            self._require_open()
+            self._playing = False
+            self._steps += n
+        self._set_state(self._derived_state())
+
+    def seek(self, index: int) -> None:
+        """Make frame ``index`` (0-based) the next one read.
+
+        Raises
+        ------
+        SourceError
+            If ``index`` is negative or past the last frame.
+        """
+        with self._lock:
+            self._require_open()
+            n = self.length
+            if isinstance(index, bool) or not isinstance(index, int | np.integer) or index < 0:
+                raise SourceError(f"{self.uri}: seek index must be an integer >= 0, got {index!r}")
+            if n is not None and index >= n:
+                raise SourceError(f"{self.uri}: seek index {index} is past the last frame {n - 1}")
+            self._next = int(index)
+            self._ended = False
+            self._anchor = None
+        self._set_state(self._derived_state())
+
+    def _require_open(self) -> None:
+        if self._state is SourceState.CLOSED or self._reader is None:
+            raise SourceError(f"{self.uri}: source is closed; call open() first")
+
+    def _derived_state(self) -> SourceState:
+        if self._reader is None:
+            return SourceState.CLOSED
+        if self._ended:
+            return SourceState.ENDED
+        return SourceState.STREAMING if self._playing else SourceState.PAUSED
+
+    # -- reading -------------------------------------------------------------------------
+    def _read(self, timeout_s: float) -> Frame | None:
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while True:
+                if self._reader is None:
+                    raise SourceError(f"{self.uri}: source is closed")
+                if self._ended:
+                    return None
+                stepping = not self._playing and self._steps > 0
+                if not self._playing and not stepping:
+                    remaining = deadline - time.monotonic()
+                    if remaining <= 0:
+                        raise SourceTimeoutError(
+                            f"{self.uri}: paused at frame {self._next}; call resume() or step() to go on"
+                        )
+                    self._cond.wait(remaining)
+                    continue
+                index = self._next
+                if self._pending is not None and self._pending[0] == index:
+                    item = self._pending[1]
+                else:
+                    try:
+                        item = self._reader.get(index)
+                    except SourceError as exc:
+                        self._set_state(SourceState.ERROR, str(exc))
+                        raise
+                    self._pending = (index, item)
+                if item is None:
+                    self._pending = None
+                    if self._loop and index > 0:
+                        self._loops += 1
+                        period = 1.0 / self._file_fps()
+                        self._loop_offset_s = (self._last_ts or 0.0) + period - self._first_ts()
+                        self._next = 0
+                        self._anchor = None
+                        continue
+                    self._ended = True
+                    self._set_state(SourceState.ENDED, self._describe())
+                    return None
+                if self._playing and self._fps != 0:
+                    media_s = self._media_time(index, item)
+                    now = time.monotonic()
+                    if self._anchor is None:
+                        self._anchor = (now, media_s)
+                    due = self._anchor[0] + (media_s - self._anchor[1])
+                    if due > now:
+                        if now >= deadline:
+                            raise SourceTimeoutError(
+                                f"{self.uri}: frame {index} is due in {due - now:.3f} s, after the {timeout_s:g} s timeout"
+                            )
+                        # woken early by pause / seek / set_fps / close: everything is decided again
+                        self._cond.wait(min(due, deadline) - now)
+                        continue
+                self._pending = None
+                if item.image is None:
+                    self._dropped_damaged += 1
+                    log.warning("%s: frame %d is damaged; skipped (%s)", self.uri, index, item.meta.get("damaged", ""))
+                    self._next = index + 1
+                    continue
+                try:
+                    image, notes = self._normalizer(item.image)
+                except NonFiniteFrameError:
+                    self._dropped_nonfinite += 1
+                    if self._dropped_nonfinite == 1:
+                        log.warning("%s: frame %d has NaN/inf pixels; dropped (doubtful data)", self.uri, index)
+                    self._next = index + 1
+                    continue
+                except SourceError as exc:
+                    self._set_state(SourceState.ERROR, str(exc))
+                    raise SourceError(f"{self.uri}: frame {index}: {exc}") from None
+                self._next = index + 1
+                if stepping:
+                    self._steps -= 1
+                truth = item.truth
+                if truth is None and item.mask is not None:
+                    mask = self._normalizer.mask(item.mask)
+                    truth = GroundTruth(mask=mask, centroid_px=mask_centroid_px(mask))
+                ts = (item.timestamp_s if item.timestamp_s is not None else index / self._file_fps()) + (
+                    self._loop_offset_s
+                )
+                if self._last_ts is not None and ts < self._last_ts:
+                    ts = self._last_ts  # keep the source clock monotonic whatever the file says
+                self._last_ts = ts
+                meta = {**item.meta, **notes}
+                if self._loops:
+                    meta["loop"] = self._loops
+                frame_index = index if item.index is None else int(item.index)
+                return Frame(image=image, timestamp_s=float(ts), index=frame_index, truth=truth, meta=meta)
+
+    def _first_ts(self) -> float:
+        first = self._reader.get(0) if self._reader else None
+        if first is not None and first.timestamp_s is not None:
+            return float(first.timestamp_s)
+        return 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# File readers
+# --------------------------------------------------------------------------------------------
+
+
+def _truncated_error(path: Path, exc: BaseException) -> SourceError:
+    return SourceError(
+        f"{path}: cannot read the file ({type(exc).__name__}: {exc}); it may be truncated or not what "
+        "its name says — re-export or re-copy it"
+    )
+
+
+class NpzReader(FrameReader):
+    """An ``.npz`` with ``frames`` (N, H, W[, C]) and optional ``masks``, ``timestamps_s``, ``fps``.
+
+    Files written by ``venibot dataset simulate`` also carry ``volunteer`` (N,) and
+    ``labeled`` (N,) bool: frames not labelled get no ground truth.
+    """
+
+    def __init__(self, path: Path):
+        self.path = path
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                keys = set(data.files)
+                if "frames" not in keys:
+                    raise SourceError(f"{path}: no 'frames' array (found {sorted(keys)}); expected frames (N, H, W)")
+                self.frames = data["frames"]
+                self.masks = data["masks"] if "masks" in keys else None
+                timestamps = data["timestamps_s"] if "timestamps_s" in keys else None
+                fps = data["fps"] if "fps" in keys else None
+                self.volunteer = data["volunteer"] if "volunteer" in keys else None
+                self.labeled = data["labeled"] if "labeled" in keys else None
+        except SourceError:
+            raise
+        except FileNotFoundError:
+            raise SourceError(f"{path}: no such file") from None
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as exc:
+            raise _truncated_error(path, exc) from None
+        n = self._check_frames()
+        self.timestamps_s = self._check_timestamps(timestamps, n)
+        self.native_fps = self._check_fps(fps)
+        for name in ("volunteer", "labeled"):
+            arr = getattr(self, name)
+            if arr is not None and arr.shape != (n,):
+                raise SourceError(f"{path}: '{name}' has shape {arr.shape}, expected ({n},)")
+
+    def _check_frames(self) -> int:
+        f = self.frames
+        if f.ndim not in (3, 4) or f.shape[0] == 0 or (f.ndim == 4 and f.shape[-1] not in (1, 3, 4)):
+            raise SourceError(
+                f"{self.path}: 'frames' has shape {f.shape}; expected (N, H, W) or (N, H, W, 3) with N >= 1"
+            )
+        if f.dtype == object or not (np.issubdtype(f.dtype, np.number) or f.dtype == np.bool_):
+            raise SourceError(f"{self.path}: 'frames' has type {f.dtype}; expected a numeric image type")
+        if self.masks is not None and self.masks.shape[:3] != f.shape[:3]:
+            raise SourceError(
+                f"{self.path}: 'masks' has shape {self.masks.shape}, frames {f.shape}; they must match (N, H, W)"
+            )
+        return int(f.shape[0])
+
+    def _check_timestamps(self, ts: np.ndarray | None, n: int) -> np.ndarray | None:
+        if ts is None:
+            return None
+        ts = np.asarray(ts, dtype=np.float64)
+        if ts.shape != (n,) or not np.isfinite(ts).all() or (np.diff(ts) < 0).any():
+            raise SourceError(
+                f"{self.path}: 'timestamps_s' must be {n} finite, non-decreasing seconds; got shape {ts.shape}"
+            )
+        return ts
+
+    def _check_fps(self, fps: np.ndarray | None) -> float | None:
+        if fps is None:
+            return None
+        try:
+            value = float(np.asarray(fps).reshape(()))
+        except (TypeError, ValueError):
+            raise SourceError(f"{self.path}: 'fps' must be one number, got shape {np.shape(fps)}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise SourceError(f"{self.path}: 'fps' must be > 0, got {value}")
+        return value
+
+    def __len__(self) -> int:
+        return int(self.frames.shape[0])
+
+    def calibrate(self, normalizer: ImageNormalizer) -> None:
+        normalizer.calibrate(self.frames)
+
+    def get(self, index: int) -> RawItem | None:
+        if index >= len(self):
+            return None
+        meta: dict = {}
+        if self.volunteer is not None:
+            meta["volunteer"] = int(self.volunteer[index])
+        mask = None
+        if self.masks is not None and (self.labeled is None or bool(self.labeled[index])):
+            mask = self.masks[index]
+        ts = None if self.timestamps_s is None else float(self.timestamps_s[index])
+        return RawItem(image=self.frames[index], timestamp_s=ts, mask=mask, meta=meta)
+
+
+class VideoReader(FrameReader):
+    """A video file decoded by OpenCV; seekable through ``CAP_PROP_POS_FRAMES``."""
+
+    channel_order = "bgr"
+
+    def __init__(self, path: Path):
+        import cv2
+
+        self._cv2 = cv2
+        self.path = path
+        if not path.is_file():
+            raise SourceError(f"{path}: no such file")
+        self._cap = cv2.VideoCapture(str(path))
+        if not self._cap.isOpened():
+            self._cap.release()
+            raise SourceError(f"{path}: OpenCV cannot open this video (corrupt, or a codec it lacks)")
+        fps = self._cap.get(cv2.CAP_PROP_FPS)
+        self.native_fps = float(fps) if math.isfinite(fps) and 0 < fps < 10_000 else None
+        count = self._cap.get(cv2.CAP_PROP_FRAME_COUNT)
+        self._announced = int(count) if math.isfinite(count) and count > 0 else None
+        self._length: int | None = None
+        self._pos = 0
+        if self.get(0) is None:
+            self.close()
+            raise SourceError(f"{path}: the video holds no decodable frame (empty or truncated)")
+
+    def __len__(self) -> int:
+        if self._length is None:
+            raise TypeError("video length is not known until the last frame is read")
+        return self._length
+
+    def get(self, index: int) -> RawItem | None:
+        if self._length is not None and index >= self._length:
+            return None
+        if index != self._pos:
+            self._cap.set(self._cv2.CAP_PROP_POS_FRAMES, index)
+        ok, image = self._cap.read()
+        if not ok or image is None:
+            self._length = index
+            if self._announced and index < self._announced:
+                log.warning(
+                    "%s: video ended at frame %d of %d announced (truncated file?)", self.path, index, self._announced
+                )
+            self._pos = index
+            return None
+        self._pos = index + 1
+        fps = self.native_fps or DEFAULT_FPS
+        return RawItem(image=image, timestamp_s=index / fps)
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = None
+
+
+class FolderReader(FrameReader):
+    """A folder of image files, read recursively in natural order.
+
+    ``NAME_mask.EXT`` (or ``NAME_mask.png``) next to ``NAME.EXT`` is its mask, the layout
+    of ``venibot dataset`` real-data folders (``VOLUNTEER/NAME.png``).
+    """
+
+    channel_order = "bgr"
+
+    def __init__(self, path: Path, fps: float | None = None):
+        import cv2
+
+        self._cv2 = cv2
+        self.path = path
+        if path.is_file():
+            self.files = [path]
+            root = path.parent
+        else:
+            root = path
+            self.files = sorted(
+                (
+                    p
+                    for p in path.rglob("*")
+                    if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS and not p.stem.endswith("_mask")
+                ),
+                key=lambda p: natural_key(str(p.relative_to(path))),
+            )
+        if not self.files:
+            raise SourceError(
+                f"{path}: no image files ({', '.join(sorted(IMAGE_EXTENSIONS))}) in this folder or below it"
+            )
+        self.root = root
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def _imread(self, path: Path) -> np.ndarray:
+        image = self._cv2.imread(str(path), self._cv2.IMREAD_UNCHANGED)
+        if image is None:
+            raise SourceError(f"{path}: cannot decode this image file (corrupt or unsupported format)")
+        return image
+
+    def get(self, index: int) -> RawItem | None:
+        if index >= len(self.files):
+            return None
+        path = self.files[index]
+        image = self._imread(path)
+        mask = None
+        for candidate in (path.with_name(f"{path.stem}_mask{path.suffix}"), path.with_name(f"{path.stem}_mask.png")):
+            if candidate.is_file():
+                mask = self._imread(candidate)
+                break
+        rel = path.relative_to(self.root)
+        meta: dict = {"file": str(rel)}
+        if len(rel.parts) > 1:
+            meta["volunteer"] = rel.parts[0]
+        return RawItem(image=image, mask=mask, meta=meta)
+
+
+class NpzSource(ReplaySource):
+    """Replay of an ``.npz`` file (see :class:`NpzReader`)."""
+
+    def __init__(self, path: str | Path, fps: float | None = None, loop: bool = False, paused: bool = False):
+        path = Path(path)
+        super().__init__(str(path), lambda: NpzReader(path), fps=fps, loop=loop, paused=paused)
+
+
+class VideoSource(ReplaySource):
+    """Replay of a video file at its own fps (see :class:`VideoReader`)."""
+
+    def __init__(self, path: str | Path, fps: float | None = None, loop: bool = False, paused: bool = False):
+        path = Path(path)
+        super().__init__(str(path), lambda: VideoReader(path), fps=fps, loop=loop, paused=paused)
+
+
+class FolderSource(ReplaySource):
+    """Replay of a folder of images (see :class:`FolderReader`), at 30 fps unless told."""
+
+    def __init__(self, path: str | Path, fps: float | None = None, loop: bool = False, paused: bool = False):
+        path = Path(path)
+        super().__init__(str(path), lambda: FolderReader(path), fps=fps, loop=loop, paused=paused)
+
+
+# --------------------------------------------------------------------------------------------
+# Camera / frame grabber
+# --------------------------------------------------------------------------------------------
+
+
+class CameraSource(BaseSource):
+    """A camera or frame grabber through OpenCV ``VideoCapture(index)``.
+
+    A grabber thread reads the device so that ``read(timeout_s)`` never blocks longer than
+    its timeout, even when the driver stalls. When the device stops delivering, the state
+    becomes CONNECTING and the device is reopened with exponential backoff.
+
+    Parameters
+    ----------
+    index : int
+        Device number (``camera:0`` = 0).
+    open_timeout_s : float
+        Longest wait for the device to open, in s.
+    max_backoff_s : float
+        Longest pause between two reopen attempts, in s.
+    capture_factory : callable, optional
+        Returns an object with the ``VideoCapture`` methods (``isOpened``, ``read``,
+        ``release``); tests pass a video file here. Default ``cv2.VideoCapture(index)``.
+    """
+
+    def __init__(
+        self,
+        index: int,
+        open_timeout_s: float = 5.0,
+        max_backoff_s: float = 5.0,
+        capture_factory: Callable[[], Any] | None = None,
+    ):
+        if isinstance(index, bool) or not isinstance(index, int) or index < 0:
+            raise SourceError(f"camera:{index}: the camera number must be an integer >= 0")
+        super().__init__(f"camera:{index}")
+        self.index = index
+        self.open_timeout_s = float(open_timeout_s)
+        self.max_backoff_s = float(max_backoff_s)
+        self._factory = capture_factory
+        self._normalizer = ImageNormalizer(self.uri, channel_order="bgr")
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._latest: Frame | None = None
+        self._count = 0
+        self._failures = 0
+
+    def _make_capture(self) -> Any:
+        if self._factory is not None:
+            return self._factory()
+        import cv2
+
+        return cv2.VideoCapture(self.index)
+
+    def _open_capture(self, timeout_s: float) -> Any:
+        """Open the device in a helper thread, so that a hanging driver cannot hang us."""
+        box: dict[str, Any] = {}
+
+        def target() -> None:
+            try:
+                box["cap"] = self._make_capture()
+            except Exception as exc:
+                box["error"] = exc
+
+        t = threading.Thread(target=target, name=f"{self.uri}-open", daemon=True)
+        t.start()
+        t.join(timeout_s)
+        if t.is_alive():
+            raise SourceError(f"{self.uri}: the device did not open within {timeout_s:g} s; is it in use or absent?")
+        if "error" in box:
+            raise SourceError(f"{self.uri}: cannot open the device: {box['error']}")
+        cap = box["cap"]
+        if not cap.isOpened():
+            cap.release()
+            raise SourceError(
+                f"{self.uri}: no camera or frame grabber number {self.index} (OpenCV cannot open it); "
+                "check the cable and the device number"
+            )
+        return cap
+
+    def _open(self) -> None:
+        cap = self._open_capture(self.open_timeout_s)
+        self._stop.clear()
+        self._latest = None
+        self._count = 0
+        self._set_state(SourceState.STREAMING, "device open, waiting for frames")
+        self._thread = threading.Thread(target=self._grab_loop, args=(cap,), name=f"{self.uri}-grab", daemon=True)
+        self._thread.start()
+
+    def _grab_loop(self, cap: Any) -> None:
+        backoff_s = 0.1
+        try:
+            while not self._stop.is_set():
+                if cap is None:
+                    self._set_state(SourceState.CONNECTING, f"device lost; reopening in {backoff_s:.1f} s")
+                    if self._stop.wait(backoff_s):
+                        break
+                    backoff_s = min(backoff_s * 2.0, self.max_backoff_s)
+                    try:
+                        cap = self._open_capture(self.open_timeout_s)
+                    except SourceError as exc:
+                        self._set_state(SourceState.CONNECTING, str(exc))
+                        continue
+                ok, image = cap.read()
+                if not ok or image is None:
+                    self._failures += 1
+                    if self._failures >= 5:  # a few misses are normal while a grabber syncs
+                        cap.release()
+                        cap = None
+                        self._failures = 0
+                    else:
+                        self._stop.wait(0.01)
+                    continue
+                self._failures = 0
+                backoff_s = 0.1
+                try:
+                    normalised, notes = self._normalizer(image)
+                except NonFiniteFrameError:
+                    with self._lock:
+                        self._dropped_nonfinite += 1
+                    continue
+                except SourceError as exc:
+                    self._set_state(SourceState.CONNECTING, str(exc))
+                    continue
+                with self._lock:
+                    frame = Frame(image=normalised, timestamp_s=time.monotonic(), index=self._count, meta=notes)
+                    self._count += 1
+                    self._latest = frame
+                    self._cond.notify_all()
+                if self._state is not SourceState.STREAMING or self._message:
+                    self._set_state(SourceState.STREAMING, "")
+        finally:
+            if cap is not None:
+                cap.release()
+
+    def _close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            if self._thread.is_alive():
+                log.warning("%s: grabber thread did not stop within 2 s (driver stalled)", self.uri)
+            self._thread = None
+
+    def _read(self, timeout_s: float) -> Frame | None:
+        deadline = time.monotonic() + timeout_s
+        with self._lock:
+            while self._latest is None:
+                if self._state is SourceState.CLOSED:
+                    raise SourceError(f"{self.uri}: source is closed")
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise SourceTimeoutError(
+                        f"{self.uri}: no frame within {timeout_s:g} s ({self._state.value}: {self._message})"
+                    )
+                self._cond.wait(remaining)
+            frame, self._latest = self._latest, None  # a live source gives the newest frame
+            return frame
+
+
+# --------------------------------------------------------------------------------------------
+# Factory
+# --------------------------------------------------------------------------------------------
+
+_TRUE = {"1", "true", "yes", "on"}
+_FALSE = {"0", "false", "no", "off", ""}
+
+
+def _parse_bool(uri: str, key: str, value: str) -> bool:
+    v = value.strip().lower()
+    if v in _TRUE:
+        return True
+    if v in _FALSE:
+        return False
+    raise SourceError(f"{uri}: option {key}={value!r} must be 1/0, true/false or yes/no")
+
+
+def _parse_query(uri: str, query: str) -> dict[str, Any]:
+    options: dict[str, Any] = {}
+    for key, value in urllib.parse.parse_qsl(query, keep_blank_values=True):
+        if key == "fps":
+            try:
+                options["fps"] = float(value)
+            except ValueError:
+                raise SourceError(f"{uri}: fps={value!r} is not a number") from None
+        elif key in ("loop", "paused"):
+            options[key] = _parse_bool(uri, key, value)
+        else:
+            options[key] = value
+    return options
+
+
+def _split_path_query(uri: str) -> tuple[str, dict[str, Any]]:
+    if uri.startswith("file://"):
+        parsed = urllib.parse.urlparse(uri)
+        return urllib.parse.unquote(parsed.path), _parse_query(uri, parsed.query)
+    if "?" in uri and not Path(uri).exists():
+        path, _, query = uri.partition("?")
+        return path, _parse_query(uri, query)
+    return uri, {}
+
+
+def is_recording(path: Path) -> bool:
+    """Whether ``path`` is a session recording folder (or a file inside one)."""
+    from app.imaging.recording import MANIFEST_NAME
+
+    folder = path if path.is_dir() else path.parent
+    return (folder / MANIFEST_NAME).is_file()
+
+
+def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
+    replay_keys = {"fps", "loop", "paused"}
+    unknown = set(options) - replay_keys
+    if unknown:
+        raise SourceError(f"{uri}: unknown option(s) {sorted(unknown)} for a file source; known: fps, loop, paused")
+    if not path.exists():
+        raise SourceError(f"{uri}: no such file or folder; supported sources: {SUPPORTED_URIS}")
+    if is_recording(path):
+        from app.imaging.recording import RecordingSource
+
+        return RecordingSource(path if path.is_dir() else path.parent, **options)
+    if path.is_dir():
+        return FolderSource(path, **options)
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        return NpzSource(path, **options)
+    if suffix in VIDEO_EXTENSIONS:
+        return VideoSource(path, **options)
+    if suffix in IMAGE_EXTENSIONS:
+        return FolderSource(path, **options)
+    raise SourceError(f"{uri}: unknown file type {suffix or '(none)'!r}; supported sources: {SUPPORTED_URIS}")
+
+
+def make_source(uri: str | Path, **options: Any) -> FrameSource:
+    """Create the source for ``uri`` without opening it.
+
+    Parameters
+    ----------
+    uri : str or Path
+        See the module docstring for the forms.
+    **options
+        Passed to the source: ``fps``, ``loop``, ``paused`` for files; ``device`` and
+        timeouts for ``igtl://``; the simulator's own options for ``sim:``. Options in the
+        URI query (``?fps=10``) are overridden by keyword arguments.
+
+    Raises
+    ------
+    SourceError
+        If the URI scheme or file type is unknown or the file is missing; the message
+        lists what is supported.
+    """
+    uri_text = str(uri).strip()
+    if not uri_text:
+        raise SourceError(f"empty source URI; supported sources: {SUPPORTED_URIS}")
+    scheme, sep, rest = uri_text.partition(":")
+    scheme = scheme.lower()
+    if sep and scheme == "sim":
+        return _sim_source(uri_text, options)
+    if sep and scheme == "igtl":
+        from app.imaging.igtl import IgtlSource
+
+        return IgtlSource.from_uri(uri_text, **options)
+    if sep and scheme == "camera":
+        number, _, query = rest.partition("?")
+        try:
+            index = int(number)
+        except ValueError:
+            raise SourceError(f"{uri_text}: camera number {number!r} is not an integer (use camera:0)") from None
+        cam_options: dict[str, Any] = {}
+        for key, value in _parse_query(uri_text, query).items():
+            if key not in ("open_timeout_s", "max_backoff_s"):
+                raise SourceError(f"{uri_text}: unknown camera option {key!r}; known: open_timeout_s, max_backoff_s")
+            cam_options[key] = float(value)
+        return CameraSource(index, **{**cam_options, **options})
+    if sep and len(scheme) > 1 and scheme != "file" and "/" not in scheme and "\\" not in scheme:
+        raise SourceError(f"{uri_text}: unknown scheme {scheme + ':'!r}; supported sources: {SUPPORTED_URIS}")
+    path_text, query_options = _split_path_query(uri_text)
+    return _file_source(uri_text, Path(path_text).expanduser(), {**query_options, **options})
+
+
+def _sim_source(uri: str, options: Mapping[str, Any]) -> FrameSource:
+    try:
+        from app.imaging import sim_source
+    except ImportError as exc:
+        raise SourceError(f"{uri}: the simulator source (app.imaging.sim_source) is not available: {exc}") from None
+    factory = getattr(sim_source, "from_uri", None) or getattr(sim_source, "open_sim_source", None)
+    if factory is None:
+        cls = getattr(sim_source, "SimSource", None)
+        factory = getattr(cls, "from_uri", None) if cls is not None else None
+    if factory is None:
+        raise SourceError(f"{uri}: app.imaging.sim_source has no from_uri() factory for sim: URIs")
+    return factory(uri, **options)
+
+
+def open_source(uri: str | Path, **options: Any) -> FrameSource:
+    """Create and open the source for ``uri`` (see :func:`make_source`).
+
+    Use it as a context manager to close it: ``with open_source("a.npz") as src: ...``.
+
+    Raises
+    ------
+    SourceError
+        If the URI is unknown or the source cannot be opened.
+    """
+    source = make_source(uri, **options)
+    source.open()
+    return source
