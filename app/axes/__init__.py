@@ -28,7 +28,7 @@ def create_backend(kind: str, **options: Any) -> AxesBackend:
     **options
         Passed to the backend. For ``"sim"``: ``config`` (AxesConfig), ``servo``,
         ``state_path``, ``homed``, ``initial_positions``. For ``"canopen"``: ``config``,
-        ``can_interface``, ``can_channel``, ``can_bitrate``, ``can_config``,
+        ``real`` (must be True to connect), ``can_interface``, ``can_channel``, ``can_bitrate``, ``can_config``,
         ``canopen_config`` (see ``docs/hardware.md``).
 
     Raises

@@ -133,11 +133,15 @@ def _backend_options(args: argparse.Namespace, config) -> dict:
         return {"config": config, "state_path": path}
     return {
         "config": config,
+        # The --real / VENIBOT_ALLOW_REAL_AXES guard in run() has passed by now.
+        "real": True,
         "can_interface": args.can_interface,
         "can_channel": args.can_channel,
         "can_bitrate": args.can_bitrate,
         "can_config": args.can_config,
         "canopen_config": args.canopen_config,
+        # run() has refused --axes canopen without --real / VENIBOT_ALLOW_REAL_AXES=1 already.
+        "real": bool(args.real or os.environ.get(ALLOW_REAL_ENV) == "1"),
     }
 
 
