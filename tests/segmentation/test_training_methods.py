@@ -1,0 +1,271 @@
+"""Training contract: every method steps on 64×64 inputs, EMA rule, loss formula, resume, augmentation."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from app.errors import SegmentationError, WeightsError
+from app.segmentation import augment as aug
+from app.segmentation.losses import bce_loss, combined_loss, consistency_mse, focal_loss
+from app.segmentation.model import build_model
+from app.segmentation.training import (
+    Method,
+    TrainConfig,
+    TrainData,
+    Trainer,
+    ema_update,
+    param_checksum,
+    train_method,
+)
+
+
+def synthetic(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Dark ellipses on speckle, 70×70 uint8, and their masks."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[:70, :70]
+    frames = np.zeros((n, 70, 70), np.uint8)
+    masks = np.zeros((n, 70, 70), np.uint8)
+    for i in range(n):
+        cx, cy, r = rng.uniform(20, 50), rng.uniform(20, 50), rng.uniform(5, 10)
+        inside = ((xx - cx) / r) ** 2 + ((yy - cy) / (0.8 * r)) ** 2 < 1
+        img = rng.normal(120, 30, (70, 70))
+        img[inside] = rng.normal(20, 10, int(inside.sum()))
+        frames[i] = np.clip(img, 0, 255)
+        masks[i] = inside
+    return frames, masks
+
+
+@pytest.fixture(scope="module")
+def data() -> TrainData:
+    lf, lm = synthetic(12, 0)
+    uf, _ = synthetic(12, 1)
+    vf, vm = synthetic(6, 2)
+    return TrainData(lf, lm, uf, vf, vm)
+
+
+def tiny(method: Method, budget: int = 2, **kw) -> TrainConfig:
+    return TrainConfig(method, budget, batch_size=2, unlabeled_batch_size=2, eval_every=0, **kw)
+
+
+@pytest.mark.parametrize("method", list(Method))
+def test_every_method_steps_and_changes_the_weights(method, data, tmp_path):
+    torch.set_num_threads(1)
+    trainer = Trainer(tiny(method), data, tmp_path, progress=False)
+    before = param_checksum(trainer.student)
+    terms = trainer.step()
+    assert math.isfinite(terms["loss"]) and terms["loss"] > 0
+    assert param_checksum(trainer.student) != before
+    if method.semi:
+        assert math.isfinite(terms["semi"]) and terms["semi"] >= 0
+    for p in trainer.student.parameters():
+        assert p.grad is None or torch.isfinite(p.grad).all()
+
+
+def test_run_writes_logs_weights_and_two_roles_for_mean_teacher(data, tmp_path):
+    result, sup = train_method(
+        Method.MEAN_TEACHER, data, tmp_path, budget_iters=2, sup_budget_iters=2, progress=False,
+        config_overrides={"batch_size": 2, "unlabeled_batch_size": 2, "eval_every": 0},
+    )  # fmt: skip
+    assert sup is not None and (tmp_path / "supervised" / "final.safetensors").is_file()
+    assert set(result.models) == {"teacher", "student"}
+    assert result.primary in ("teacher", "student")
+    out = tmp_path / "mean_teacher"
+    for name in ("train_log.csv", "eval_log.csv", "checkpoint.pt", "final.safetensors", "summary.json"):
+        assert (out / name).is_file(), name
+    rows = (out / "train_log.csv").read_text().strip().splitlines()
+    assert rows[0].startswith("iteration,method") and len(rows) == 3
+
+
+def test_semi_method_needs_unlabeled_frames(data, tmp_path):
+    empty = TrainData(data.labeled_frames, data.labeled_masks, np.zeros((0, 70, 70), np.uint8))
+    with pytest.raises(SegmentationError, match="unlabeled"):
+        Trainer(tiny(Method.PI_MODEL), empty, tmp_path, progress=False)
+
+
+def test_supervised_switches_from_bce_to_focal(data, tmp_path):
+    trainer = Trainer(tiny(Method.SUPERVISED, budget=3, switch_iter=1), data, tmp_path, progress=False)
+    assert trainer.phase == "bce" and trainer.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
+    trainer.step()
+    trainer.step()
+    assert trainer.phase == "focal" and trainer.optimizer.param_groups[0]["lr"] == pytest.approx(5e-4)
+
+
+def test_ema_update_rule():
+    torch.manual_seed(0)
+    teacher, student = build_model(), build_model()
+    t0 = {k: v.clone() for k, v in teacher.state_dict().items()}
+    s = student.state_dict()
+    ema_update(teacher, student, 0.9)
+    for k, v in teacher.state_dict().items():
+        if v.is_floating_point():
+            assert torch.allclose(v, 0.9 * t0[k] + 0.1 * s[k], atol=1e-6), k
+        else:
+            assert torch.equal(v, s[k]), k
+
+
+def test_loss_formula():
+    sup, semi = torch.tensor(0.3), torch.tensor(0.05)
+    got = combined_loss(sup, semi, n_labeled=240, n_unlabeled=900, lambda1=1.0, lambda2=2.0)
+    assert float(got) == pytest.approx((1.0 * 240 * 0.3 + 2.0 * 900 * 0.05) / 1140)
+    with pytest.raises(SegmentationError):
+        combined_loss(sup, semi, 0, 0, 1.0, 1.0)
+
+
+def test_bce_focal_and_consistency_values():
+    logits = torch.zeros(1, 2, 4, 4)
+    logits[:, 1] = 2.0  # p(vein) = sigmoid(2)
+    target = torch.ones(1, 4, 4)
+    p = torch.sigmoid(torch.tensor(2.0))
+    assert float(bce_loss(logits, target)) == pytest.approx(float(-torch.log(p)), rel=1e-5)
+    assert float(focal_loss(logits, target)) == pytest.approx(float(-((1 - p) ** 2) * torch.log(p)), rel=1e-5)
+    assert float(consistency_mse(logits, torch.zeros(1, 4, 4))) == pytest.approx(float(p**2), rel=1e-5)
+    with pytest.raises(SegmentationError):
+        bce_loss(logits, torch.ones(1, 3, 3))
+
+
+def test_resume_takes_the_same_next_step(data, tmp_path):
+    torch.set_num_threads(1)
+    for method in (Method.MEAN_TEACHER, Method.TEMPORAL_ENSEMBLE, Method.SUPERVISED):
+        a = Trainer(tiny(method, budget=2, checkpoint_every=1), data, tmp_path / f"a_{method.value}", progress=False)
+        a.run()
+        resumed = Trainer(tiny(method, budget=3), data, tmp_path / f"a_{method.value}", progress=False)
+        resumed.run(resume=True)
+        straight = Trainer(tiny(method, budget=3), data, tmp_path / f"b_{method.value}", progress=False)
+        straight.run()
+        assert resumed.iteration == straight.iteration == 3
+        assert param_checksum(resumed.student) == param_checksum(straight.student), method
+
+
+def test_resume_refuses_other_settings_and_garbage(data, tmp_path):
+    a = Trainer(tiny(Method.SUPERVISED, budget=1), data, tmp_path, progress=False)
+    a.run()
+    other = Trainer(tiny(Method.SUPERVISED, budget=2, lr_bce=2e-3), data, tmp_path, progress=False)
+    with pytest.raises(WeightsError, match="other settings"):
+        other.load_checkpoint(tmp_path / "checkpoint.pt")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(WeightsError):
+        other.load_checkpoint(bad)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError):
+        TrainConfig(Method.SUPERVISED, 0)
+    with pytest.raises(ValueError):
+        TrainConfig(Method.MEAN_TEACHER, 10, ema_alpha=1.5)
+    with pytest.raises(ValueError):
+        TrainConfig(Method.SUPERVISED, 10, switch_dsc=0.0)
+
+
+def test_train_data_rejects_bad_arrays(data):
+    with pytest.raises(SegmentationError):
+        TrainData(data.labeled_frames, data.labeled_masks[:3], data.unlabeled_frames)
+    with pytest.raises(SegmentationError, match="0 and 1"):
+        TrainData(data.labeled_frames, data.labeled_masks * 3, data.unlabeled_frames)
+    with pytest.raises(SegmentationError, match="NaN"):
+        TrainData(np.full((2, 70, 70), np.nan), np.zeros((2, 70, 70), np.uint8), data.unlabeled_frames)
+
+
+# ---------------------------------------------------------------- augmentation
+
+
+def test_resize_to_64():
+    frames, masks = synthetic(3, 5)
+    x, y = aug.resize_frames(frames), aug.resize_masks(masks)
+    assert x.shape == y.shape == (3, 1, 64, 64)
+    assert x.dtype == torch.float32 and 0.0 <= float(x.min()) and float(x.max()) <= 1.0
+    assert set(torch.unique(y).tolist()) <= {0.0, 1.0}
+
+
+def test_same_spatial_params_give_the_same_geometry_for_teacher_and_student():
+    frames, masks = synthetic(4, 6)
+    x, y = aug.resize_frames(frames), aug.resize_masks(masks)
+    g = torch.Generator().manual_seed(3)
+    params = aug.sample_spatial(4, g)
+    teacher_in = aug.warp(x, params)
+    replay = aug.warp(x, params)
+    assert torch.equal(teacher_in, replay)
+    student_in = aug.intensity(teacher_in, aug.sample_intensity(4, g), g)
+    # Intensity augmentation changes grey values only: the dark vein stays where the warped mask is.
+    y_w = aug.warp(y, params, mode="nearest") > 0.5
+    for i in range(4):
+        inside = student_in[i][y_w[i]].mean()
+        outside = student_in[i][~y_w[i]].mean()
+        assert inside < outside
+    assert not torch.equal(student_in, teacher_in)
+
+
+def test_flip_and_inverse_warp():
+    x = torch.zeros(1, 1, 64, 64)
+    x[0, 0, 10, 5] = 1.0
+    p = aug.SpatialParams(torch.tensor([True]), *(torch.zeros(1, dtype=torch.float64) for _ in range(3)))
+    y = aug.warp(x, p, mode="nearest")
+    assert (y[0, 0] > 0.5).nonzero().tolist() == [[10, 58]]
+    smooth = aug.resize_frames(synthetic(2, 7)[0])
+    smooth = torch.nn.functional.avg_pool2d(smooth, 5, 1, 2)
+    params = aug.sample_spatial(2, torch.Generator().manual_seed(0))
+    back = aug.warp(aug.warp(smooth, params), params, inverse=True)
+    assert float((back - smooth)[..., 12:52, 12:52].abs().mean()) < 0.03
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_sampled_parameters_respect_table_two(seed):
+    g = torch.Generator().manual_seed(seed)
+    s = aug.sample_spatial(64, g)
+    i = aug.sample_intensity(64, g)
+    assert float(s.rotation_deg.abs().max()) <= 15.0 and float(s.shear_deg.abs().max()) <= 15.0
+    assert float(s.aspect.abs().max()) <= 0.01
+    assert float(i.add_grey.abs().max()) <= 15.0
+    assert 0.8 <= float(i.multiply.min()) and float(i.multiply.max()) <= 1.2
+    assert 0.0 <= float(i.dropout.min()) and float(i.dropout.max()) <= 0.05
+    assert 0.8 <= float(i.contrast.min()) and float(i.contrast.max()) <= 1.2
+
+
+def test_intensity_terms_follow_imgaug_semantics():
+    g = torch.Generator().manual_seed(0)
+    x = torch.full((1, 1, 8, 8), 100 / 255)
+    none = aug.IntensityParams(*(torch.tensor([v], dtype=torch.float64) for v in (0.0, 1.0, 0.0, 1.0)))
+    assert torch.allclose(aug.intensity(x, none, g), x)
+    add = aug.IntensityParams(*(torch.tensor([v], dtype=torch.float64) for v in (15.0, 1.0, 0.0, 1.0)))
+    assert torch.allclose(aug.intensity(x, add, g) * 255, torch.full_like(x, 115.0), atol=1e-4)
+    contrast = aug.IntensityParams(*(torch.tensor([v], dtype=torch.float64) for v in (0.0, 1.0, 0.0, 1.2)))
+    assert torch.allclose(aug.intensity(x, contrast, g) * 255, torch.full_like(x, (100 - 128) * 1.2 + 128), atol=1e-4)
+    drop = aug.IntensityParams(*(torch.tensor([v], dtype=torch.float64) for v in (0.0, 1.0, 0.05, 1.0)))
+    big = torch.full((1, 1, 200, 200), 0.5)
+    frac = float((aug.intensity(big, drop, g) == 0).float().mean())
+    assert 0.03 < frac < 0.07
+
+
+def test_mean_teacher_student_and_teacher_see_the_same_geometry(data, tmp_path, monkeypatch):
+    """Inside a mean-teacher step the teacher's input is the student's before intensity augmentation."""
+    seen = {}
+    real_intensity = aug.intensity
+
+    def spy(x, params, gen):
+        out = real_intensity(x, params, gen)
+        seen.setdefault("pairs", []).append((x.clone(), out.clone()))
+        return out
+
+    trainer = Trainer(tiny(Method.MEAN_TEACHER), data, tmp_path, progress=False)
+    real_forward = trainer._forward
+    calls = []
+
+    def fwd(model, x):
+        calls.append((model is trainer.teacher, x.detach().clone()))
+        return real_forward(model, x)
+
+    monkeypatch.setattr(aug, "intensity", spy)
+    monkeypatch.setattr(trainer, "_forward", fwd)
+    trainer.step()
+    teacher_inputs = [x for is_t, x in calls if is_t]
+    assert len(teacher_inputs) == 1
+    # The unlabeled intensity call is the second one; its input is exactly the teacher's input.
+    unl_before, unl_after = seen["pairs"][1]
+    assert torch.equal(unl_before, teacher_inputs[0])
+    student_batch = [x for is_t, x in calls if not is_t][0]
+    assert torch.equal(student_batch[2:], unl_after)
