@@ -177,7 +177,7 @@ def test_resize_to_64():
     frames, masks = synthetic(3, 5)
     x, y = aug.resize_frames(frames), aug.resize_masks(masks)
     assert x.shape == y.shape == (3, 1, 64, 64)
-    assert x.dtype == torch.float32 and 0.0 <= float(x.min()) and float(x.max()) <= 1.0
+    assert x.dtype == torch.float32 and float(x.min()) >= 0.0 and float(x.max()) <= 1.0
     assert set(torch.unique(y).tolist()) <= {0.0, 1.0}
 
 
@@ -221,9 +221,9 @@ def test_sampled_parameters_respect_table_two(seed):
     assert float(s.rotation_deg.abs().max()) <= 15.0 and float(s.shear_deg.abs().max()) <= 15.0
     assert float(s.aspect.abs().max()) <= 0.01
     assert float(i.add_grey.abs().max()) <= 15.0
-    assert 0.8 <= float(i.multiply.min()) and float(i.multiply.max()) <= 1.2
-    assert 0.0 <= float(i.dropout.min()) and float(i.dropout.max()) <= 0.05
-    assert 0.8 <= float(i.contrast.min()) and float(i.contrast.max()) <= 1.2
+    assert float(i.multiply.min()) >= 0.8 and float(i.multiply.max()) <= 1.2
+    assert float(i.dropout.min()) >= 0.0 and float(i.dropout.max()) <= 0.05
+    assert float(i.contrast.min()) >= 0.8 and float(i.contrast.max()) <= 1.2
 
 
 def test_intensity_terms_follow_imgaug_semantics():
