@@ -82,7 +82,17 @@ class PunctureSolution:
     tip_error_mm: float | None = None
 
     def __post_init__(self) -> None:
-        if not _finite(self.axis5_mm, self.axis6_mm, *self.target_base_mm, self.depth_mm, self.lateral_offset_mm):
+        t = self.target_base_mm
+        fin = math.isfinite
+        if not (
+            fin(self.axis5_mm)
+            and fin(self.axis6_mm)
+            and fin(t[0])
+            and fin(t[1])
+            and fin(t[2])
+            and fin(self.depth_mm)
+            and fin(self.lateral_offset_mm)
+        ):
             raise KinematicsError(f"puncture solution is not finite: {self!r}")
 
     @property
@@ -169,6 +179,7 @@ class Kinematics:
         self._limits = {a: (self.robot.axes[a].min_position, self.robot.axes[a].max_position) for a in AXIS_IDS}
         self._tip_fid = self.robot.frame_id("needle_tip")
         self._data = self.robot.create_data()
+        self._precompute()
         self._self_check()
 
     @classmethod
@@ -283,66 +294,80 @@ class Kinematics:
             face_z=_vec(face.rotation[:, 2]),
         )
 
+    def _precompute(self) -> None:
+        """Flatten the constants for the per-call code (locals and tuples are fastest in CPython)."""
+        g = self._g
+        m = np.array(g.m)
+        a = np.array(g.a)
+        skew = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        # M Rot(a, th) = A + cos(th) B + sin(th) C  (Rodrigues, multiplied out)
+        big_a = m @ np.outer(a, a)
+        self._rot_abc = (
+            tuple(float(x) for x in big_a.ravel()),
+            tuple(float(x) for x in (m - big_a).ravel()),
+            tuple(float(x) for x in (m @ skew).ravel()),
+        )
+        tol = POSITION_TOLERANCE
+        self._pose_bounds = tuple((lo - tol, hi + tol) for lo, hi in (self._limits[a] for a in POSITIONING_AXES))
+        self._pixel_max = (float(self.probe.width_px - 1), float(self.probe.height_px - 1))
+
     def _self_check(self) -> None:
         """Compare the closed form with Pinocchio at a few configurations; a mismatch is a model error."""
         rng = np.random.default_rng(0)
         for _ in range(5):
             pos = {a: float(rng.uniform(*self._limits[a])) for a in AXIS_IDS}
             tip = self.robot.frame_pose(pos, "needle_tip", self._data)[:3, 3] * 1e3
-            base_T_y = self._base_T_y(pos)
-            sol_q = self._solve_y(self._to_y(base_T_y, _vec(tip)), pos, correct_lateral=False, check=False)
-            if abs(sol_q[0] - pos[5]) > 1e-6 or abs(sol_q[1] - pos[6]) > 1e-6:
+            p, r = self._pose(pos[1], pos[2], pos[3], pos[4])
+            q5, q6, _, _, _ = self._solve_y(self._to_y(p, r, _vec(tip)), pos[1], pos[3], r, False, str, check=False)
+            if abs(q5 - pos[5]) > 1e-6 or abs(q6 - pos[6]) > 1e-6:
                 raise ModelError(
-                    f"closed-form IK disagrees with Pinocchio (axis 5 {sol_q[0]:.6f} vs {pos[5]:.6f} mm, "
-                    f"axis 6 {sol_q[1]:.6f} vs {pos[6]:.6f} mm)",
+                    f"closed-form IK disagrees with Pinocchio (axis 5 {q5:.6f} vs {pos[5]:.6f} mm, "
+                    f"axis 6 {q6:.6f} vs {pos[6]:.6f} mm)",
                     self.robot.urdf_path,
                 )
 
     # --- hot path helpers (plain floats) --------------------------------------------------
-    def _base_T_y(self, pos: Mapping[int, float]):
-        """(p, R) of the yaw-joint frame: position (mm) and rotation (row-major tuple)."""
+    def _pose(self, q1: float, q2: float, q3: float, q4_deg: float):
+        """Yaw-joint frame in the base: position p (mm) and rotation r (row-major 9-tuple)."""
         g = self._g
-        q1, q2, q3 = pos[1], pos[2], pos[3]
-        u1, u2, u3 = g.u
+        p0, (u1, u2, u3) = g.p0, g.u
         p = (
-            g.p0[0] + q1 * u1[0] + q2 * u2[0] + q3 * u3[0],
-            g.p0[1] + q1 * u1[1] + q2 * u2[1] + q3 * u3[1],
-            g.p0[2] + q1 * u1[2] + q2 * u2[2] + q3 * u3[2],
+            p0[0] + q1 * u1[0] + q2 * u2[0] + q3 * u3[0],
+            p0[1] + q1 * u1[1] + q2 * u2[1] + q3 * u3[1],
+            p0[2] + q1 * u1[2] + q2 * u2[2] + q3 * u3[2],
         )
-        th = math.radians(pos[4])
+        th = math.radians(q4_deg)
         c, s = math.cos(th), math.sin(th)
-        ax, ay, az = g.a
-        v = 1.0 - c
-        # Rodrigues: Rot(a, th)
-        rot = (
-            (c + ax * ax * v, ax * ay * v - az * s, ax * az * v + ay * s),
-            (ay * ax * v + az * s, c + ay * ay * v, ay * az * v - ax * s),
-            (az * ax * v - ay * s, az * ay * v + ax * s, c + az * az * v),
-        )
-        m = g.m
-        r = tuple(
-            tuple(m[i][0] * rot[0][k] + m[i][1] * rot[1][k] + m[i][2] * rot[2][k] for k in range(3)) for i in range(3)
+        a, b, k = self._rot_abc
+        r = (
+            a[0] + c * b[0] + s * k[0],
+            a[1] + c * b[1] + s * k[1],
+            a[2] + c * b[2] + s * k[2],
+            a[3] + c * b[3] + s * k[3],
+            a[4] + c * b[4] + s * k[4],
+            a[5] + c * b[5] + s * k[5],
+            a[6] + c * b[6] + s * k[6],
+            a[7] + c * b[7] + s * k[7],
+            a[8] + c * b[8] + s * k[8],
         )
         return p, r
 
     @staticmethod
-    def _to_y(base_T_y, point_base):
-        p, r = base_T_y
+    def _to_y(p, r, point_base):
         dx, dy, dz = point_base[0] - p[0], point_base[1] - p[1], point_base[2] - p[2]
         return (
-            r[0][0] * dx + r[1][0] * dy + r[2][0] * dz,
-            r[0][1] * dx + r[1][1] * dy + r[2][1] * dz,
-            r[0][2] * dx + r[1][2] * dy + r[2][2] * dz,
+            r[0] * dx + r[3] * dy + r[6] * dz,
+            r[1] * dx + r[4] * dy + r[7] * dz,
+            r[2] * dx + r[5] * dy + r[8] * dz,
         )
 
     @staticmethod
-    def _to_base(base_T_y, point_y):
-        p, r = base_T_y
-        x, y, z = point_y
+    def _to_base(p, r, t):
+        x, y, z = t
         return (
-            p[0] + r[0][0] * x + r[0][1] * y + r[0][2] * z,
-            p[1] + r[1][0] * x + r[1][1] * y + r[1][2] * z,
-            p[2] + r[2][0] * x + r[2][1] * y + r[2][2] * z,
+            p[0] + r[0] * x + r[1] * y + r[2] * z,
+            p[1] + r[3] * x + r[4] * y + r[5] * z,
+            p[2] + r[6] * x + r[7] * y + r[8] * z,
         )
 
     def _pixel_to_y(self, col: float, row: float):
@@ -359,54 +384,63 @@ class Kinematics:
             return lo
         if hi < value <= hi + LIMIT_SNAP:
             return hi
-        if not lo <= value <= hi:
-            unit = self.robot.axes[axis].unit
-            raise UnreachableError(
-                f"axis {axis} target {value:.3f} {unit} is outside travel {lo:g}–{hi:g} {unit} (axes.toml) "
-                f"for {what}; choose a target the needle can reach or reposition the robot",
-                reason="axis_limit",
-                axis=axis,
-            )
+        unit = self.robot.axes[axis].unit
+        raise UnreachableError(
+            f"axis {axis} target {value:.3f} {unit} is outside travel {lo:g}–{hi:g} {unit} (axes.toml) "
+            f"for {what}; choose a target the needle can reach or reposition the robot",
+            reason="axis_limit",
+            axis=axis,
+        )
 
-    def _solve_y(self, t_y, pos, correct_lateral: bool, check: bool = True, what: str = "the target"):
-        """Core: target in Y (mm) at pose ``pos`` -> (q5, q6, off, q1, q3, t_y')."""
+    def _solve_y(self, t_y, q1: float, q3: float, r, correct_lateral: bool, label, check: bool = True):
+        """Core: target in Y (mm), rotation r of the pose -> (q5, q6, off, q1', q3').
+
+        ``label()`` describes the target; it is only called to build an error message.
+        """
         g = self._g
-        t0 = g.t0
-        r0 = (t_y[0] - t0[0], t_y[1] - t0[1], t_y[2] - t0[2])
-        off = _dot(g.n, r0)
-        q1, q3 = pos[1], pos[3]
-        r = r0
-        if abs(off) > self.lateral_tolerance_mm and check:
-            dq1, dq3, n_base = self._lateral_correction(pos, off)
+        t0, n = g.t0, g.n
+        rx, ry, rz = t_y[0] - t0[0], t_y[1] - t0[1], t_y[2] - t0[2]
+        off = n[0] * rx + n[1] * ry + n[2] * rz
+        tol = self.lateral_tolerance_mm
+        if check and (off > tol or off < -tol):
+            dq1, dq3, n_base = self._lateral_correction(r, off)
             if not correct_lateral:
                 raise UnreachableError(
-                    f"{what} is {off:+.3f} mm off the needle plane (tolerance {self.lateral_tolerance_mm} mm along "
+                    f"{label()} is {off:+.3f} mm off the needle plane (tolerance {tol} mm along "
                     f"n = ({n_base[0]:+.3f}, {n_base[1]:+.3f}, {n_base[2]:+.3f}) in base); axes 5/6 alone cannot "
                     f"reach it: move axis 1 by {dq1:+.3f} mm and axis 3 by {dq3:+.3f} mm "
                     f"(to {q1 + dq1:.3f} / {q3 + dq3:.3f} mm), or pass correct_lateral=True",
                     reason="lateral_offset",
                 )
-            q1, q3 = q1 + dq1, q3 + dq3
-            q1 = self._check_axis(1, q1, what + " (lateral correction)")
-            q3 = self._check_axis(3, q3, what + " (lateral correction)")
+            q1 = self._check_axis(1, q1 + dq1, label() + " (lateral correction)")
+            q3 = self._check_axis(3, q3 + dq3, label() + " (lateral correction)")
             # the world target stays put; in Y it moves by -R^T (dq1 u1 + dq3 u3)
-            _, rot = self._base_T_y(pos)
             u1, u3 = g.u[0], g.u[2]
-            delta = (dq1 * u1[0] + dq3 * u3[0], dq1 * u1[1] + dq3 * u3[1], dq1 * u1[2] + dq3 * u3[2])
-            shift = self._to_y(((0.0, 0.0, 0.0), rot), delta)
-            r = (r0[0] - shift[0], r0[1] - shift[1], r0[2] - shift[2])
-        q5 = _dot(g.k5, r)
-        q6 = _dot(g.k6, r)
+            shift = self._to_y(
+                (0.0, 0.0, 0.0), r, (dq1 * u1[0] + dq3 * u3[0], dq1 * u1[1] + dq3 * u3[1], dq1 * u1[2] + dq3 * u3[2])
+            )
+            rx, ry, rz = rx - shift[0], ry - shift[1], rz - shift[2]
+        k5, k6 = g.k5, g.k6
+        q5 = k5[0] * rx + k5[1] * ry + k5[2] * rz
+        q6 = k6[0] * rx + k6[1] * ry + k6[2] * rz
         if check:
-            q5 = self._check_axis(5, q5, what)
-            q6 = self._check_axis(6, q6, what)
+            lo5, hi5 = self._limits[5]
+            if not lo5 <= q5 <= hi5:
+                q5 = self._check_axis(5, q5, label())
+            lo6, hi6 = self._limits[6]
+            if not lo6 <= q6 <= hi6:
+                q6 = self._check_axis(6, q6, label())
         return q5, q6, off, q1, q3
 
-    def _lateral_correction(self, pos, off: float):
+    def _lateral_correction(self, r, off: float):
+        """Axis-1/3 moves (mm) that shift the needle plane by ``off`` along its normal, and the normal (base)."""
         g = self._g
-        _, rot = self._base_T_y(pos)
         n = g.n
-        n_base = tuple(rot[i][0] * n[0] + rot[i][1] * n[1] + rot[i][2] * n[2] for i in range(3))
+        n_base = (
+            r[0] * n[0] + r[1] * n[1] + r[2] * n[2],
+            r[3] * n[0] + r[4] * n[1] + r[5] * n[2],
+            r[6] * n[0] + r[7] * n[1] + r[8] * n[2],
+        )
         g1, g3 = _dot(n_base, g.u[0]), _dot(n_base, g.u[2])
         norm2 = g1 * g1 + g3 * g3
         if norm2 < 1e-9:
@@ -416,28 +450,43 @@ class Kinematics:
             )
         return off * g1 / norm2, off * g3 / norm2, n_base
 
-    def _check_pose(self, positioning: Mapping[int, float]) -> dict[int, float]:
-        pos = {}
-        for axis in POSITIONING_AXES:
-            try:
-                value = float(positioning[axis])
-            except KeyError:
-                raise KinematicsError(f"positioning pose lacks axis {axis}; pass axes 1–4 (mm, mm, mm, deg)") from None
-            except (TypeError, ValueError):
-                raise KinematicsError(f"axis {axis} position {positioning[axis]!r} is not a number") from None
-            lo, hi = self._limits[axis]
+    def _check_pose(self, positioning: Mapping[int, float]) -> tuple[float, float, float, float]:
+        """Axes 1–4 of the current pose as floats; raises on missing, NaN or out-of-travel values."""
+        try:
+            q1, q2, q3, q4 = (
+                float(positioning[1]),
+                float(positioning[2]),
+                float(positioning[3]),
+                float(positioning[4]),
+            )
+        except KeyError as exc:
+            raise KinematicsError(
+                f"positioning pose lacks axis {exc.args[0]}; pass axes 1–4 (mm, mm, mm, deg)"
+            ) from None
+        except (TypeError, ValueError):
+            raise KinematicsError(
+                f"positioning pose {dict(positioning)!r} holds a value that is not a number"
+            ) from None
+        (l1, h1), (l2, h2), (l3, h3), (l4, h4) = self._pose_bounds
+        if l1 <= q1 <= h1 and l2 <= q2 <= h2 and l3 <= q3 <= h3 and l4 <= q4 <= h4:
+            return q1, q2, q3, q4
+        for axis, value, (lo, hi) in zip(POSITIONING_AXES, (q1, q2, q3, q4), self._pose_bounds, strict=True):
             if not math.isfinite(value):
                 raise KinematicsError(
                     f"axis {axis} current position {value} is not finite; refusing to plan on doubtful data"
                 )
-            if not lo - POSITION_TOLERANCE <= value <= hi + POSITION_TOLERANCE:
+            if not lo <= value <= hi:
                 unit = self.robot.axes[axis].unit
+                a_lo, a_hi = self._limits[axis]
                 raise KinematicsError(
-                    f"axis {axis} current position {value:.4f} {unit} is outside travel {lo:g}–{hi:g} {unit} "
+                    f"axis {axis} current position {value:.4f} {unit} is outside travel {a_lo:g}–{a_hi:g} {unit} "
                     "(axes.toml); check the drive before planning"
                 )
-            pos[axis] = value
-        return pos
+        raise KinematicsError(f"positioning pose {(q1, q2, q3, q4)} is invalid")  # pragma: no cover
+
+    def _depth(self, t_y) -> float:
+        g = self._g
+        return _dot(g.face_z, (t_y[0] - g.face_o[0], t_y[1] - g.face_o[1], t_y[2] - g.face_o[2]))
 
     # --- public API -----------------------------------------------------------------------
     def solve_puncture(
@@ -474,20 +523,27 @@ class Kinematics:
         """
         try:
             col, row = float(centroid_px[0]), float(centroid_px[1])
-        except (TypeError, ValueError, IndexError):
+        except (TypeError, ValueError, IndexError, KeyError):
             raise KinematicsError(f"centroid_px must be (col, row) numbers, got {centroid_px!r}") from None
-        self.probe.check_pixel(col, row)
-        pos = self._check_pose(positioning)
+        col_max, row_max = self._pixel_max
+        if not (0.0 <= col <= col_max and 0.0 <= row <= row_max):
+            self.probe.check_pixel(col, row)  # raises with the cause (NaN or outside the image)
+        q1, q2, q3, q4 = self._check_pose(positioning)
         t_y = self._pixel_to_y(col, row)
-        what = f"centroid (col={col:.2f}, row={row:.2f})"
-        q5, q6, off, q1, q3 = self._solve_y(t_y, pos, correct_lateral, what=what)
-        base_T_y = self._base_T_y(pos)
-        target = self._to_base(base_T_y, t_y)
-        g = self._g
-        depth = _dot(g.face_z, (t_y[0] - g.face_o[0], t_y[1] - g.face_o[1], t_y[2] - g.face_o[2]))
-        corrected = q1 != pos[1] or q3 != pos[3]
-        positions = {1: q1, 2: pos[2], 3: q3, 4: pos[4], 5: q5, 6: q6}
-        sol = PunctureSolution((col, row), q5, q6, positions, target, depth, off, corrected)
+        p, r = self._pose(q1, q2, q3, q4)
+        q5, q6, off, q1c, q3c = self._solve_y(
+            t_y, q1, q3, r, correct_lateral, lambda: f"centroid (col={col:.2f}, row={row:.2f})"
+        )
+        sol = PunctureSolution(
+            (col, row),
+            q5,
+            q6,
+            {1: q1c, 2: q2, 3: q3c, 4: q4, 5: q5, 6: q6},
+            self._to_base(p, r, t_y),
+            self._depth(t_y),
+            off,
+            q1c != q1 or q3c != q3,
+        )
         return self.verify(sol) if verify else sol
 
     def solve_point(
@@ -503,15 +559,13 @@ class Kinematics:
             raise KinematicsError(f"target_base_mm must be 3 numbers (mm), got {target_base_mm!r}") from None
         if not _finite(*point):
             raise KinematicsError(f"target {point} is not finite")
-        pos = self._check_pose(positioning)
-        base_T_y = self._base_T_y(pos)
-        t_y = self._to_y(base_T_y, point)
-        q5, q6, off, q1, q3 = self._solve_y(t_y, pos, correct_lateral, what=f"target {point}")
-        col, row, _ = self.base_mm_to_pixel(point, pos)
-        g = self._g
-        depth = _dot(g.face_z, (t_y[0] - g.face_o[0], t_y[1] - g.face_o[1], t_y[2] - g.face_o[2]))
-        positions = {1: q1, 2: pos[2], 3: q3, 4: pos[4], 5: q5, 6: q6}
-        sol = PunctureSolution((col, row), q5, q6, positions, point, depth, off, q1 != pos[1] or q3 != pos[3])
+        q1, q2, q3, q4 = self._check_pose(positioning)
+        p, r = self._pose(q1, q2, q3, q4)
+        t_y = self._to_y(p, r, point)
+        q5, q6, off, q1c, q3c = self._solve_y(t_y, q1, q3, r, correct_lateral, lambda: f"target {point} mm")
+        col, row, _ = self.base_mm_to_pixel(point, positioning)
+        positions = {1: q1c, 2: q2, 3: q3c, 4: q4, 5: q5, 6: q6}
+        sol = PunctureSolution((col, row), q5, q6, positions, point, self._depth(t_y), off, q1c != q1 or q3c != q3)
         return self.verify(sol) if verify else sol
 
     def verify(self, solution: PunctureSolution) -> PunctureSolution:
@@ -589,8 +643,8 @@ class Kinematics:
         """Pixel -> point in the base frame, shape (3,), mm, at the pose ``positions`` (axes 1–4 used)."""
         if not _finite(col, row):
             raise KinematicsError(f"pixel (col={col}, row={row}) is not finite")
-        pos = self._check_pose(positions)
-        return np.array(self._to_base(self._base_T_y(pos), self._pixel_to_y(col, row)))
+        p, r = self._pose(*self._check_pose(positions))
+        return np.array(self._to_base(p, r, self._pixel_to_y(col, row)))
 
     def base_mm_to_pixel(self, point_mm, positions: Mapping[int, float]) -> tuple[float, float, float]:
         """Point in the base frame (mm, shape (3,)) -> (col, row, elevation_mm) at the pose ``positions``.
@@ -600,8 +654,8 @@ class Kinematics:
         point = np.asarray(point_mm, dtype=float).reshape(3)
         if not np.all(np.isfinite(point)):
             raise KinematicsError(f"point {point} is not finite")
-        pos = self._check_pose(positions)
-        t_y = np.array(self._to_y(self._base_T_y(pos), _vec(point)))
+        p, r = self._pose(*self._check_pose(positions))
+        t_y = np.array(self._to_y(p, r, _vec(point)))
         g = self._g
         rel = t_y - np.array(g.img_o)
         cx, cy = np.array(g.img_cx), np.array(g.img_cy)
