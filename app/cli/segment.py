@@ -1,0 +1,152 @@
+"""``venibot segment``: segment the veins of a frame source into an ``.npz``.
+
+Output arrays (one row per frame read; frames a source drops as doubtful are absent):
+
+``masks``         (N, H, W) uint8 in {0, 1}, at the input frame size
+``centroids``     (N, 2) float64, x = column, y = row in input pixels; NaN row = no vein
+``confidence``    (N,) float64 in [0, 1]
+``accepted``      (N,) bool, whether the robot may act on the frame
+``reason``        (N,) str, the verdict (``accepted``, ``no_vein``, ``low_confidence``...)
+``indices``       (N,) int64, ``Frame.index`` in the source
+``timestamps_s``  (N,) float64, source clock
+``total_ms``      (N,) float64, per-frame segmentation time
+``backend``, ``weights``  0-d str arrays
+
+The file is written atomically; if the source fails or the command is interrupted
+midway, the frames done so far are still written before the error is reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "segment",
+        help="segment veins in a frame source (npz, video, folder, sim:, igtl://, camera:) into an .npz",
+        description=(__doc__ or "").split("\n\n")[0],
+    )
+    p.add_argument("--source", required=True, help="frame source URI or path (see `app.imaging.sources`)")
+    p.add_argument("--frames", type=int, default=None, help="stop after N frames (required for live sources)")
+    p.add_argument("--output", required=True, type=Path, help="output .npz")
+    p.add_argument("--weights", type=Path, default=None, help="weights .safetensors (default: shipped model)")
+    p.add_argument(
+        "--backend",
+        default="auto",
+        choices=["auto", "onnx-int8", "onnx-fp32", "torch-bf16", "torch-fp32"],
+        help="inference back-end (default: fastest that agrees with eager fp32)",
+    )
+    p.add_argument(
+        "--uncertainty", action="store_true", help="also run teacher/student and lower confidence on disagreement"
+    )
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for each frame (live sources)")
+    p.set_defaults(func=run)
+
+
+def _rescale(result, shape_hw: tuple[int, int]):
+    """Mask and centroid of ``result`` mapped from the frame to ``shape_hw`` (the original file's size)."""
+    import cv2
+    import numpy as np
+
+    h0, w0 = result.mask.shape
+    h, w = shape_hw
+    if (h0, w0) == (h, w):
+        return result.mask, result.centroid_px
+    mask = (cv2.resize(result.mask.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR) >= 0.5).astype(np.uint8)
+    c = result.centroid_px
+    if c is not None:
+        c = ((c[0] + 0.5) * w / w0 - 0.5, (c[1] + 0.5) * h / h0 - 0.5)
+    return mask, c
+
+
+def _save(path: Path, rows: list, backend: str, weights: str) -> None:
+    import numpy as np
+
+    from app.errors import RecordingError
+
+    if len({r[1].shape for r in rows}) > 1:
+        # Files with frames of several sizes: keep every mask at the delivered frame size.
+        rows = [(r[0], r[4].mask, r[4].centroid_px, r[3], r[4]) for r in rows]
+    n = len(rows)
+    masks = np.stack([r[1] for r in rows]).astype(np.uint8) if n else np.zeros((0, 70, 70), np.uint8)
+    centroids = np.full((n, 2), np.nan)
+    for i, r in enumerate(rows):
+        if r[2] is not None:
+            centroids[i] = r[2]
+    res = [r[4] for r in rows]
+    arrays = {
+        "masks": masks,
+        "centroids": centroids,
+        "confidence": np.array([x.confidence for x in res], np.float64),
+        "accepted": np.array([x.accepted for x in res], bool),
+        "reason": np.array([x.reason for x in res], dtype="<U32"),
+        "indices": np.array([r[0] for r in rows], np.int64),
+        "timestamps_s": np.array([r[3] for r in rows], np.float64),
+        "total_ms": np.array([x.timings_ms.get("total", np.nan) for x in res], np.float64),
+        "backend": np.array(backend),
+        "weights": np.array(weights),
+    }
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(tmp, **arrays)
+        tmp.replace(path)
+    except OSError as exc:
+        raise RecordingError(f"cannot write {path}: {exc}; choose a writable --output") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from app.errors import ConfigError, SegmentationError, VenibotError
+    from app.imaging.sources import make_source
+    from app.segmentation.inference import Segmenter
+
+    if args.frames is not None and args.frames < 1:
+        raise ConfigError(f"--frames must be >= 1, got {args.frames}")
+    if args.output.suffix.lower() != ".npz":
+        raise ConfigError(f"--output must end in .npz, got {args.output}")
+    if args.timeout <= 0:
+        raise ConfigError(f"--timeout must be > 0 s, got {args.timeout}")
+    segmenter = Segmenter(args.weights, backend=args.backend, uncertainty=args.uncertainty)
+    print(
+        f"segment: weights {segmenter.weights_path} ({segmenter.role}), back-end {segmenter.backend.value}",
+        file=sys.stderr,
+    )
+    is_file = ":" not in args.source.split("/")[0] or Path(args.source.split("?")[0]).exists()
+    source = make_source(args.source, **({"fps": 0} if is_file else {}))
+    rows: list = []  # (frame index, mask, centroid, timestamp_s, SegmentationResult)
+    error: BaseException | None = None
+    with source:
+        total = args.frames
+        length = getattr(source, "length", None)
+        if isinstance(length, int):
+            total = length if total is None else min(total, length)
+        elif args.frames is None:
+            raise ConfigError(f"{args.source} is a live source with no end: give --frames N")
+        bar = tqdm(total=total, desc="segment", unit="frame", file=sys.stderr, mininterval=0.5)
+        try:
+            for frame, result in segmenter.segment_stream(source, max_frames=args.frames, timeout_s=args.timeout):
+                shape = frame.meta.get("original_shape", result.mask.shape) if isinstance(frame.meta, dict) else None
+                mask, centroid = _rescale(result, tuple(shape or result.mask.shape))
+                rows.append((frame.index, mask, centroid, frame.timestamp_s, result))
+                bar.update(1)
+        except (VenibotError, KeyboardInterrupt) as exc:
+            error = exc
+        finally:
+            bar.close()
+    if not rows and error is None:
+        raise SegmentationError(f"{args.source} delivered no frames; nothing written")
+    _save(args.output, rows, segmenter.backend.value, segmenter.weights_path)
+    n = len(rows)
+    accepted = sum(r[4].accepted for r in rows)
+    found = sum(r[2] is not None for r in rows)
+    print(f"segment: {n} frames -> {args.output} (vein found {found}, accepted {accepted})", file=sys.stderr)
+    if error is not None:
+        print(f"segment: stopped early; the {n} frames segmented before it are in {args.output}", file=sys.stderr)
+        raise error
+    return 0

@@ -1,0 +1,464 @@
+"""Inference engine: frame -> vein mask, centroid, confidence, verdict.
+
+``Segmenter`` loads the shipped weights (or ``weights=``), picks the fastest CPU back-end
+that agrees with eager fp32 (:mod:`app.segmentation.runtime`), and turns each frame into
+a :class:`SegmentationResult`:
+
+1. **preprocess** - colour -> grey (one note per Segmenter), then exactly the training
+   transform (:func:`app.segmentation.augment.resize_frames`: /255, bilinear anti-aliased
+   resize to 64 x 64);
+2. **network** -> vein probability at 64 x 64;
+3. **post-process** at 64 x 64 (:func:`app.segmentation.postprocess.postprocess`: binarize,
+   opening, closing, largest component, mean-pixel centroid, confidence/reject);
+4. **map back**: the mask is resampled to the input frame size, the centroid is mapped to
+   input pixels through pixel centres, ``x_in = (x_64 + 0.5) * W / 64 - 0.5``.
+
+A frame with NaN/inf pixels, a constant frame (all black, all white, a frozen link) or an
+empty array never reaches the network: the result is "no vein", confidence 0,
+``accepted=False``, so nothing downstream moves on it.
+
+When the weights file holds a teacher and a student and ``uncertainty=True``, both run
+and ``|p_T - p_S|`` is returned as an uncertainty map (input size) and lowers the
+confidence where they disagree.
+
+Views observe a Segmenter with :meth:`Segmenter.subscribe` (called with every result) and
+:meth:`Segmenter.snapshot`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from app.errors import SegmentationError, SourceError
+from app.segmentation.postprocess import DEFAULT_CONFIG, PostprocessConfig, Verdict, postprocess
+
+log = logging.getLogger(__name__)
+
+#: Network input side, in pixels (Table I); duplicated from ``model`` to keep this import light.
+NET_SIZE_PX = 64
+#: Size of the scanner's frames (rows, cols); they are resized without a note.
+FRAME_SHAPE = (70, 70)
+#: Frames (N) simulated for int8 calibration and for the back-end agreement probe.
+CALIBRATION_FRAMES = 48
+#: Seed of the simulated calibration volunteers (kept apart from training / test seeds).
+CALIBRATION_SEED = 918_273
+
+
+@dataclass(frozen=True, slots=True)
+class SegmentationResult:
+    """Segmentation of one frame.
+
+    Attributes
+    ----------
+    mask : ndarray, shape (H, W), uint8 in {0, 1}
+        Kept vein component at the **input** frame size (zeros when no vein).
+    probability : ndarray, shape (H, W), float32 in [0, 1]
+        Vein probability resampled to the input size (zeros for an invalid frame).
+    centroid_px : tuple[float, float] | None
+        Vein centroid (x = column, y = row) in input pixels, ``None`` when no vein.
+    confidence : float
+        In [0, 1]; 0 for no vein or invalid input.
+    accepted : bool
+        The robot may act on this mask (see :mod:`app.segmentation.postprocess`).
+    verdict : Verdict
+        Why it was accepted or rejected; ``reason`` is its string value.
+    uncertainty : ndarray, shape (H, W), float32 | None
+        ``|p_teacher - p_student|`` at the input size, when both models ran.
+    timings_ms : dict[str, float]
+        ``preprocess``, ``network``, ``postprocess``, ``total`` wall times, in ms.
+    notes : tuple[str, ...]
+        Conversions applied to this frame (colour -> grey, resize) or why it is invalid.
+    scores : dict[str, float]
+        The confidence's components (margin, concentration, agreement, area_fraction).
+    """
+
+    mask: np.ndarray
+    probability: np.ndarray
+    centroid_px: tuple[float, float] | None
+    confidence: float
+    accepted: bool
+    verdict: Verdict
+    uncertainty: np.ndarray | None = None
+    timings_ms: dict = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+    scores: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.mask.ndim != 2 or self.mask.dtype != np.uint8:
+            raise ValueError(f"mask must be (H, W) uint8, got {self.mask.shape} {self.mask.dtype}")
+        if self.probability.shape != self.mask.shape:
+            raise ValueError(f"probability shape {self.probability.shape} differs from mask {self.mask.shape}")
+        if self.uncertainty is not None and self.uncertainty.shape != self.mask.shape:
+            raise ValueError(f"uncertainty shape {self.uncertainty.shape} differs from mask {self.mask.shape}")
+        if not (0.0 <= self.confidence <= 1.0):
+            raise ValueError(f"confidence must lie in [0, 1], got {self.confidence!r}")
+        if self.accepted and (self.centroid_px is None or self.verdict is not Verdict.ACCEPTED):
+            raise ValueError("an accepted result needs a centroid and the ACCEPTED verdict")
+
+    @property
+    def reason(self) -> str:
+        return self.verdict.value
+
+    @property
+    def has_vein(self) -> bool:
+        return self.centroid_px is not None
+
+
+@dataclass(frozen=True, slots=True)
+class SegmenterStatus:
+    """Snapshot of a :class:`Segmenter`, for views and logs."""
+
+    backend: str
+    weights: str
+    roles: tuple[str, ...]
+    frames: int
+    accepted: int
+    mean_total_ms: float
+    last: SegmentationResult | None
+
+
+def to_grey(image: np.ndarray) -> tuple[np.ndarray, str | None]:
+    """A 2-D grey image from ``(H, W)``, ``(H, W, 1)``, ``(H, W, 3)`` (RGB) or ``(H, W, 4)`` (RGBA).
+
+    Returns
+    -------
+    grey : ndarray, shape (H, W), float32 on the 0-255 scale of the input dtype
+    note : str | None
+        What was converted, or ``None``.
+
+    Raises
+    ------
+    SegmentationError
+        If the array is not an image of one of these shapes, or not numeric.
+    """
+    a = np.asarray(image)
+    if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+        raise SegmentationError(f"frame must be a numeric image, got dtype {a.dtype}")
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if a.ndim == 2:
+        return a.astype(np.float32, copy=False), None
+    if a.ndim == 3 and a.shape[2] in (3, 4):
+        rgb = a[:, :, :3].astype(np.float32)
+        # ITU-R BT.601 luma, the weights cv2.COLOR_RGB2GRAY uses.
+        grey = rgb[:, :, 0] * 0.299 + rgb[:, :, 1] * 0.587 + rgb[:, :, 2] * 0.114
+        return grey, f"colour frame {a.shape} converted to grey (BT.601 luma)"
+    raise SegmentationError(
+        f"frame must be (H, W) grey or (H, W, 3|4) colour, got shape {a.shape}; pass one frame at a time"
+    )
+
+
+def _map_centroid(c64: tuple[float, float], shape_hw: tuple[int, int]) -> tuple[float, float]:
+    h, w = shape_hw
+    return ((c64[0] + 0.5) * w / NET_SIZE_PX - 0.5, (c64[1] + 0.5) * h / NET_SIZE_PX - 0.5)
+
+
+def _to_input_size(a: np.ndarray, shape_hw: tuple[int, int]) -> np.ndarray:
+    h, w = shape_hw
+    if a.shape == (h, w):
+        return a.astype(np.float32, copy=True)
+    return cv2.resize(a.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+
+
+def _mask_to_input_size(mask64: np.ndarray, shape_hw: tuple[int, int]) -> np.ndarray:
+    h, w = shape_hw
+    if mask64.shape == (h, w):
+        return mask64.copy()
+    mask = (_to_input_size(mask64, shape_hw) >= 0.5).astype(np.uint8)
+    if not mask.any() and mask64.any():  # a sliver thinner than an input pixel: keep it visible
+        mask = cv2.resize(mask64, (w, h), interpolation=cv2.INTER_NEAREST)
+    return mask
+
+
+def simulated_calibration_frames(n: int = CALIBRATION_FRAMES, seed: int = CALIBRATION_SEED) -> np.ndarray:
+    """``n`` simulated forearm frames (N, 70, 70) uint8 for int8 calibration.
+
+    Poses sweep the probe indentation and the lateral offset around the vein, so the
+    activation ranges see veins of every size, collapsed veins and air gaps.
+
+    Raises
+    ------
+    SegmentationError
+        If the simulator cannot run.
+    """
+    try:
+        from app.imaging.anatomy import Volunteer
+        from app.imaging.simulator import ForearmSimulator, ProbePose, ScanState
+    except ImportError as exc:  # pragma: no cover - the simulator ships with the app
+        raise SegmentationError(f"the forearm simulator is not available for calibration: {exc}") from None
+    rng = np.random.default_rng(seed)
+    per_volunteer = 8
+    frames = []
+    for i in range(math.ceil(n / per_volunteer)):
+        sim = ForearmSimulator(Volunteer.sample(seed=seed, index=i))
+        for _ in range(per_volunteer):
+            pose = ProbePose(
+                indentation_mm=float(rng.uniform(0.0, 4.0)),
+                lateral_mm=float(sim.volunteer.vein_x_mm + rng.uniform(-6.0, 6.0)),
+            )
+            frames.append(sim.render(ScanState(pose=pose)).image)
+    return np.stack(frames[:n]).astype(np.uint8)
+
+
+class Segmenter:
+    """Vein segmentation of single frames or a stream.
+
+    Parameters
+    ----------
+    weights : str or Path, optional
+        Weights file (safetensors, :mod:`app.segmentation.weights`); default: the shipped
+        ``resources/models/venibot_semi_resnext_unet.safetensors``.
+    backend : str
+        ``"auto"`` (fastest working, see :data:`app.segmentation.runtime.FALLBACK_CHAIN`) or
+        one of ``onnx-int8``, ``onnx-fp32``, ``torch-bf16``, ``torch-fp32``.
+    role : str, optional
+        Which model of the file segments (default: the file's primary role).
+    uncertainty : bool
+        Also run the other of teacher/student and report their disagreement (doubles the
+        network time). Ignored, with a log line, when the file has one model.
+    config : PostprocessConfig
+        Post-processing and reject thresholds.
+    calibration_frames : ndarray, shape (N, H, W), optional
+        Frames for int8 calibration; default: :func:`simulated_calibration_frames`.
+    cache_dir : str or Path, optional
+        Cache of quantised models (default ``~/.cache/venibot``).
+    threads : int, optional
+        Torch intra-op threads (default: torch's own choice).
+
+    Raises
+    ------
+    WeightsError
+        If the weights file is missing, tampered with or of another architecture.
+    SegmentationError
+        If the requested back-end cannot run.
+    """
+
+    def __init__(
+        self,
+        weights: str | Path | None = None,
+        *,
+        backend: str = "auto",
+        role: str | None = None,
+        uncertainty: bool = False,
+        config: PostprocessConfig = DEFAULT_CONFIG,
+        calibration_frames: np.ndarray | None = None,
+        cache_dir: str | Path | None = None,
+        threads: int | None = None,
+    ) -> None:
+        import torch
+
+        from app.segmentation import runtime
+        from app.segmentation.augment import resize_frames
+        from app.segmentation.weights import DEFAULT_WEIGHTS, load_models, read_weights
+
+        if threads is not None:
+            torch.set_num_threads(int(threads))
+        path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+        _, info = read_weights(path)  # verifies hashes and architecture; raises WeightsError
+        models = load_models(path)
+        role = role or info.primary
+        if role not in models:
+            from app.errors import WeightsError
+
+            raise WeightsError(f"{path}: no role {role!r}; the file holds {list(info.roles)}")
+        self.weights_path = str(path)
+        self.weights_info = info
+        self.role = role
+        self.config = config
+        self._resize = resize_frames
+        self._lock = threading.Lock()
+        self._listeners: list[Callable[[SegmentationResult], None]] = []
+        self._notes_logged: set[str] = set()
+        self._frames = 0
+        self._accepted = 0
+        self._total_ms = 0.0
+        self._last: SegmentationResult | None = None
+
+        calib = None
+        if backend in ("auto", runtime.Backend.ONNX_INT8.value, runtime.Backend.ONNX_INT8):
+            raw = calibration_frames if calibration_frames is not None else simulated_calibration_frames()
+            calib = self._resize(np.asarray(raw, np.float32)).numpy()
+        cache = Path(cache_dir) if cache_dir is not None else None
+        self._runner, self.backend = runtime.make_runner(models[role], backend, calibration=calib, cache_dir=cache)
+        self._partner = None
+        self.partner_role = None
+        if uncertainty:
+            others = [r for r in ("teacher", "student") if r in models and r != role]
+            if not others:
+                log.info("weights %s hold only %s: no teacher/student uncertainty", path, list(models))
+            else:
+                self.partner_role = others[0]
+                self._partner, _ = runtime.make_runner(
+                    models[self.partner_role], self.backend, calibration=calib, cache_dir=cache
+                )
+        log.info("segmenter: %s role %s on %s", path, role, self.backend.value)
+
+    # -- observation -----------------------------------------------------------------
+
+    def subscribe(self, listener: Callable[[SegmentationResult], None]) -> Callable[[], None]:
+        """Call ``listener(result)`` after every segmented frame; returns an unsubscribe function."""
+        with self._lock:
+            self._listeners.append(listener)
+
+        def unsubscribe() -> None:
+            with self._lock:
+                if listener in self._listeners:
+                    self._listeners.remove(listener)
+
+        return unsubscribe
+
+    def snapshot(self) -> SegmenterStatus:
+        """Current counters and the last result; never raises."""
+        with self._lock:
+            return SegmenterStatus(
+                backend=self.backend.value,
+                weights=self.weights_path,
+                roles=tuple(self.weights_info.roles),
+                frames=self._frames,
+                accepted=self._accepted,
+                mean_total_ms=self._total_ms / self._frames if self._frames else math.nan,
+                last=self._last,
+            )
+
+    def _note(self, kind: str, note: str) -> None:
+        # One log line per kind of conversion, not one per frame of a 30 fps stream.
+        if kind not in self._notes_logged:
+            self._notes_logged.add(kind)
+            log.warning("segmentation: %s (noted once per kind)", note)
+
+    def _publish(self, result: SegmentationResult) -> None:
+        with self._lock:
+            self._frames += 1
+            self._accepted += int(result.accepted)
+            self._total_ms += result.timings_ms.get("total", 0.0)
+            self._last = result
+            listeners = list(self._listeners)
+        for listener in listeners:
+            try:
+                listener(result)
+            except Exception:  # noqa: BLE001 - a faulty view must not stop segmentation
+                log.exception("segmentation listener %r failed", listener)
+
+    # -- segmentation ----------------------------------------------------------------
+
+    def segment(self, image: np.ndarray) -> SegmentationResult:
+        """Segment one frame.
+
+        Parameters
+        ----------
+        image : ndarray, shape (H, W) or (H, W, 3|4)
+            Grey or RGB(A) ultrasound frame, 0-255 scale (uint8, or float in [0, 255]).
+
+        Returns
+        -------
+        SegmentationResult
+            Mask and centroid at the input size.
+
+        Raises
+        ------
+        SegmentationError
+            If ``image`` is not an image (wrong number of dimensions, non-numeric).
+        """
+        t0 = time.perf_counter()
+        grey, note = to_grey(image)
+        notes = [note] if note else []
+        shape = (int(grey.shape[0]), int(grey.shape[1]))
+        invalid = None
+        if grey.size == 0:
+            invalid = f"empty frame {shape}"
+        elif not np.isfinite(grey).all():
+            invalid = f"frame has {int((~np.isfinite(grey)).sum())} NaN/inf pixels"
+        elif float(grey.max()) == float(grey.min()):
+            invalid = f"constant frame (every pixel {float(grey.flat[0]):g})"
+        if invalid:
+            result = SegmentationResult(
+                mask=np.zeros(shape, np.uint8),
+                probability=np.zeros(shape, np.float32),
+                centroid_px=None,
+                confidence=0.0,
+                accepted=False,
+                verdict=Verdict.INVALID_INPUT,
+                timings_ms={"total": (time.perf_counter() - t0) * 1e3},
+                notes=(*notes, invalid),
+            )
+            self._publish(result)
+            return result
+        if note:
+            self._note("colour", note)
+        if shape not in ((NET_SIZE_PX, NET_SIZE_PX), FRAME_SHAPE):
+            resized = f"frame of {shape[0]}x{shape[1]} px resized to {NET_SIZE_PX}x{NET_SIZE_PX}, mask mapped back"
+            notes.append(resized)
+            self._note("resize", resized)
+        batch = self._resize(grey[None]).numpy()
+        t1 = time.perf_counter()
+        prob64 = self._runner(batch)[0]
+        disagreement = None
+        if self._partner is not None:
+            disagreement = np.abs(prob64 - self._partner(batch)[0])
+        t2 = time.perf_counter()
+        pp = postprocess(prob64, self.config, disagreement=disagreement)
+        mask = _mask_to_input_size(pp.mask, shape)
+        centroid = None if pp.centroid_px is None else _map_centroid(pp.centroid_px, shape)
+        prob = np.clip(_to_input_size(prob64, shape), 0.0, 1.0)
+        unc = None if disagreement is None else np.clip(_to_input_size(disagreement, shape), 0.0, 1.0)
+        t3 = time.perf_counter()
+        result = SegmentationResult(
+            mask=mask,
+            probability=prob,
+            centroid_px=centroid,
+            confidence=pp.confidence,
+            accepted=pp.accepted,
+            verdict=pp.verdict,
+            uncertainty=unc,
+            timings_ms={
+                "preprocess": (t1 - t0) * 1e3,
+                "network": (t2 - t1) * 1e3,
+                "postprocess": (t3 - t2) * 1e3,
+                "total": (t3 - t0) * 1e3,
+            },
+            notes=tuple(notes),
+            scores=dict(pp.scores),
+        )
+        self._publish(result)
+        return result
+
+    def segment_stream(
+        self, source, max_frames: int | None = None, timeout_s: float = 1.0
+    ) -> Iterator[tuple[object, SegmentationResult]]:
+        """Segment frames of a :class:`~app.imaging.source.FrameSource` as they arrive.
+
+        The source must be open (or a context manager already entered). Stops at the end
+        of a finite source, after ``max_frames``, or when the caller stops iterating.
+
+        Yields
+        ------
+        (frame, result) : (Frame, SegmentationResult)
+
+        Raises
+        ------
+        SourceError
+            If the source fails (passed through from ``source.read``).
+        """
+        if max_frames is not None and max_frames < 0:
+            raise SegmentationError(f"max_frames must be >= 0, got {max_frames}")
+        count = 0
+        while max_frames is None or count < max_frames:
+            frame = source.read(timeout_s=timeout_s)
+            if frame is None:
+                return
+            image = getattr(frame, "image", None)
+            if image is None:
+                raise SourceError(
+                    f"source {getattr(source, 'uri', source)!r} returned {type(frame).__name__}, not a Frame"
+                )
+            yield frame, self.segment(image)
+            count += 1

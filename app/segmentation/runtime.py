@@ -1,0 +1,488 @@
+"""Fast CPU back-ends for the segmentation network, with a fallback chain.
+
+The network (~1.5 GMAC per 64 x 64 frame) runs in plain eager fp32 PyTorch in ~20 ms on
+two cores, three times over the live budget. The back-ends here run the **same network
+with the same weights**, re-expressed for inference by exact algebra, then optionally
+quantised:
+
+1. :func:`inference_graph` rewrites the trained :class:`~app.segmentation.model.SemiResNeXtUnet`
+   without changing its function (max |Δlogit| ~1e-6 in fp32):
+
+   * every batch norm is folded into the convolution before it;
+   * each 3 x 3 stride-2 transposed convolution (``padding=1, output_padding=1``) becomes
+     a 2 x 2 convolution with ``4 x C_out`` outputs followed by a pixel shuffle (the four
+     output phases of a stride-2 transposed convolution are four small convolutions);
+     quantised runtimes have no fast transposed convolution, they have fast convolutions;
+   * the grouped 3 x 3 ResNeXt convolutions (4-8 channels per group) become dense
+     convolutions with block-diagonal weights: more MACs, but one large GEMM is several
+     times faster than 32 tiny ones;
+   * the two-class softmax head becomes ``sigmoid(l_vein - l_background)``, one output
+     channel (identical maths), so the runtime returns the vein probability directly.
+
+2. :data:`Backend.ONNX_INT8` exports that graph to ONNX and quantises it statically with
+   ONNX Runtime (QDQ, per-channel symmetric int8 weights, uint8 activations calibrated on
+   ultrasound frames), which uses the AVX-512 VNNI int8 kernels of this CPU. The first and
+   last convolutions stay fp32 (cheap, and they touch the raw image and the logits).
+   The quantised model is cached on disk, keyed by the weights' content, the calibration
+   frames and the ONNX Runtime version.
+
+Choice (measured by ``venibot bench --suite segmentation``): ONNX int8 first, then
+ONNX fp32, then bf16 autocast (oneDNN, AVX-512 BF16) of the folded graph, then plain
+eager fp32. ``backend="auto"`` walks :data:`FALLBACK_CHAIN` and takes the first one that
+builds and agrees with the eager fp32 reference on a probe batch.
+"""
+
+from __future__ import annotations
+
+import copy
+import enum
+import hashlib
+import logging
+import os
+import tempfile
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from app.errors import SegmentationError
+from app.segmentation.model import INPUT_SIZE_PX, SemiResNeXtUnet
+
+log = logging.getLogger(__name__)
+
+#: Version of the graph rewrite and quantisation recipe; part of the cache key.
+RECIPE_VERSION = "1"
+
+
+class Backend(enum.Enum):
+    """Ways to run the network on the CPU."""
+
+    ONNX_INT8 = "onnx-int8"  # ONNX Runtime, static int8 (VNNI)
+    ONNX_FP32 = "onnx-fp32"  # ONNX Runtime, fp32, folded graph
+    TORCH_BF16 = "torch-bf16"  # folded graph, bf16 autocast, channels_last (oneDNN)
+    TORCH_FP32 = "torch-fp32"  # plain eager fp32 PyTorch: the reference
+
+
+#: Order tried by ``backend="auto"``.
+FALLBACK_CHAIN = (Backend.ONNX_INT8, Backend.ONNX_FP32, Backend.TORCH_BF16, Backend.TORCH_FP32)
+#: Mean |Δp| (vein probability, over all probe pixels) tolerated against eager fp32 when a
+#: back-end is validated; a broken export or calibration is far above these.
+MAX_PROBE_DIFF = {
+    Backend.ONNX_INT8: 0.02,
+    Backend.ONNX_FP32: 1e-4,
+    Backend.TORCH_BF16: 0.01,
+    Backend.TORCH_FP32: 0.0,
+}
+
+
+# --------------------------------------------------------------------------------------
+# Exact graph rewrite
+# --------------------------------------------------------------------------------------
+
+
+def _bn_scale_shift(bn: nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
+    scale = bn.weight.detach() / torch.sqrt(bn.running_var.detach() + bn.eps)
+    shift = bn.bias.detach() - bn.running_mean.detach() * scale
+    return scale, shift
+
+
+def _fold_conv_bn(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
+    scale, shift = _bn_scale_shift(bn)
+    out = nn.Conv2d(
+        conv.in_channels,
+        conv.out_channels,
+        conv.kernel_size,
+        stride=conv.stride,
+        padding=conv.padding,
+        groups=conv.groups,
+        bias=True,
+    )
+    bias = conv.bias.detach() if conv.bias is not None else torch.zeros(conv.out_channels)
+    out.weight.data = conv.weight.detach() * scale[:, None, None, None]
+    out.bias.data = bias * scale + shift
+    return _densify(out)
+
+
+def _densify(conv: nn.Conv2d) -> nn.Conv2d:
+    """Grouped convolution -> dense convolution with block-diagonal weights (exact)."""
+    if conv.groups == 1:
+        return conv
+    g, cin, cout = conv.groups, conv.in_channels, conv.out_channels
+    ig, og = cin // g, cout // g
+    weight = torch.zeros(cout, cin, *conv.kernel_size)
+    for k in range(g):
+        weight[k * og : (k + 1) * og, k * ig : (k + 1) * ig] = conv.weight.detach()[k * og : (k + 1) * og]
+    out = nn.Conv2d(cin, cout, conv.kernel_size, stride=conv.stride, padding=conv.padding, bias=True)
+    out.weight.data = weight
+    out.bias.data = conv.bias.detach().clone() if conv.bias is not None else torch.zeros(cout)
+    return out
+
+
+class ConvReLU(nn.Module):
+    """Convolution (BN folded) + ReLU."""
+
+    def __init__(self, conv: nn.Conv2d, relu: bool = True):
+        super().__init__()
+        self.conv = conv
+        self.relu = relu
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = self.conv(x)
+        return F.relu(y) if self.relu else y
+
+
+class SubPixelDeconv(nn.Module):
+    """``ConvTranspose2d(k=3, s=2, p=1, output_padding=1)`` + BN + ReLU as conv 2 x 2 + pixel shuffle.
+
+    Output pixel ``(2i + a, 2j + b)`` of the transposed convolution only sees inputs
+    ``(i + dy, j + dx)`` with ``dy, dx in {0, 1}`` through kernel tap
+    ``k(a, d)``: ``k(0, 0) = 1``, ``k(1, 0) = 2``, ``k(1, 1) = 0`` (``k(0, 1)`` unused).
+    """
+
+    _TAP = {(0, 0): 1, (1, 0): 2, (1, 1): 0}
+
+    def __init__(self, deconv: nn.ConvTranspose2d, bn: nn.BatchNorm2d):
+        super().__init__()
+        if (
+            deconv.kernel_size != (3, 3)
+            or deconv.stride != (2, 2)
+            or deconv.padding != (1, 1)
+            or deconv.output_padding != (1, 1)
+            or deconv.groups != 1
+        ):
+            raise SegmentationError(
+                "SubPixelDeconv supports only 3x3 stride-2 transposed convolutions with padding 1 "
+                f"and output_padding 1, got kernel {deconv.kernel_size}, stride {deconv.stride}"
+            )
+        w = deconv.weight.detach()  # (C_in, C_out, 3, 3)
+        cin, cout = w.shape[:2]
+        kernel = torch.zeros(cout, 2, 2, cin, 2, 2)
+        for (a, dy), ky in self._TAP.items():
+            for (b, dx), kx in self._TAP.items():
+                kernel[:, a, b, :, dy, dx] = w[:, :, ky, kx].t()
+        scale, shift = _bn_scale_shift(bn)
+        bias = deconv.bias.detach() if deconv.bias is not None else torch.zeros(cout)
+        kernel = kernel * scale[:, None, None, None, None, None]
+        self.conv = nn.Conv2d(cin, 4 * cout, 2, bias=True)
+        self.conv.weight.data = kernel.reshape(4 * cout, cin, 2, 2).contiguous()
+        # PixelShuffle reads channel c * 4 + a * 2 + b as output (c, 2i + a, 2j + b).
+        self.conv.bias.data = (bias * scale + shift)[:, None].expand(cout, 4).reshape(-1).contiguous()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.pixel_shuffle(F.relu(self.conv(F.pad(x, (0, 1, 0, 1)))), 2)
+
+
+class _Bottleneck(nn.Module):
+    def __init__(self, block: nn.Module):
+        super().__init__()
+        self.reduce = ConvReLU(_fold_conv_bn(block.reduce[0], block.reduce[1]))
+        self.grouped = ConvReLU(_fold_conv_bn(block.grouped[0], block.grouped[1]))
+        self.expand = ConvReLU(_fold_conv_bn(block.expand[0], block.expand[1]), relu=False)
+        if isinstance(block.shortcut, nn.Identity):
+            self.shortcut: nn.Module = nn.Identity()
+        else:
+            self.shortcut = ConvReLU(_fold_conv_bn(block.shortcut[0], block.shortcut[1]), relu=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.expand(self.grouped(self.reduce(x))) + self.shortcut(x))
+
+
+class InferenceNet(nn.Module):
+    """The trained network, rewritten for inference; ``forward`` returns the vein probability.
+
+    ``forward(x)``: ``(B, 1, 64, 64)`` float images in [0, 1] -> ``(B, 1, 64, 64)``
+    vein probability, equal to ``softmax(model(x), 1)[:, 1:2]`` up to float rounding.
+    """
+
+    def __init__(self, model: SemiResNeXtUnet):
+        super().__init__()
+        m = model.eval()
+
+        def cbr(seq: nn.Sequential) -> ConvReLU:
+            return ConvReLU(_fold_conv_bn(seq[0], seq[1]))
+
+        self.conv1 = cbr(m.conv1)
+        self.pool = copy.deepcopy(m.pool)
+        self.conv2 = nn.Sequential(*[_Bottleneck(b) for b in m.conv2])
+        self.conv3 = nn.Sequential(*[_Bottleneck(b) for b in m.conv3])
+        self.deconv4 = SubPixelDeconv(m.deconv4[0], m.deconv4[1])
+        self.conv5, self.conv6 = cbr(m.conv5), cbr(m.conv6)
+        self.deconv7 = SubPixelDeconv(m.deconv7[0], m.deconv7[1])
+        self.conv8, self.conv9 = cbr(m.conv8), cbr(m.conv9)
+        self.deconv10 = SubPixelDeconv(m.deconv10[0], m.deconv10[1])
+        self.conv11, self.conv12 = cbr(m.conv11), cbr(m.conv12)
+        head = m.conv13
+        self.head = nn.Conv2d(head.in_channels, 1, head.kernel_size, padding=head.padding, bias=True)
+        self.head.weight.data = (head.weight.detach()[1] - head.weight.detach()[0])[None]
+        self.head.bias.data = (head.bias.detach()[1] - head.bias.detach()[0])[None]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        c1 = self.conv1(x)
+        c2 = self.conv2(self.pool(c1))
+        c3 = self.conv3(c2)
+        c6 = self.conv6(self.conv5(torch.cat([self.deconv4(c3), c2], dim=1)))
+        c9 = self.conv9(self.conv8(torch.cat([self.deconv7(c6), c1], dim=1)))
+        c12 = self.conv12(self.conv11(torch.cat([self.deconv10(c9), x], dim=1)))
+        return torch.sigmoid(self.head(c12))
+
+
+def inference_graph(model: SemiResNeXtUnet) -> InferenceNet:
+    """Exact inference rewrite of ``model`` (see the module docstring); eval mode, no grad."""
+    with torch.no_grad():
+        net = InferenceNet(model).eval()
+    for p in net.parameters():
+        p.requires_grad_(False)
+    return net
+
+
+# --------------------------------------------------------------------------------------
+# Runners: (B, 1, 64, 64) float32 in [0, 1] -> (B, 64, 64) float32 vein probability
+# --------------------------------------------------------------------------------------
+
+Runner = Callable[[np.ndarray], np.ndarray]
+
+
+def eager_runner(model: SemiResNeXtUnet) -> Runner:
+    """Plain eager fp32 PyTorch on the model as trained: the reference."""
+    model = model.eval()
+
+    def run(batch: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            logits = model(torch.from_numpy(batch))
+            return torch.softmax(logits, dim=1)[:, 1].numpy()
+
+    return run
+
+
+def bf16_runner(model: SemiResNeXtUnet) -> Runner:
+    """Folded graph, bf16 autocast, channels_last (oneDNN uses AVX-512 BF16 / AMX where present)."""
+    net = inference_graph(model).to(memory_format=torch.channels_last)
+
+    def run(batch: np.ndarray) -> np.ndarray:
+        x = torch.from_numpy(batch).contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+            return net(x).float()[:, 0].contiguous().numpy()
+
+    return run
+
+
+def _content_key(model: nn.Module, calibration: np.ndarray | None, backend: Backend) -> str:
+    import onnxruntime
+
+    h = hashlib.sha256()
+    h.update(f"{RECIPE_VERSION}|{backend.value}|{onnxruntime.__version__}|{torch.__version__}".encode())
+    for key, t in sorted(model.state_dict().items()):
+        h.update(key.encode())
+        h.update(t.detach().cpu().contiguous().float().numpy().tobytes())
+    if calibration is not None:
+        h.update(np.ascontiguousarray(calibration, np.float32).tobytes())
+    return h.hexdigest()[:24]
+
+
+def default_cache_dir() -> Path:
+    """``$VENIBOT_CACHE_DIR``, else ``$XDG_CACHE_HOME/venibot``, else ``~/.cache/venibot``."""
+    env = os.environ.get("VENIBOT_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "venibot"
+
+
+def export_onnx(net: InferenceNet, path: Path) -> None:
+    """Write the folded graph as ONNX (opset 17, fixed batch of 1)."""
+    example = torch.zeros(1, 1, INPUT_SIZE_PX, INPUT_SIZE_PX)
+    with warnings.catch_warnings():
+        # The TorchScript exporter is deprecated in favour of torch.export, but it is
+        # ~5x faster and needs no onnxscript; fall back to the new one if it is gone.
+        warnings.simplefilter("ignore")
+        try:
+            torch.onnx.export(
+                net, (example,), str(path), dynamo=False, input_names=["image"], output_names=["prob"], opset_version=17
+            )
+        except Exception as exc:  # noqa: BLE001 - any exporter failure: try the other exporter
+            log.info("TorchScript ONNX export failed (%s); trying torch.export-based exporter", exc)
+            torch.onnx.export(net, (example,), str(path), dynamo=True, input_names=["image"], output_names=["prob"])
+
+
+class _Calibration:
+    """ONNX Runtime calibration reader over (N, 1, 64, 64) float32 frames."""
+
+    def __init__(self, frames: np.ndarray, input_name: str):
+        self._items = iter([{input_name: frames[i : i + 1]} for i in range(frames.shape[0])])
+
+    def get_next(self):
+        return next(self._items, None)
+
+    def rewind(self):  # pragma: no cover - only some ORT versions call it
+        pass
+
+
+def _fp32_node_names(onnx_path: Path) -> list[str]:
+    """Names of the first and the last Conv nodes (kept in fp32)."""
+    import onnx
+
+    graph = onnx.load(str(onnx_path), load_external_data=False).graph
+    convs = [n.name for n in graph.node if n.op_type == "Conv"]
+    return [convs[0], convs[-1]] if convs else []
+
+
+def build_onnx_model(
+    model: SemiResNeXtUnet,
+    quantize: bool,
+    calibration: np.ndarray | None = None,
+    cache_dir: Path | None = None,
+) -> bytes:
+    """ONNX bytes of the folded graph, int8-quantised when ``quantize`` (cached on disk).
+
+    Parameters
+    ----------
+    calibration : ndarray, shape (N, 1, 64, 64), float32 in [0, 1]
+        Frames the activation ranges are calibrated on (required when ``quantize``).
+    cache_dir : Path, optional
+        Where quantised models are kept; default :func:`default_cache_dir`. An unwritable
+        cache is skipped with a log line.
+    """
+    backend = Backend.ONNX_INT8 if quantize else Backend.ONNX_FP32
+    if quantize and (calibration is None or calibration.ndim != 4 or calibration.shape[0] < 1):
+        raise SegmentationError("int8 quantisation needs calibration frames of shape (N, 1, 64, 64), N >= 1")
+    key = _content_key(model, calibration if quantize else None, backend)
+    cache_dir = default_cache_dir() if cache_dir is None else Path(cache_dir)
+    cached = cache_dir / f"segmentation-{backend.value}-{key}.onnx"
+    if cached.is_file():
+        try:
+            return cached.read_bytes()
+        except OSError as exc:
+            log.info("cannot read cached %s (%s); rebuilding", cached, exc)
+    net = inference_graph(model)
+    with tempfile.TemporaryDirectory(prefix="venibot-onnx-") as tmp:
+        fp32 = Path(tmp) / "fp32.onnx"
+        export_onnx(net, fp32)
+        out = fp32
+        if quantize:
+            from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
+            from onnxruntime.quantization.shape_inference import quant_pre_process
+
+            pre = Path(tmp) / "pre.onnx"
+            quant_pre_process(str(fp32), str(pre), skip_symbolic_shape=True)
+            out = Path(tmp) / "int8.onnx"
+            quantize_static(
+                str(pre),
+                str(out),
+                _Calibration(np.ascontiguousarray(calibration, np.float32), "image"),
+                quant_format=QuantFormat.QDQ,
+                per_channel=True,
+                activation_type=QuantType.QUInt8,
+                weight_type=QuantType.QInt8,
+                nodes_to_exclude=_fp32_node_names(pre),
+            )
+        data = out.read_bytes()
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        tmp_path = cached.with_name(cached.name + f".{os.getpid()}.tmp")
+        tmp_path.write_bytes(data)
+        tmp_path.replace(cached)
+    except OSError as exc:
+        log.info("cannot write the model cache %s (%s); continuing without it", cache_dir, exc)
+    return data
+
+
+def onnx_runner(
+    model: SemiResNeXtUnet,
+    quantize: bool,
+    calibration: np.ndarray | None = None,
+    cache_dir: Path | None = None,
+    threads: int | None = None,
+) -> Runner:
+    """ONNX Runtime on the folded graph (int8 when ``quantize``)."""
+    import onnxruntime as ort
+
+    data = build_onnx_model(model, quantize, calibration, cache_dir)
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads or torch.get_num_threads()
+    opts.inter_op_num_threads = 1
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.log_severity_level = 3
+    session = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+    name = session.get_inputs()[0].name
+
+    def run(batch: np.ndarray) -> np.ndarray:
+        # The exported graph has a fixed batch of 1: run frame by frame (the live path is
+        # one frame at a time anyway).
+        out = np.empty((batch.shape[0], batch.shape[2], batch.shape[3]), np.float32)
+        for i in range(batch.shape[0]):
+            out[i] = session.run(None, {name: batch[i : i + 1]})[0][0, 0]
+        return out
+
+    return run
+
+
+def make_runner(
+    model: SemiResNeXtUnet,
+    backend: Backend | str = "auto",
+    calibration: np.ndarray | None = None,
+    cache_dir: Path | None = None,
+    probe: np.ndarray | None = None,
+) -> tuple[Runner, Backend]:
+    """Build a runner for ``backend``, or the first of :data:`FALLBACK_CHAIN` that works.
+
+    Parameters
+    ----------
+    backend : Backend or str
+        A :class:`Backend` (or its value), or ``"auto"``.
+    calibration : ndarray, shape (N, 1, 64, 64), optional
+        Frames for int8 calibration; without them ``ONNX_INT8`` is skipped.
+    probe : ndarray, shape (N, 1, 64, 64), optional
+        Frames on which each candidate is checked against eager fp32 (mean |Δp| within
+        :data:`MAX_PROBE_DIFF`); default: the calibration frames, else none.
+
+    Returns
+    -------
+    runner, backend : the callable and the back-end it uses
+
+    Raises
+    ------
+    SegmentationError
+        If a named back-end cannot be built (e.g. onnxruntime missing) or fails its probe.
+    """
+    if backend == "auto":
+        chain: tuple[Backend, ...] = FALLBACK_CHAIN
+    else:
+        try:
+            chain = (Backend(backend) if not isinstance(backend, Backend) else backend,)
+        except ValueError:
+            choices = ", ".join(["auto"] + [b.value for b in Backend])
+            raise SegmentationError(f"unknown segmentation back-end {backend!r}; choose one of {choices}") from None
+    reference = eager_runner(model)
+    probe = probe if probe is not None else calibration
+    failures: list[str] = []
+    for candidate in chain:
+        try:
+            if candidate is Backend.TORCH_FP32:
+                return reference, candidate
+            if candidate is Backend.ONNX_INT8 and calibration is None:
+                raise SegmentationError("no calibration frames given")
+            if candidate is Backend.TORCH_BF16 and not torch.backends.mkldnn.is_available():
+                raise SegmentationError("oneDNN is not available in this torch build")
+            if candidate in (Backend.ONNX_INT8, Backend.ONNX_FP32):
+                runner = onnx_runner(model, candidate is Backend.ONNX_INT8, calibration, cache_dir)
+            else:
+                runner = bf16_runner(model)
+            if probe is not None:
+                diff = float(np.abs(runner(probe) - reference(probe)).mean())
+                if not diff <= MAX_PROBE_DIFF[candidate]:
+                    raise SegmentationError(
+                        f"disagrees with eager fp32 by mean |Δp| {diff:.4f} > {MAX_PROBE_DIFF[candidate]}"
+                    )
+            return runner, candidate
+        except (ImportError, OSError, RuntimeError, ValueError, SegmentationError) as exc:
+            failures.append(f"{candidate.value}: {exc}")
+            log.info("segmentation back-end %s unavailable: %s", candidate.value, exc)
+            if len(chain) == 1:
+                raise SegmentationError(
+                    f"segmentation back-end {candidate.value} cannot run here: {exc}; use --backend auto"
+                ) from None
+    raise SegmentationError("no segmentation back-end works: " + "; ".join(failures))  # pragma: no cover
