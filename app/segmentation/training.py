@@ -600,6 +600,8 @@ class Trainer:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
+        if self.world > 1:
+            self._average_buffers()
         if self.teacher is not None:
             ema_update(self.teacher, self.student, cfg.ema_alpha)
         self.iteration += 1
@@ -608,6 +610,16 @@ class Trainer:
         terms["step_time_s"] = dt
         self.wall_s += dt
         return terms
+
+    @torch.no_grad()
+    def _average_buffers(self) -> None:
+        # DDP averages gradients, not BN running statistics: each rank's forward updates its
+        # own. Average them after every step so that all ranks (and the teacher EMA) agree.
+        dist = _dist()
+        for b in self.student.buffers():
+            if b.is_floating_point():
+                dist.all_reduce(b, op=dist.ReduceOp.SUM)
+                b.div_(self.world)
 
     def _te_end_epoch(self) -> None:
         a = self.config.te_alpha
