@@ -118,11 +118,15 @@ class ProbeGeometry:
 
     @classmethod
     def load(cls, path: str | None = None) -> ProbeGeometry:
-        """The probe geometry from ``resources/probe.toml`` if it has an image section, else defaults.
+        """The image geometry of ``resources/probe.toml`` (the probe calibration), else defaults.
 
-        Reads ``[image]`` keys ``rows``, ``cols``, ``width_mm``, ``depth_mm`` when present
-        (the calibration the kinematics module ships); the acoustic parameters keep
-        their defaults unless given.
+        Reads ``[image]`` ``width_px``, ``height_px``, ``width_mm``, ``height_mm``; the
+        acoustic parameters keep their defaults unless ``[acoustics]`` names them.
+
+        Raises
+        ------
+        ConfigError
+            If the file exists but its values are invalid (or an explicit ``path`` is missing).
         """
         from app.config import read_toml
 
@@ -133,13 +137,13 @@ class ProbeGeometry:
             if path is not None:
                 raise
             return cls()
-        section = raw.get("image", raw.get("probe", {}))
-        if not isinstance(section, dict):
-            return cls()
-        kwargs = {}
-        for name in cls.__dataclass_fields__:
-            if name in section:
-                kwargs[name] = section[name]
+        image = raw.get("image", {})
+        acoustics = raw.get("acoustics", {})
+        if not isinstance(image, dict) or not isinstance(acoustics, dict):
+            raise ConfigError("[image] and [acoustics] must be tables", p)
+        renames = {"width_px": "cols", "height_px": "rows", "width_mm": "width_mm", "height_mm": "depth_mm"}
+        kwargs = {new: image[old] for old, new in renames.items() if old in image}
+        kwargs.update({k: v for k, v in acoustics.items() if k in cls.__dataclass_fields__})
         try:
             return cls(**kwargs)
         except (TypeError, ValueError) as exc:
@@ -181,36 +185,57 @@ class ProbePose:
 
 
 @dataclass(frozen=True, slots=True)
-class NeedleInPlane:
-    """A needle in (or near) the image plane, in image mm.
+class Needle:
+    """A straight needle near the image slice, in image mm.
 
-    ``tip_mm`` = (x, z); ``direction`` = unit vector from the tip back towards the hub
-    (in image x, z); ``elevation_mm`` = out-of-plane distance (the needle fades when it
-    leaves the ~1 mm thick slice).
+    Coordinates are ``(x, z, y)``: lateral, depth below the probe face, and elevation
+    (out of the image plane). The slice has a finite thickness (~1.5 mm), so an in-plane
+    needle shows as a bright line and a needle crossing the plane — VeniBot's: it travels
+    along the vein, perpendicular to the cross-section — as a bright dot where its shaft
+    crosses the slice, each with a reverberation tail below.
+
+    Attributes
+    ----------
+    tip_mm : (x, z, y)
+    direction : (dx, dz, dy)
+        Unit vector from the tip back towards the hub.
+    diameter_mm : float
+        Outer diameter (0.8 mm = 21 G).
+    length_mm : float
+        Shaft length drawn behind the tip.
     """
 
-    tip_mm: tuple[float, float]
-    direction: tuple[float, float]
-    elevation_mm: float = 0.0
-    diameter_mm: float = 0.8  # 21 G
+    tip_mm: tuple[float, float, float]
+    direction: tuple[float, float, float]
+    diameter_mm: float = 0.8
+    length_mm: float = 60.0
 
     def __post_init__(self) -> None:
-        values = (*self.tip_mm, *self.direction, self.elevation_mm, self.diameter_mm)
-        if not all(math.isfinite(v) for v in values):
-            raise ValueError(f"needle geometry must be finite, got tip {self.tip_mm} direction {self.direction}")
-        if abs(math.hypot(*self.direction) - 1.0) > 1e-3:
+        values = (*self.tip_mm, *self.direction, self.diameter_mm, self.length_mm)
+        if len(self.tip_mm) != 3 or len(self.direction) != 3 or not all(math.isfinite(v) for v in values):
+            raise ValueError(f"needle tip {self.tip_mm} and direction {self.direction} must be finite 3-vectors")
+        if abs(math.sqrt(sum(d * d for d in self.direction)) - 1.0) > 1e-3:
             raise ValueError(f"needle direction {self.direction} must be a unit vector")
-        if not 0.1 <= self.diameter_mm <= 3.0:
-            raise ValueError(f"needle diameter {self.diameter_mm} mm is outside 0.1-3 mm")
+        if not 0.1 <= self.diameter_mm <= 3.0 or not 0 < self.length_mm <= 200:
+            raise ValueError(f"needle diameter {self.diameter_mm} mm / length {self.length_mm} mm out of range")
 
     @classmethod
-    def at_angle(
-        cls, tip_x_mm: float, tip_z_mm: float, angle_deg: float = 17.0, from_left: bool = True
-    ) -> NeedleInPlane:
-        """A needle whose shaft rises at ``angle_deg`` from the tip towards the left (or right)."""
+    def in_plane(cls, tip_x_mm: float, tip_z_mm: float, angle_deg: float = 17.0, from_left: bool = True) -> Needle:
+        """A needle in the image plane whose shaft rises at ``angle_deg`` towards the left (or right)."""
         a = math.radians(angle_deg)
         ux = -math.cos(a) if from_left else math.cos(a)
-        return cls(tip_mm=(tip_x_mm, tip_z_mm), direction=(ux, -math.sin(a)))
+        return cls(tip_mm=(tip_x_mm, tip_z_mm, 0.0), direction=(ux, -math.sin(a), 0.0))
+
+    @classmethod
+    def crossing(cls, x_mm: float, z_mm: float, advance_mm: float, angle_deg: float = 17.0) -> Needle:
+        """A needle travelling along the elevation axis at ``angle_deg`` below horizontal.
+
+        It crosses the image plane at ``(x_mm, z_mm)`` once its tip has advanced
+        ``advance_mm`` past the plane (negative: the tip is still in front of it).
+        """
+        a = math.radians(angle_deg)
+        tip = (x_mm, z_mm + advance_mm * math.sin(a), advance_mm * math.cos(a))
+        return cls(tip_mm=tip, direction=(0.0, -math.sin(a), -math.cos(a)))
 
 
 @dataclass(frozen=True, slots=True)
@@ -229,7 +254,7 @@ class ScanState:
     gel_mm: float = 0.6
     gain_offset_db: float = 0.0
     decorrelation: float = 0.2
-    needle: NeedleInPlane | None = None
+    needle: Needle | None = None
 
     def __post_init__(self) -> None:
         if self.frame_index < 0:
@@ -298,6 +323,8 @@ class SimFrame:
 COLLAPSED_HALF_HEIGHT_MM = 0.12
 #: Elevational decorrelation length of the speckle when moving along the arm, mm.
 ELEVATION_DECORRELATION_MM = 1.5
+#: Sigma of the elevation (slice thickness) beam profile, mm (~1.4 mm FWHM).
+ELEVATION_SIGMA_MM = 0.6
 #: Lateral half-extent of the per-volunteer tissue maps, mm.
 ARM_HALF_EXTENT_MM = 30.0
 
@@ -626,36 +653,48 @@ class ForearmSimulator:
         line = np.exp(-0.5 * (z / 0.12) ** 2) * np.clip(1.0 - (x / a) ** 2, 0, None)
         iq[rs, cs] += (2.0 * line).astype(np.float32)
 
-    def _draw_needle(self, iq, att, needle: NeedleInPlane) -> None:
-        """Specular shaft with a comet-tail reverberation below it and a partial shadow."""
-        vis = math.exp(-0.5 * (needle.elevation_mm / 0.6) ** 2)
-        if vis < 0.02:
+    def _draw_needle(self, iq, att, needle: Needle) -> None:
+        """Splat the shaft's specular top surface, weighted by the elevation beam profile.
+
+        Below it: a comet-tail reverberation (echoes bouncing inside the metal tube, one
+        per diameter) and a partial acoustic shadow.
+        """
+        step = 0.05
+        s = np.arange(0.0, needle.length_mm, step)
+        tx, tz, ty = needle.tip_mm
+        ux, uz, uy = needle.direction
+        y = ty + s * uy
+        w = np.exp(-0.5 * (y / ELEVATION_SIGMA_MM) ** 2)
+        keep = w > 0.01
+        if not keep.any():
             return
-        tx, tz = needle.tip_mm
-        ux, uz = needle.direction
-        length = 60.0
-        hx, hz = tx + ux * length, tz + uz * length
-        box = self._bbox((tx + hx) / 2, (tz + hz) / 2, abs(hx - tx) / 2 + 1.0, abs(hz - tz) / 2 + 4.0)
-        if box is None:
-            return
-        rs, cs = box
-        x = self._xs[cs][None, :] - tx
-        z = self._zs[rs][:, None] - tz
-        s = x * ux + z * uz  # along the shaft from the tip, mm
-        n = x * uz - z * ux  # across the shaft, mm
-        on = (s >= 0) & (s <= length)
+        x = tx + s[keep] * ux
+        z = tz + s[keep] * uz
+        w = w[keep]
         r = needle.diameter_mm / 2
-        amp = 9.0 * vis
-        shaft = np.where(
-            on, np.exp(-0.5 * (np.abs(n) - r) ** 2 / 0.06**2 * (np.abs(n) > r)) * (np.abs(n) < r + 0.3), 0.0
-        )
-        tail = np.zeros_like(shaft)
-        dz_rev = needle.diameter_mm * 1.1
-        for k in range(1, 6):
-            zk = z - k * dz_rev
-            nk = x * uz - zk * ux
-            tail += 0.55**k * np.exp(-0.5 * (nk / 0.09) ** 2) * on
-        iq[rs, cs] += (amp * (shaft + tail)).astype(np.float32)
-        att_sub = att[rs, cs]
-        att_sub += (np.abs(n) < r) * on * np.float32(6.0 * vis)
-        att[rs, cs] = att_sub
+        ci = np.rint((x + self.probe.width_mm / 2) / self._dxs - 0.5).astype(np.intp)
+        top = np.rint((z - r) / self._dzs - 0.5).astype(np.intp)
+        amp = 8.0 * w  # per 0.05 mm of shaft: an in-plane shaft adds ~24 per sample column
+        rev_rows = np.rint(needle.diameter_mm * 1.1 / self._dzs).astype(np.intp)
+        idx, val = [], []
+        for k in range(6):  # the surface echo, then the comet tail
+            ri = top + (k * rev_rows + (1 if k else 0))
+            idx.append(ri)
+            val.append(amp * 0.5**k)
+        self._splat(iq, np.concatenate(idx), np.tile(ci, 6), np.concatenate(val))
+        # Partial shadow: the tube reflects most of the energy; count each sample column once.
+        sh = np.zeros((self._nz, self._nx), np.float32)
+        self._splat(sh, top + 1, ci, w)
+        sh = np.minimum(sh, 1.0)
+        depth_rows = max(1, int(round(needle.diameter_mm / self._dzs)))
+        shadow = np.zeros_like(sh)
+        for k in range(depth_rows):
+            shadow[k:] += sh[: self._nz - k] if k else sh
+        att += 2.5 * np.minimum(shadow, 1.0)
+
+    def _splat(self, target: np.ndarray, rows: np.ndarray, cols: np.ndarray, values: np.ndarray) -> None:
+        """``target[rows, cols] += values`` with repeats summed, out-of-grid points dropped."""
+        ok = (rows >= 0) & (rows < self._nz) & (cols >= 0) & (cols < self._nx)
+        flat = rows[ok] * self._nx + cols[ok]
+        acc = np.bincount(flat, weights=values[ok], minlength=self._nz * self._nx)
+        target += acc.reshape(self._nz, self._nx).astype(np.float32)
