@@ -191,3 +191,11 @@ def test_frame_transforms_are_rigid(kin):
     for t in kin.fk({1: 40.0, 2: 70.0, 3: 20.0, 4: 33.0, 5: 25.0, 6: 40.0}).values():
         np.testing.assert_allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-12)
         assert np.linalg.det(t[:3, :3]) == pytest.approx(1.0)
+
+
+def test_robot_model_package_loader_and_uris():
+    import robot_model
+
+    assert robot_model.load().model.nq == 6
+    for joint in ET.parse(robot_model.URDF_PATH).getroot().iter("mesh"):
+        assert robot_model.resolve_uri(joint.get("filename")).is_file()

@@ -101,6 +101,12 @@ def test_a_rotated_calibration_is_honoured(tmp_path):
     base_T_img = kin.fk({**pose, 5: 0.0, 6: 0.0})["base_T_us_image"]
     expected = (base_T_img @ np.array([20 * 14.4 / 70 * 1e-3, 30 * 24 / 70 * 1e-3, 0.0, 1.0]))[:3] * 1e3
     np.testing.assert_allclose(kin.pixel_to_base_mm(20, 30, pose), expected, atol=1e-9)
+    # independently of the modified model: base_T_probe_face (from the URDF) @ the calibration
+    face_T_img = kin.probe.probe_face_T_us_image.copy()
+    face_T_img[:3, 3] *= 1e-3
+    base_T_face = kin.fk({**pose, 5: 0.0, 6: 0.0})["base_T_probe_face"]
+    np.testing.assert_allclose(base_T_face @ face_T_img, base_T_img, atol=1e-12)
+    assert not np.allclose(base_T_img, Kinematics.load().fk({**pose, 5: 0.0, 6: 0.0})["base_T_us_image"])
 
 
 @pytest.mark.parametrize(
