@@ -374,7 +374,10 @@ class IgtlSource(BaseSource):
                 self._last_error = f"connection lost: {exc}"
                 log.warning("%s: %s; reconnecting", self.uri, self._last_error)
             finally:
-                self._connected = False
+                with self._lock:  # state and flag change together, as observers expect
+                    self._connected = False
+                    if not self._stop.is_set():
+                        self._set_state(SourceState.CONNECTING, "")
                 with contextlib.suppress(OSError):
                     sock.close()
             if self._stop.wait(backoff_s):

@@ -564,9 +564,9 @@ class RecordingReader:
         while end > 0 and n - end < self.TAIL_CHECK and not _record_ok(records[end - 1]):
             end -= 1
         if end < n:
-            if end == 0 and n >= self.TAIL_CHECK:
+            if end == 0:
                 raise RecordingError(
-                    f"{self._frames_path}: the last {self.TAIL_CHECK} frame records fail their checksum; "
+                    f"{self._frames_path}: the last {n - end} frame records fail their checksum and none is valid; "
                     "the file is not a recording stream or is badly damaged"
                 )
             self.problems.append(f"{n - end} invalid frame record(s) at the end ignored (torn write)")

@@ -597,7 +597,7 @@ class ReplaySource(BaseSource):
         self._set_state(SourceState.STREAMING if self._playing else SourceState.PAUSED, self._describe())
 
     def _describe(self) -> str:
-        n = self._reader.known_length() if self._reader else None
+        n = self._reader.known_length() if self._reader is not None else None
         rate = "as fast as possible" if self._fps == 0 else f"{self._effective_fps():g} fps"
         return f"{'?' if n is None else n} frames, replay at {rate}{', looping' if self._loop else ''}"
 
@@ -608,7 +608,7 @@ class ReplaySource(BaseSource):
 
     def _file_fps(self) -> float:
         """The file's own rate (timestamps of files without timing are index / this)."""
-        native = self._reader.native_fps if self._reader else None
+        native = self._reader.native_fps if self._reader is not None else None
         return native if native and math.isfinite(native) and native > 0 else DEFAULT_FPS
 
     def _effective_fps(self) -> float:
@@ -633,7 +633,7 @@ class ReplaySource(BaseSource):
     @property
     def length(self) -> int | None:
         """Number of frames, when known."""
-        return self._reader.known_length() if self._reader else None
+        return self._reader.known_length() if self._reader is not None else None
 
     @property
     def fps(self) -> float | None:
@@ -796,7 +796,7 @@ class ReplaySource(BaseSource):
                 return Frame(image=image, timestamp_s=float(ts), index=frame_index, truth=truth, meta=meta)
 
     def _first_ts(self) -> float:
-        first = self._reader.get(0) if self._reader else None
+        first = self._reader.get(0) if self._reader is not None else None
         if first is not None and first.timestamp_s is not None:
             return float(first.timestamp_s)
         return 0.0

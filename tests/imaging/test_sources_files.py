@@ -1,0 +1,429 @@
+"""File, folder, video and camera sources; the URI factory; normalisation; replay controls."""
+
+from __future__ import annotations
+
+import time
+
+import cv2
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from app.errors import SourceError, SourceTimeoutError
+from app.imaging.source import FRAME_SHAPE, FrameSource, SourceState
+from app.imaging.sources import (
+    CameraSource,
+    FolderSource,
+    ImageNormalizer,
+    NpzSource,
+    VideoSource,
+    make_source,
+    mask_centroid_px,
+    natural_key,
+    open_source,
+)
+
+
+def _frames(n: int, seed: int = 0, shape=FRAME_SHAPE) -> np.ndarray:
+    return np.random.default_rng(seed).integers(0, 256, (n, *shape), dtype=np.uint8)
+
+
+@pytest.fixture
+def npz_path(tmp_path):
+    frames = _frames(12)
+    masks = np.zeros_like(frames)
+    masks[:, 30:40, 20:30] = 1
+    path = tmp_path / "clip.npz"
+    np.savez(path, frames=frames, masks=masks)
+    return path, frames, masks
+
+
+def _write_video(path, n=8, size=(120, 90), fps=25.0):
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
+    assert writer.isOpened()
+    for i in range(n):
+        writer.write(np.full((size[1], size[0], 3), 20 + i * 25, np.uint8))
+    writer.release()
+    return path
+
+
+# -- npz --------------------------------------------------------------------------------------
+
+
+def test_npz_returns_every_frame_with_truth(npz_path):
+    path, frames, masks = npz_path
+    with open_source(path, fps=0) as src:
+        assert isinstance(src, FrameSource)
+        got = list(src)
+        assert src.status().state is SourceState.ENDED
+        assert src.read(0.1) is None  # an ended source keeps answering None
+    assert len(got) == len(frames)
+    for i, f in enumerate(got):
+        assert f.index == i
+        assert f.image.dtype == np.uint8 and f.image.shape == FRAME_SHAPE
+        np.testing.assert_array_equal(f.image, frames[i])
+        np.testing.assert_array_equal(f.truth.mask, masks[i])
+        assert f.truth.centroid_px == pytest.approx((24.5, 34.5))
+    ts = [f.timestamp_s for f in got]
+    assert ts == sorted(ts)
+    assert src.status().state is SourceState.CLOSED
+
+
+def test_npz_labeled_and_volunteer_keys(tmp_path):
+    frames = _frames(4)
+    masks = np.ones_like(frames)
+    path = tmp_path / "ds.npz"
+    np.savez(path, frames=frames, masks=masks, volunteer=np.array([0, 0, 1, 1]), labeled=np.array([1, 0, 1, 0], bool))
+    with open_source(path, fps=0) as src:
+        got = list(src)
+    assert [f.truth is not None for f in got] == [True, False, True, False]
+    assert [f.meta["volunteer"] for f in got] == [0, 0, 1, 1]
+
+
+def test_npz_replays_at_its_own_rate(tmp_path):
+    path = tmp_path / "timed.npz"
+    np.savez(path, frames=_frames(6), fps=np.array(50.0))
+    with open_source(path) as src:
+        t0 = time.monotonic()
+        got = list(src)
+        elapsed = time.monotonic() - t0
+    assert len(got) == 6
+    assert elapsed >= 5 / 50 * 0.9  # 5 intervals at 50 Hz
+    assert got[-1].timestamp_s == pytest.approx(5 / 50)
+
+
+def test_chosen_fps_from_uri(npz_path):
+    path, frames, _ = npz_path
+    with open_source(f"{path}?fps=100") as src:
+        assert src.fps == 100.0
+        t0 = time.monotonic()
+        for _ in range(6):
+            src.read(1.0)
+        assert time.monotonic() - t0 >= 5 / 100 * 0.9
+
+
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [
+        (b"PK\x03\x04 definitely not a zip", "cannot read"),
+        (b"", "cannot read"),
+    ],
+)
+def test_corrupt_npz_is_a_source_error(tmp_path, content, match):
+    path = tmp_path / "bad.npz"
+    path.write_bytes(content)
+    with pytest.raises(SourceError, match=match):
+        open_source(path)
+
+
+def test_truncated_npz_is_a_source_error(tmp_path, npz_path):
+    path, _, _ = npz_path
+    data = path.read_bytes()
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(SourceError):
+        open_source(cut)
+
+
+def test_npz_without_frames_or_wrong_masks(tmp_path):
+    p = tmp_path / "noframes.npz"
+    np.savez(p, images=_frames(2))
+    with pytest.raises(SourceError, match="no 'frames'"):
+        open_source(p)
+    p2 = tmp_path / "badmasks.npz"
+    np.savez(p2, frames=_frames(3), masks=np.zeros((2, 70, 70), np.uint8))
+    with pytest.raises(SourceError, match="masks"):
+        open_source(p2)
+
+
+def test_nan_frames_are_dropped_never_passed_on(tmp_path):
+    frames = np.random.default_rng(1).random((5, 70, 70)).astype(np.float32)
+    frames[2, 10, 10] = np.nan
+    path = tmp_path / "f.npz"
+    np.savez(path, frames=frames)
+    with open_source(path, fps=0) as src:
+        got = list(src)
+        assert "NaN" in src.status().message
+    assert [f.index for f in got] == [0, 1, 3, 4]
+    for f in got:
+        assert f.image.dtype == np.uint8
+        np.testing.assert_array_equal(f.image, np.rint(frames[f.index] * 255).astype(np.uint8))
+
+
+# -- normalisation --------------------------------------------------------------------------
+
+
+def test_resize_and_grey_note_logged_once(caplog):
+    norm = ImageNormalizer("test:", channel_order="bgr")
+    colour = np.zeros((140, 100, 3), np.uint8)
+    colour[..., 2] = 200  # red in BGR
+    with caplog.at_level("WARNING"):
+        for _ in range(5):
+            image, meta = norm(colour)
+    assert image.shape == FRAME_SHAPE and image.dtype == np.uint8
+    assert meta["original_shape"] == (140, 100)
+    assert meta["converted"] == "colour_to_grey"
+    assert int(image[35, 35]) == round(0.299 * 200)
+    resize_notes = [r for r in caplog.records if "resized" in r.getMessage()]
+    assert len(resize_notes) == 1
+
+
+def test_sixteen_bit_uses_the_data_bit_depth():
+    norm = ImageNormalizer("test:")
+    twelve_bit = np.full(FRAME_SHAPE, 4095, np.uint16)
+    image, _ = norm(twelve_bit)
+    assert int(image.max()) == 255  # 12-bit full scale, not 16x too dark
+    half, _ = norm(np.full(FRAME_SHAPE, 2048, np.uint16))
+    assert int(half[0, 0]) == round(2048 * 255 / 4095)
+
+
+@pytest.mark.parametrize(
+    "shape",
+    [(70, 70), (1, 70, 70), (70, 70, 1), (1, 70, 70, 3), (70, 70, 3), (3, 70, 70), (1, 1, 70, 70)],
+)
+def test_igtl_like_shapes_become_frames(shape):
+    a = np.full(shape, 100, np.uint8)
+    image, _ = ImageNormalizer("test:")(a)
+    assert image.shape == FRAME_SHAPE
+    assert int(image[5, 5]) == 100
+
+
+@pytest.mark.parametrize("bad", [np.zeros(5), np.zeros((0, 70)), np.array([["a"]], dtype=object)])
+def test_non_images_are_refused(bad):
+    with pytest.raises(SourceError):
+        ImageNormalizer("test:")(bad)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    rows=st.integers(8, 200),
+    cols=st.integers(8, 200),
+    dtype=st.sampled_from([np.uint8, np.uint16, np.float32, np.float64, np.int16, np.bool_]),
+)
+def test_any_image_becomes_a_uint8_frame(rows, cols, dtype):
+    a = (np.random.default_rng(rows * cols).random((rows, cols)) * 200).astype(dtype)
+    image, _ = ImageNormalizer("prop:")(a)
+    assert image.shape == FRAME_SHAPE and image.dtype == np.uint8
+
+
+def test_natural_order_and_centroid():
+    names = ["img10.png", "img2.png", "img1.png", "Img3.png"]
+    assert sorted(names, key=natural_key) == ["img1.png", "img2.png", "Img3.png", "img10.png"]
+    m = np.zeros(FRAME_SHAPE, np.uint8)
+    assert mask_centroid_px(m) is None
+    m[10, 20] = 1
+    assert mask_centroid_px(m) == (20.0, 10.0)
+
+
+# -- video and folders --------------------------------------------------------------------
+
+
+def test_video_file_replays_resized_grey_at_its_fps(tmp_path):
+    path = _write_video(tmp_path / "clip.avi", n=8, fps=25.0)
+    with open_source(path) as src:
+        assert isinstance(src, VideoSource)
+        t0 = time.monotonic()
+        got = list(src)
+        elapsed = time.monotonic() - t0
+    assert len(got) == 8
+    assert elapsed >= 7 / 25 * 0.9
+    for i, f in enumerate(got):
+        assert f.image.shape == FRAME_SHAPE
+        assert f.meta["original_shape"] == (90, 120)
+        assert abs(int(f.image.mean()) - (20 + i * 25)) <= 3  # MJPG is lossy
+        assert f.timestamp_s == pytest.approx(i / 25)
+
+
+def test_video_seek_reads_the_right_frame(tmp_path):
+    path = _write_video(tmp_path / "clip.avi", n=8)
+    with open_source(path, fps=0) as src:
+        src.seek(5)
+        f = src.read(1.0)
+        assert f.index == 5
+        assert abs(int(f.image.mean()) - (20 + 5 * 25)) <= 3
+
+
+def test_corrupt_video_is_a_source_error(tmp_path):
+    path = tmp_path / "broken.mp4"
+    path.write_bytes(b"\x00\x00\x00\x18ftypmp42" + b"\x13" * 200)
+    with pytest.raises(SourceError):
+        open_source(path)
+
+
+def test_folder_of_pngs_in_natural_order_with_masks(tmp_path):
+    frames = _frames(3, shape=(35, 35))
+    for i, name in enumerate(["f1", "f2", "f10"]):
+        cv2.imwrite(str(tmp_path / f"{name}.png"), frames[i])
+    mask = np.zeros((35, 35), np.uint8)
+    mask[10:20, 10:20] = 255
+    cv2.imwrite(str(tmp_path / "f2_mask.png"), mask)
+    with open_source(tmp_path, fps=0) as src:
+        assert isinstance(src, FolderSource)
+        got = list(src)
+    assert [f.meta["file"] for f in got] == ["f1.png", "f2.png", "f10.png"]
+    assert got[0].truth is None and got[1].truth is not None
+    assert set(np.unique(got[1].truth.mask)) == {0, 1}
+    expected = cv2.resize(frames[0], (70, 70), interpolation=cv2.INTER_AREA)
+    np.testing.assert_array_equal(got[0].image, expected)
+
+
+def test_folder_nested_by_volunteer(tmp_path):
+    for vol in ("v2", "v10"):
+        (tmp_path / vol).mkdir()
+        cv2.imwrite(str(tmp_path / vol / "a.png"), _frames(1)[0])
+    with open_source(tmp_path, fps=0) as src:
+        assert [f.meta["volunteer"] for f in src] == ["v2", "v10"]
+
+
+def test_corrupt_image_in_folder_is_a_source_error(tmp_path):
+    cv2.imwrite(str(tmp_path / "a1.png"), _frames(1)[0])
+    (tmp_path / "a2.png").write_bytes(b"not a png")
+    with open_source(tmp_path, fps=0) as src:
+        assert src.read(1.0).index == 0
+        with pytest.raises(SourceError, match="a2.png"):
+            src.read(1.0)
+        assert src.status().state is SourceState.ERROR
+
+
+def test_empty_folder_is_a_source_error(tmp_path):
+    with pytest.raises(SourceError, match="no image files"):
+        open_source(tmp_path)
+
+
+# -- replay controls ----------------------------------------------------------------------
+
+
+def test_pause_step_seek_resume(npz_path):
+    path, frames, _ = npz_path
+    src = NpzSource(path, fps=1000.0, paused=True)
+    src.open()
+    try:
+        assert src.status().state is SourceState.PAUSED
+        t0 = time.monotonic()
+        with pytest.raises(SourceTimeoutError, match="paused"):
+            src.read(0.05)
+        assert time.monotonic() - t0 < 0.5
+        src.step()
+        assert src.read(0.1).index == 0
+        with pytest.raises(SourceTimeoutError):
+            src.read(0.02)
+        src.step(2)
+        assert [src.read(0.1).index, src.read(0.1).index] == [1, 2]
+        src.seek(7)
+        src.step()
+        f = src.read(0.1)
+        assert f.index == 7
+        np.testing.assert_array_equal(f.image, frames[7])
+        src.resume()
+        assert src.status().state is SourceState.STREAMING
+        assert [f.index for f in src] == [8, 9, 10, 11]
+        assert src.status().state is SourceState.ENDED
+        src.seek(0)  # seeking after the end replays
+        assert src.read(0.5).index == 0
+        with pytest.raises(SourceError, match="past the last"):
+            src.seek(12)
+        with pytest.raises(SourceError):
+            src.step(0)
+    finally:
+        src.close()
+    with pytest.raises(SourceError, match="closed"):
+        src.read(0.1)
+
+
+def test_loop_keeps_timestamps_increasing(npz_path):
+    path, _, _ = npz_path
+    with open_source(path, fps=0, loop=True) as src:
+        got = [src.read(0.5) for _ in range(30)]
+    assert [f.index for f in got[:14]] == [*range(12), 0, 1]
+    assert got[12].meta["loop"] == 1
+    ts = [f.timestamp_s for f in got]
+    assert all(b > a for a, b in zip(ts, ts[1:], strict=False))
+
+
+def test_read_never_blocks_beyond_its_timeout(tmp_path):
+    path = tmp_path / "slow.npz"
+    np.savez(path, frames=_frames(3), fps=np.array(0.5))  # one frame every 2 s
+    with open_source(path) as src:
+        src.read(0.5)
+        t0 = time.monotonic()
+        with pytest.raises(SourceTimeoutError, match="due in"):
+            src.read(0.1)
+        assert time.monotonic() - t0 < 0.6
+
+
+def test_listeners_see_state_changes(npz_path):
+    path, _, _ = npz_path
+    src = make_source(path, fps=0)
+    seen = []
+    unsubscribe = src.subscribe(lambda s: seen.append(s.state))
+    src.open()
+    src.pause()
+    src.resume()
+    unsubscribe()
+    src.close()
+    assert SourceState.STREAMING in seen and SourceState.PAUSED in seen
+    assert SourceState.CLOSED not in seen
+
+
+# -- factory ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("uri", ["foo://bar", "rtsp://cam/1", "nosuchscheme:3"])
+def test_unknown_scheme_lists_what_is_supported(uri):
+    with pytest.raises(SourceError, match="supported sources"):
+        make_source(uri)
+
+
+def test_missing_file_and_unknown_extension(tmp_path):
+    with pytest.raises(SourceError, match="no such file"):
+        open_source(tmp_path / "nope.npz")
+    odd = tmp_path / "notes.txt"
+    odd.write_text("hi")
+    with pytest.raises(SourceError, match="unknown file type"):
+        open_source(odd)
+
+
+def test_bad_query_options(npz_path):
+    path, _, _ = npz_path
+    with pytest.raises(SourceError, match="fps"):
+        make_source(f"{path}?fps=fast")
+    with pytest.raises(SourceError, match="unknown option"):
+        make_source(f"{path}?colour=1")
+    with pytest.raises(SourceError, match="fps"):
+        make_source(path, fps=-1)
+
+
+# -- camera -------------------------------------------------------------------------------
+
+
+def test_absent_camera_is_a_clear_error_not_a_hang():
+    t0 = time.monotonic()
+    with pytest.raises(SourceError, match="camera"):
+        open_source("camera:57", open_timeout_s=3.0)
+    assert time.monotonic() - t0 < 4.0
+
+
+def test_camera_that_never_opens_times_out():
+    class Hanging:
+        def __init__(self):
+            time.sleep(5)
+
+    src = CameraSource(0, open_timeout_s=0.2, capture_factory=Hanging)
+    t0 = time.monotonic()
+    with pytest.raises(SourceError, match="did not open"):
+        src.open()
+    assert time.monotonic() - t0 < 1.0
+    assert src.status().state is SourceState.ERROR
+
+
+def test_camera_grabber_delivers_and_recovers(tmp_path):
+    video = _write_video(tmp_path / "cam.avi", n=5)
+    src = CameraSource(0, capture_factory=lambda: cv2.VideoCapture(str(video)), max_backoff_s=0.2)
+    with src:
+        first = src.read(2.0)
+        assert first.image.shape == FRAME_SHAPE
+        # the "camera" runs out after 5 frames: the grabber reopens it and frames keep coming
+        indices = [src.read(3.0).index for _ in range(8)]
+    assert indices == sorted(indices) and indices[-1] >= 6
+    assert src.status().state is SourceState.CLOSED
