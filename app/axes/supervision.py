@@ -35,6 +35,7 @@ class TripCause(enum.Enum):
     BUS_ERROR = "bus_error"  # send failed, adapter gone
     NMT_STATE = "nmt_state"  # drive rebooted or left OPERATIONAL
     E_STOP = "e_stop"  # operator / app quick stop
+    COMMAND_FAILED = "command_failed"  # enable / home / move failed (timeout, refused)
 
 
 @dataclass(frozen=True, slots=True)

@@ -140,8 +140,6 @@ def _backend_options(args: argparse.Namespace, config) -> dict:
         "can_bitrate": args.can_bitrate,
         "can_config": args.can_config,
         "canopen_config": args.canopen_config,
-        # run() has refused --axes canopen without --real / VENIBOT_ALLOW_REAL_AXES=1 already.
-        "real": bool(args.real or os.environ.get(ALLOW_REAL_ENV) == "1"),
     }
 
 

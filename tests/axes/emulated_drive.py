@@ -137,6 +137,8 @@ class EmulatedDrive:
         mode_switch_delay_s: float = 0.02,
         state_delay_s: float = 0.0,
         initial_position_counts: int = 0,
+        ignore_homing_start: bool = False,
+        fail_homing: bool = False,
     ) -> None:
         self.node_id = node_id
         self.pdo_configurable = pdo_configurable
@@ -169,8 +171,9 @@ class EmulatedDrive:
         self._pending_state: tuple[Cia402State, float] | None = None
         # Fault injection switches
         self.stalled = False
-        self.fail_homing = False
-        self.ignore_homing_start = False
+        self.fail_homing = fail_homing
+        #: Like EPOS4: a homing start while HALT is set is accepted but never runs.
+        self.ignore_homing_start = ignore_homing_start
         self.sdo_aborts: dict[tuple[int, int], int] = {}
         self.heartbeat_enabled = True
         # PDO runtime
@@ -221,14 +224,15 @@ class EmulatedDrive:
                 sw |= 1 << 12  # setpoint acknowledge
         return sw
 
-    def raise_fault(self, code: int) -> None:
+    def raise_fault(self, code: int, emcy: bool = True) -> None:
         """Enter FAULT (via fault reaction, transition 13/14) and send EMCY ``code``."""
         with self.lock:
             self.error_code = code
             self.state = S.FAULT
             self.velocity = 0.0
             self._following_since = None
-        self.node.emcy.send(code, 0x01)
+        if emcy:
+            self.node.emcy.send(code, 0x01)
         self._publish_change()
 
     def stop_heartbeat(self) -> None:
@@ -431,7 +435,9 @@ class EmulatedDrive:
                 new = S.OPERATION_ENABLED  # 16
         if new is not state:
             if self.state_delay_s > 0:
-                self._pending_state = (new, time.monotonic() + self.state_delay_s)
+                # A repeated controlword (cyclic RPDO) does not restart the delay.
+                if self._pending_state is None or self._pending_state[0] is not new:
+                    self._pending_state = (new, time.monotonic() + self.state_delay_s)
             else:
                 self._enter(new)
         # Mode-specific edges, only while enabled.
@@ -668,3 +674,49 @@ class FrameRecorder:
 
 
 __all__ = ["DriveBank", "EmulatedDrive", "FrameRecorder", "Od", "build_object_dictionary"]
+
+
+# -- test helpers ----------------------------------------------------------------------
+def write_canopen_toml(
+    path,
+    axes: Iterable[int] = (5, 6),
+    node_ids: Mapping[int, int] | None = None,
+    drive_extra: Mapping[int, str] | None = None,
+    **top,
+):
+    """Write a small ``canopen.toml`` for ``axes`` (node id = axis unless overridden).
+
+    ``top`` values are TOML top-level keys (strings quoted automatically).
+    """
+    axes = list(axes)
+    settings = {
+        "heartbeat_period_ms": 20,
+        "heartbeat_timeout_ms": 100,
+        "state_timeout_s": 0.5,
+        "mode_timeout_s": 0.5,
+        "homing_order": sorted(axes, reverse=True),
+        **top,
+    }
+    lines = []
+    for key, value in settings.items():
+        if isinstance(value, str):
+            lines.append(f'{key} = "{value}"')
+        else:
+            lines.append(f"{key} = {value!r}".replace("(", "[").replace(")", "]"))
+    for axis in axes:
+        nid = (node_ids or {}).get(axis, axis)
+        lines += ["", f"[drives.{axis}]", f"node_id = {nid}", "following_error_limit = 1.0"]
+        if drive_extra and axis in drive_extra:
+            lines.append(drive_extra[axis])
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def decode_rpdo1(frames: Iterable[can.Message], node_id: int) -> list[tuple[float, int, int]]:
+    """(timestamp s, controlword, target counts) of every RPDO1 frame to ``node_id``."""
+    out = []
+    for msg in frames:
+        if msg.arbitration_id == 0x200 + node_id and len(msg.data) >= 6:
+            cw, target = struct.unpack_from("<Hi", bytes(msg.data))
+            out.append((msg.timestamp, cw, target))
+    return out

@@ -10,6 +10,7 @@ from app.axes.canopen.cia402 import Cia402State, Command, Controlword, Operation
 from app.axes.canopen.config import CanopenConfig, DriveConfig, MotionMode, PdoUse, load_canopen_config
 
 __all__ = [
+    "create_backend",
     "BusSettings",
     "CanopenAxes",
     "CanopenConfig",
@@ -24,3 +25,20 @@ __all__ = [
     "load_canopen_config",
     "open_bus",
 ]
+
+
+def create_backend(*, config=None, real: bool = False, **options) -> CanopenAxes:
+    """Factory used by :func:`app.axes.create_backend` (``config`` is the AxesConfig).
+
+    Raises
+    ------
+    ConfigError
+        On an option the CANopen backend does not know.
+    """
+    from app.errors import ConfigError
+
+    allowed = {"canopen_config", "can_interface", "can_channel", "can_bitrate", "can_config", "spin_s"}
+    unknown = set(options) - allowed
+    if unknown:
+        raise ConfigError(f"options {sorted(unknown)} do not apply to the CANopen axes; allowed: {sorted(allowed)}")
+    return CanopenAxes(real=real, axes_config=config, **options)

@@ -77,6 +77,8 @@ _START_TOLERANCE = 0.05
 #: Objects some CiA 402 drives lack; a drive that refuses them is still usable.
 _OPTIONAL_OBJECTS = {Od.COMMUNICATION_CYCLE_PERIOD, Od.INTERPOLATION_TIME_PERIOD, Od.SOFTWARE_POSITION_LIMIT}
 _NOT_IN_OD = {0x06020000, 0x06090011}
+#: Drive following error window 0x6065 = this x the host's following_error_limit.
+_DRIVE_WINDOW_FACTOR = 1.5
 
 
 class _Axis:
@@ -273,10 +275,8 @@ class CanopenAxes:
             self._teardown()
             raise
         with self._lock:
-            faulted = [ax for ax in self._axes.values() if ax.state in (S.FAULT, S.FAULT_REACTION_ACTIVE)]
-            self._state = BackendState.FAULT if faulted else BackendState.DISABLED
-            if faulted:
-                self._message = f"{faulted[0].label()} is in FAULT at connect; run reset"
+            if self.supervisor.allow_setpoints():
+                self._state = BackendState.DISABLED
         logger.info("connected to %d drives on %s", len(self._axes), self._bus_name)
         self._notify(force=True)
 
@@ -316,7 +316,14 @@ class CanopenAxes:
         writes: list[tuple[int, int, str, int]] = [
             (Od.PRODUCER_HEARTBEAT_TIME, 0, "H", self.config.heartbeat_period_ms),
             (Od.QUICK_STOP_DECELERATION, 0, "I", cfg.acceleration_units(lim.max_acceleration)),
-            (Od.FOLLOWING_ERROR_WINDOW, 0, "I", max(1, int(round(cfg.following_error_limit * cfg.counts_per_unit)))),
+            # The drive's own window is the backstop if the host stops supervising;
+            # it is wider so the host, which names axis and cause, trips first.
+            (
+                Od.FOLLOWING_ERROR_WINDOW,
+                0,
+                "I",
+                max(1, int(round(_DRIVE_WINDOW_FACTOR * cfg.following_error_limit * cfg.counts_per_unit))),
+            ),  # fmt: skip
             (Od.MAX_PROFILE_VELOCITY, 0, "I", cfg.velocity_units(lim.max_velocity)),
             (Od.PROFILE_VELOCITY, 0, "I", cfg.velocity_units(lim.max_velocity)),
             (Od.PROFILE_ACCELERATION, 0, "I", cfg.acceleration_units(lim.max_acceleration)),
@@ -408,12 +415,20 @@ class CanopenAxes:
                 self._cond.wait(remaining)
 
     def _settle_initial_state(self) -> None:
-        """Leave no drive enabled from a previous session: nothing moves on connect."""
+        """Nothing moves on connect: drives left enabled by an earlier session are
+        disabled; a drive found quick-stopped or in fault stays so and latches
+        supervision, so the operator must ``reset`` before anything is enabled."""
         for ax in self._axes.values():
             ax.target_counts = ax.position_counts
-            ax.setpoint = ax.position
-            if ax.state in (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE, S.SWITCHED_ON, S.READY_TO_SWITCH_ON):
+            ax.setpoint = ax.previous_setpoint = ax.position
+        for ax in self._axes.values():
+            if ax.state in (S.OPERATION_ENABLED, S.SWITCHED_ON, S.READY_TO_SWITCH_ON):
                 self._drive_to(ax, S.SWITCH_ON_DISABLED)
+        for ax in self._axes.values():
+            if ax.state is S.QUICK_STOP_ACTIVE:
+                self.supervisor.trip(TripCause.E_STOP, ax.axis, f"{ax.label()} was found quick-stopped at connect")
+            elif ax.state in (S.FAULT, S.FAULT_REACTION_ACTIVE):
+                self.supervisor.drive_fault(ax.axis, f"found in fault at connect (statusword 0x{ax.statusword:04X})")
 
     def close(self) -> None:
         """Disable every axis (best effort), stop the threads and release the bus."""
@@ -685,8 +700,9 @@ class CanopenAxes:
         self._stream = None
         self._cancel.set()
         with self._cond:
-            self._error = trip.error()
-            self._message = str(self._error)
+            if trip.cause is not TripCause.COMMAND_FAILED:  # _fail_safe keeps the original error
+                self._error = trip.error()
+                self._message = str(self._error)
             if trip.cause is TripCause.E_STOP:
                 self._state = BackendState.QUICK_STOP
                 if self._outcome is MotionOutcome.RUNNING:
@@ -812,15 +828,16 @@ class CanopenAxes:
         return chosen
 
     def _fail_safe(self, exc: AxisError) -> None:
-        """A command failed: stop every axis, latch the error."""
-        self._send_quick_stop_all()
-        self._stream = None
+        """A command failed: latch supervision (quick stop to every axis), keep ``exc``."""
         with self._cond:
+            # Before the trip, so no waiter ever sees a generic outcome or error.
             self._error = exc
             self._message = str(exc)
-            self._state = BackendState.FAULT
             if self._outcome is MotionOutcome.RUNNING:
                 self._outcome = MotionOutcome.TIMED_OUT if isinstance(exc, AxisTimeoutError) else MotionOutcome.FAULTED
+        self.supervisor.trip(TripCause.COMMAND_FAILED, exc.axis, str(exc))
+        with self._cond:
+            self._state = BackendState.FAULT
             self._cond.notify_all()
         self._notify(force=True)
 

@@ -1,0 +1,477 @@
+"""CiA 402 backend against emulated drives on python-can's ``virtual`` bus.
+
+Every test opens its own virtual channel, and the ``rig`` fixture closes backend, drives
+and recorder, so no thread or bus outlives a test.
+"""
+
+from __future__ import annotations
+
+import time
+import uuid
+
+import numpy as np
+import pytest
+from emulated_drive import DriveBank, FrameRecorder, decode_rpdo1, write_canopen_toml
+
+from app.axes.base import BackendState, MotionOutcome
+from app.axes.canopen import CanopenAxes, Cia402State
+from app.axes.canopen.backend import _Stream
+from app.axes.supervision import TripCause
+from app.errors import AxisConnectionError, AxisError, AxisFaultError, AxisLimitError, AxisTimeoutError, ConfigError
+from app.planning import plan_move
+
+pytestmark = pytest.mark.timeout(30)
+
+QUICK_STOP_CW = 0x02
+
+
+class Rig:
+    def __init__(self, tmp_path, axes, node_ids=None, drive_extra=None, bank_nodes=None, per_node=None, **top):
+        self.channel = f"venibot-test-{uuid.uuid4().hex[:10]}"
+        self.toml = write_canopen_toml(
+            tmp_path / f"{self.channel}.toml", axes, node_ids=node_ids, drive_extra=drive_extra, **top
+        )
+        nodes = bank_nodes if bank_nodes is not None else [(node_ids or {}).get(a, a) for a in axes]
+        self.drive_options = {}
+        self.bank = DriveBank(self.channel, nodes, per_node=per_node)
+        self.recorder = FrameRecorder(self.channel)
+        self.backend = CanopenAxes(
+            real=True, canopen_config=self.toml, can_interface="virtual", can_channel=self.channel
+        )
+
+    def close(self):
+        self.backend.close()
+        self.bank.close()
+        self.recorder.close()
+
+
+@pytest.fixture
+def rig(tmp_path):
+    made: list[Rig] = []
+
+    def make(axes=(5, 6), start=True, **kwargs) -> Rig:
+        r = Rig(tmp_path, axes, **kwargs)
+        made.append(r)
+        if start:
+            r.bank.start()
+        return r
+
+    yield make
+    for r in reversed(made):
+        r.close()
+
+
+def wait_until(predicate, timeout_s=2.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.005)
+    return predicate()
+
+
+def move(backend, targets, velocity_scale=1.0):
+    traj = plan_move(backend.status().positions(), targets, backend.axes_config, velocity_scale=velocity_scale)
+    backend.follow(traj)
+    return traj
+
+
+def assert_quick_stopped_and_silent(r: Rig, since_s: float, nodes=(5, 6)):
+    """Every node got a quick-stop RPDO after ``since_s`` and no RPDO after it."""
+    time.sleep(0.1)  # several control periods: a leaking stream would show
+    frames = r.recorder.snapshot()
+    for nid in nodes:
+        rpdos = [f for f in decode_rpdo1(frames, nid) if f[0] >= since_s]
+        qs = [i for i, f in enumerate(rpdos) if f[1] == QUICK_STOP_CW]
+        assert qs, f"node {nid}: no quick-stop RPDO after the trip"
+        after = [f for f in rpdos[qs[0] + 1 :] if f[1] != QUICK_STOP_CW]
+        assert after == [], f"node {nid}: {len(after)} RPDO frames after the quick stop: {after[:3]}"
+        assert wait_until(lambda n=nid: r.bank[n].state in (Cia402State.QUICK_STOP_ACTIVE, Cia402State.FAULT))
+
+
+# -- nominal paths ------------------------------------------------------------------------
+def test_connect_enable_disable_all_six_axes(rig):
+    r = rig(axes=(1, 2, 3, 4, 5, 6))
+    b = r.backend
+    b.connect()
+    assert b.status().state is BackendState.DISABLED
+    assert b.transports() == {a: "pdo" for a in range(1, 7)}
+    b.enable()
+    assert set(b.drive_states().values()) == {Cia402State.OPERATION_ENABLED}
+    assert all(s.enabled for s in b.status().axes.values())
+    assert all(r.bank[n].mode_display == 8 for n in range(1, 7))
+    b.disable([5])
+    assert r.bank[5].state is Cia402State.SWITCH_ON_DISABLED
+    assert r.bank[6].state is Cia402State.OPERATION_ENABLED
+    b.disable()
+    assert b.status().state is BackendState.DISABLED
+    # Heartbeat producer configured by the backend.
+    assert r.bank[1]._get(0x1017) == 20
+
+
+def test_home_runs_each_axis_in_mode_6_and_returns_to_csp(rig):
+    r = rig(per_node={5: {"initial_position_counts": 8000}, 6: {"initial_position_counts": 4000}})
+    b = r.backend
+    b.connect()
+    assert b.status().axes[5].position == pytest.approx(8000 / 2048)
+    b.home(timeout_s=5.0)
+    assert b.wait(5.0) is MotionOutcome.SUCCEEDED, b.status().message
+    st = b.status()
+    assert st.axes[5].homed and st.axes[6].homed
+    assert st.axes[5].position == pytest.approx(0.0) and st.axes[6].position == pytest.approx(0.0)
+    assert r.bank[5].mode_display == 8 and r.bank[6].mode_display == 8
+    # Homing was started with a rising edge of bit 4 and HALT (bit 8) clear.
+    cws = [cw for _, cw, _ in decode_rpdo1(r.recorder.snapshot(), 6)]
+    assert 0x1F in cws and all(not cw & 0x100 for cw in cws)
+
+
+def test_planned_move_lands_on_target_and_stream_respects_limits(rig):
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    r.recorder.clear()
+    traj = move(b, {5: 3.0, 6: 4.0})
+    assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED, b.status().message
+    pos = b.status().positions()
+    assert abs(pos[5] - 3.0) <= 0.01 and abs(pos[6] - 4.0) <= 0.01
+    frames = r.recorder.snapshot()
+    period = 1.0 / b.config.control_rate_hz
+    for axis, nid in ((5, 5), (6, 6)):
+        lim = b.axes_config[axis]
+        cpu = b.config[axis].counts_per_unit
+        targets = np.array([t for _, cw, t in decode_rpdo1(frames, nid) if cw == 0x0F], dtype=float) / cpu
+        assert len(targets) >= len(traj) - 1
+        assert targets.min() >= lim.min_position and targets.max() <= lim.max_position
+        # Consecutive setpoints never step faster than max_velocity (one count of rounding).
+        assert np.max(np.abs(np.diff(targets))) <= lim.max_velocity * period + 1.0 / cpu
+        assert targets[-1] == pytest.approx(traj.final_position[axis], abs=1.0 / cpu)
+    syncs = [m.timestamp for m in frames if m.arbitration_id == 0x80]
+    assert len(syncs) >= len(traj) - 1
+
+
+def test_trajectory_outside_limits_is_refused_before_anything_is_sent(rig):
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    traj = plan_move(b.status().positions(), {6: 5.0}, b.axes_config)
+    bad = type(traj)(
+        axes=traj.axes,
+        time_s=traj.time_s,
+        position=traj.position + 58.0,
+        velocity=traj.velocity,
+        acceleration=traj.acceleration,
+        jerk=traj.jerk,
+        rate_hz=traj.rate_hz,
+        duration_s=traj.duration_s,
+    )
+    r.recorder.clear()
+    with pytest.raises(AxisLimitError, match="axis 6 .*outside the software travel"):
+        b.follow(bad)
+    time.sleep(0.05)
+    assert {t for _, _, t in decode_rpdo1(r.recorder.snapshot(), 6)} <= {0}
+    assert b.status().outcome is MotionOutcome.NONE
+
+
+def test_trajectory_must_start_at_the_actual_position(rig):
+    r = rig(per_node={6: {"initial_position_counts": 10240}})
+    b = r.backend
+    b.connect()
+    traj = plan_move({6: 0.0}, {6: 5.0}, b.axes_config)
+    with pytest.raises(AxisLimitError, match="starts at 0.000 mm but the axis is at 10.000"):
+        b.follow(traj)
+
+
+# -- supervision: every fault ends in quick stop, then silence -------------------------------
+def start_move(r: Rig):
+    b = r.backend
+    b.connect()
+    b.enable()
+    move(b, {5: 8.0, 6: 10.0})
+    assert wait_until(lambda: b.status().axes[6].position > 0.2)
+    return b
+
+
+def test_following_error_trips_quick_stop(rig):
+    r = rig()
+    b = start_move(r)
+    t0 = time.time()
+    r.bank[6].stalled = True
+    assert b.wait(3.0) is MotionOutcome.FAULTED
+    trip = b.supervisor.tripped
+    assert trip.cause is TripCause.FOLLOWING_ERROR and trip.axis == 6
+    with pytest.raises(AxisFaultError, match="axis 6 following error"):
+        b.raise_if_faulted()
+    assert_quick_stopped_and_silent(r, t0)
+    # No further setpoints until reset: enable and follow refuse.
+    with pytest.raises(AxisFaultError):
+        b.enable()
+    r.bank[6].stalled = False
+    b.reset()
+    assert b.status().state is BackendState.DISABLED
+    assert set(b.drive_states().values()) == {Cia402State.SWITCH_ON_DISABLED}
+    b.enable()
+    traj = move(b, {6: 1.0})
+    assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED
+
+
+def test_heartbeat_loss_trips_with_connection_error(rig):
+    r = rig()
+    b = start_move(r)
+    t0 = time.time()
+    r.bank[5].stop_heartbeat()
+    assert b.wait(3.0) is MotionOutcome.FAULTED
+    trip = b.supervisor.tripped
+    assert trip.cause is TripCause.HEARTBEAT_LOST and trip.axis == 5
+    with pytest.raises(AxisConnectionError, match="axis 5 heartbeat lost"):
+        b.raise_if_faulted()
+    assert_quick_stopped_and_silent(r, t0)
+
+
+def test_emcy_trips_quick_stop(rig):
+    r = rig()
+    b = start_move(r)
+    t0 = time.time()
+    r.bank[5].node.emcy.send(0x4310, 0x08)  # temperature warning from the drive
+    assert b.wait(3.0) is MotionOutcome.FAULTED
+    trip = b.supervisor.tripped
+    assert trip.cause is TripCause.EMCY and trip.axis == 5
+    assert "0x4310" in b.status().message
+    assert_quick_stopped_and_silent(r, t0)
+
+
+def test_statusword_fault_bit_trips_quick_stop(rig):
+    r = rig()
+    b = start_move(r)
+    t0 = time.time()
+    r.bank[6].raise_fault(0x3210, emcy=False)  # no EMCY: only the statusword tells
+    assert b.wait(3.0) is MotionOutcome.FAULTED
+    trip = b.supervisor.tripped
+    assert trip.cause is TripCause.DRIVE_FAULT and trip.axis == 6
+    assert b.status().axes[6].fault.startswith("drive fault")
+    assert_quick_stopped_and_silent(r, t0, nodes=(5,))
+    assert r.bank[6].state is Cia402State.FAULT
+    b.reset()  # fault reset (transition 15)
+    assert r.bank[6].state is Cia402State.SWITCH_ON_DISABLED
+    b.enable()
+
+
+def test_out_of_limit_setpoint_in_the_stream_is_never_sent(rig):
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    t0 = time.time()
+    # Bypass follow()'s up-front check: the control loop's own check is the last line.
+    b._stream = _Stream((6,), np.array([[0.0], [0.004], [75.0], [0.01]]))
+    assert wait_until(lambda: b.supervisor.tripped is not None)
+    trip = b.supervisor.tripped
+    assert trip.cause is TripCause.SETPOINT_LIMIT and trip.axis == 6
+    assert "75.0000 is outside the limits 0–60" in trip.message
+    targets = [t for ts, _, t in decode_rpdo1(r.recorder.snapshot(), 6) if ts >= t0]
+    assert max(targets) < 60 * 1024
+    assert_quick_stopped_and_silent(r, t0)
+
+
+def test_stale_segmentation_during_insertion_trips(rig):
+    r = rig()
+    b = start_move(r)
+    b.arm_segmentation_watchdog(0.06)
+    for _ in range(5):
+        b.feed_segmentation()
+        time.sleep(0.02)
+    assert b.supervisor.tripped is None
+    t0 = time.time()
+    assert b.wait(3.0) is MotionOutcome.FAULTED  # feeding stopped
+    trip = b.supervisor.tripped
+    assert trip.cause is TripCause.STALE_SEGMENTATION
+    assert trip.time_s - (b.supervisor._last_segmentation_s) < 0.06 + 2 * b.config.period_s + 0.05
+    assert_quick_stopped_and_silent(r, t0)
+
+
+def test_estop_latency_and_latch(rig):
+    r = rig()
+    b = start_move(r)
+    called = time.time()
+    b.quick_stop("test E-stop")
+    assert b.wait(2.0) is MotionOutcome.STOPPED
+    assert b.status().state is BackendState.QUICK_STOP
+
+    def first_quick_stop(nid):
+        stamps = [ts for ts, cw, _ in decode_rpdo1(r.recorder.snapshot(), nid) if cw == QUICK_STOP_CW]
+        return min(stamps) if stamps else None
+
+    assert wait_until(lambda: first_quick_stop(5) is not None and first_quick_stop(6) is not None)
+    last_qs = max(first_quick_stop(5), first_quick_stop(6))
+    assert last_qs - called < 0.010
+    assert_quick_stopped_and_silent(r, called)
+    with pytest.raises(AxisError):
+        move(b, {6: 1.0})
+    b.reset()
+    b.enable()
+
+
+# -- bus loss and reconnect -----------------------------------------------------------------
+def test_reconnect_after_the_drives_vanish(rig):
+    r = rig()
+    b = start_move(r)
+    r.bank.close()  # cable pulled: the drives go silent
+    assert b.wait(3.0) is MotionOutcome.FAULTED
+    with pytest.raises(AxisConnectionError, match="heartbeat lost"):
+        b.raise_if_faulted()
+    with pytest.raises(AxisTimeoutError):
+        b.reset()  # nobody answers
+    r.bank.start()  # cable back (the drives rebooted)
+    b.connect()
+    assert b.status().state is BackendState.DISABLED
+    b.enable()
+    traj = move(b, {5: 0.5})
+    assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED
+
+
+def test_adapter_loss_is_a_bus_error_and_connect_recovers(rig):
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    b._network.bus.shutdown()  # the USB adapter is unplugged under us
+    assert wait_until(lambda: b.supervisor.tripped is not None)
+    assert b.supervisor.tripped.cause in (TripCause.BUS_ERROR, TripCause.HEARTBEAT_LOST)
+    assert b.status().state is BackendState.FAULT
+    b.connect()
+    b.enable()
+    assert set(b.drive_states().values()) == {Cia402State.OPERATION_ENABLED}
+
+
+# -- drives without PDOs, SDO abort, silent drive ---------------------------------------------
+def test_drive_without_pdo_mapping_falls_back_to_sdo_and_profile_position(rig):
+    r = rig(per_node={6: {"pdo_configurable": False}})
+    b = r.backend
+    b.connect()
+    assert b.transports() == {5: "pdo", 6: "sdo"}
+    b.home(timeout_s=5.0)
+    assert b.wait(5.0) is MotionOutcome.SUCCEEDED, b.status().message
+    assert r.bank[6].mode_display == 1  # profile position
+    traj = move(b, {5: 1.0, 6: 2.0})
+    assert b.wait(traj.duration_s + 5.0) is MotionOutcome.SUCCEEDED, b.status().message
+    pos = b.status().positions()
+    assert abs(pos[5] - 1.0) <= 0.01 and abs(pos[6] - 2.0) <= 0.01
+    # Quick stop reaches the SDO-only drive too.
+    b.quick_stop("test")
+    assert wait_until(lambda: r.bank[6].state is Cia402State.QUICK_STOP_ACTIVE, 1.0)
+
+
+def test_pdo_required_refuses_a_drive_without_pdos(rig):
+    r = rig(per_node={6: {"pdo_configurable": False}}, pdo="required")
+    with pytest.raises(AxisFaultError, match="axis 6 .*refused SDO write 0x1"):
+        r.backend.connect()
+    assert r.backend.status().state is BackendState.DISCONNECTED
+
+
+def test_sdo_abort_on_configuration_is_a_clear_error_and_nothing_moves(rig):
+    r = rig(start=False)
+    r.bank[6].sdo_aborts[(0x6085, 0)] = 0x06090031
+    r.bank.start()
+    with pytest.raises(AxisFaultError, match=r"axis 6 \(node 6\).*0x6085.*0x06090031.*too high"):
+        r.backend.connect()
+    assert r.bank[5].state is Cia402State.SWITCH_ON_DISABLED
+    assert decode_rpdo1(r.recorder.snapshot(), 5) == []
+
+
+def test_wrong_node_id_times_out_naming_the_axis(rig):
+    r = rig(node_ids={5: 5, 6: 16}, bank_nodes=[5, 6])
+    t0 = time.monotonic()
+    with pytest.raises(AxisTimeoutError, match=r"axis 6 \(node 16\): no answer .*0x1000.*node id"):
+        r.backend.connect()
+    assert time.monotonic() - t0 < 2.0
+    assert r.bank[5].state is Cia402State.SWITCH_ON_DISABLED and r.bank[5].received_rpdo == 0
+
+
+def test_drive_that_stops_answering_during_enable_stops_the_others(rig):
+    r = rig(axes=(4, 5, 6), per_node={6: {"state_delay_s": 2.0}}, state_timeout_s=0.2)
+    b = r.backend
+    b.connect()
+    with pytest.raises(AxisTimeoutError, match="axis 6 .*transition 2"):
+        b.enable()
+    assert b.status().state is BackendState.FAULT
+    assert wait_until(lambda: r.bank[4].state is r.bank[5].state is Cia402State.QUICK_STOP_ACTIVE)
+    with pytest.raises(AxisTimeoutError, match="transition 2"):
+        b.raise_if_faulted()
+
+
+# -- EPOS4 pitfalls ---------------------------------------------------------------------------
+def test_slow_mode_switch_is_waited_for_not_assumed(rig):
+    r = rig(per_node={6: {"mode_switch_delay_s": 0.2}})
+    b = r.backend
+    b.connect()
+    b.enable()  # waits for 0x6061 to show 8 before enabling
+    assert r.bank[6].mode_display == 8
+    b.home([6], timeout_s=5.0)
+    assert b.wait(5.0) is MotionOutcome.SUCCEEDED, b.status().message
+
+
+def test_mode_switch_that_never_shows_is_a_timeout(rig):
+    r = rig(per_node={6: {"mode_switch_delay_s": 5.0}}, mode_timeout_s=0.2)
+    with pytest.raises(AxisTimeoutError, match="0x6061 shows 0, not 8"):
+        r.backend.connect() or r.backend.enable()
+
+
+def test_homing_with_halt_sensitive_drive(rig):
+    r = rig(per_node={5: {"ignore_homing_start": True, "initial_position_counts": 3000}})
+    b = r.backend
+    b.connect()
+    b.home([5], timeout_s=3.0)
+    assert b.wait(3.0) is MotionOutcome.SUCCEEDED, b.status().message
+    assert b.status().axes[5].position == pytest.approx(0.0)
+
+
+def test_homing_error_and_homing_timeout(rig):
+    r = rig(per_node={5: {"homing_duration_s": 10.0}, 6: {}})
+    b = r.backend
+    b.connect()
+    r.bank[6].fail_homing = True
+    b.home([6], timeout_s=3.0)
+    assert b.wait(3.0) is MotionOutcome.FAULTED
+    with pytest.raises(AxisFaultError, match="axis 6 .*homing error"):
+        b.raise_if_faulted()
+    r.bank[6].fail_homing = False
+    b.reset()
+    b.home([5], timeout_s=0.3)
+    assert b.wait(3.0) is MotionOutcome.TIMED_OUT
+    with pytest.raises(AxisTimeoutError, match="axis 5 .*homing .*not attained within 0.3 s"):
+        b.raise_if_faulted()
+    assert wait_until(lambda: r.bank[5].state is Cia402State.QUICK_STOP_ACTIVE)
+
+
+def test_slow_transitions_are_waited_for_event_driven(rig):
+    r = rig(per_node={5: {"state_delay_s": 0.15}})
+    b = r.backend
+    b.connect()
+    t0 = time.monotonic()
+    b.enable()
+    elapsed = time.monotonic() - t0
+    assert r.bank[5].state is Cia402State.OPERATION_ENABLED
+    assert elapsed >= 3 * 0.15  # transitions 2, 3, 4 each took the drive 0.15 s
+
+
+# -- opt-in and listeners -------------------------------------------------------------------
+def test_never_connects_without_real(tmp_path):
+    toml = write_canopen_toml(tmp_path / "c.toml")
+    b = CanopenAxes(canopen_config=toml, can_interface="virtual", can_channel="unused")
+    with pytest.raises(ConfigError, match="--real"):
+        b.connect()
+
+
+def test_listeners_see_state_changes(rig):
+    r = rig()
+    b = r.backend
+    seen = []
+    unsubscribe = b.subscribe(lambda s: seen.append(s.state))
+    b.connect()
+    b.enable()
+    b.quick_stop("listener test")
+    unsubscribe()
+    b.reset()
+    assert BackendState.DISABLED in seen and BackendState.IDLE in seen and BackendState.QUICK_STOP in seen
+    assert seen[-1] is BackendState.QUICK_STOP
