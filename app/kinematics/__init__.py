@@ -10,7 +10,7 @@ Typical use::
     sol.targets_mm                               # {5: ..., 6: ...} in mm, FK-verified
 """
 
-from app.kinematics.model import DEFAULT_URDF, REQUIRED_FRAMES, RobotModel, load_robot_model
+from app.kinematics.model import DEFAULT_URDF, REQUIRED_FRAMES, RobotModel, VisualMesh, VisualModel, load_robot_model
 from app.kinematics.probe import ProbeCalibration, load_probe_calibration
 from app.kinematics.puncture import LATERAL_TOLERANCE_MM, TIP_TOLERANCE_MM, Kinematics, PunctureSolution
 
@@ -23,6 +23,8 @@ __all__ = [
     "ProbeCalibration",
     "PunctureSolution",
     "RobotModel",
+    "VisualMesh",
+    "VisualModel",
     "load_probe_calibration",
     "load_robot_model",
 ]

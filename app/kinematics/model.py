@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from app.config import AXIS_IDS, AxesConfig, load_axes_config
-from app.errors import ConfigError, KinematicsError, ModelError
+from app.errors import KinematicsError, ModelError
 from app.paths import ROBOT_MODEL
 
 #: The shipped URDF.
@@ -277,8 +277,63 @@ class RobotModel:
 
 def load_robot_model(urdf_path: str | Path | None = None, axes_path: str | Path | None = None) -> RobotModel:
     """Convenience: :meth:`RobotModel.load` with an ``axes.toml`` path."""
-    try:
-        axes = load_axes_config(axes_path)
-    except ConfigError:
-        raise
-    return RobotModel.load(urdf_path, axes)
+    return RobotModel.load(urdf_path, load_axes_config(axes_path))
+
+
+@dataclass(frozen=True, slots=True)
+class VisualMesh:
+    """One mesh of the robot's visual geometry, for a view.
+
+    Attributes
+    ----------
+    name : str
+        Unique name (Pinocchio's geometry name, e.g. ``"needle_slider_1"``).
+    link : str
+        Link it belongs to.
+    mesh_path : str
+        Absolute path of the STL file (metres).
+    rgba : tuple[float, float, float, float]
+        URDF material colour, 0–1.
+    """
+
+    name: str
+    link: str
+    mesh_path: str
+    rgba: tuple[float, float, float, float]
+
+
+class VisualModel:
+    """The robot's meshes and their poses: what a 3-D view needs to draw the robot.
+
+    A view loads each :class:`VisualMesh` once and, on every state change, sets each
+    actor's matrix from :meth:`poses` (the mesh data itself never changes).
+
+    Raises
+    ------
+    ModelError
+        If the meshes cannot be loaded.
+    """
+
+    def __init__(self, robot: RobotModel):
+        self.robot = robot
+        self.geometry = robot.build_geometry("visual")
+        self._gdata = _import_pinocchio().GeometryData(self.geometry)
+        self._data = robot.create_data()
+        names = {fid: name for name, fid in robot.frame_ids.items()}
+        self.meshes = tuple(
+            VisualMesh(
+                g.name,
+                names.get(g.parentFrame, robot.model.frames[g.parentFrame].name),
+                g.meshPath,
+                tuple(float(c) for c in g.meshColor),
+            )
+            for g in self.geometry.geometryObjects
+        )
+
+    def poses(self, positions: Mapping[int, float]) -> dict[str, np.ndarray]:
+        """Mesh name -> ``base_T_mesh`` (4x4, metres) at the axis positions (mm/deg, every axis)."""
+        pin = _import_pinocchio()
+        q = self.robot.q_from_positions(positions)
+        pin.forwardKinematics(self.robot.model, self._data, q)
+        pin.updateGeometryPlacements(self.robot.model, self._data, self.geometry, self._gdata)
+        return {m.name: self._gdata.oMg[i].homogeneous.copy() for i, m in enumerate(self.meshes)}

@@ -199,3 +199,17 @@ def test_robot_model_package_loader_and_uris():
     assert robot_model.load().model.nq == 6
     for joint in ET.parse(robot_model.URDF_PATH).getroot().iter("mesh"):
         assert robot_model.resolve_uri(joint.get("filename")).is_file()
+
+
+def test_visual_model_poses_follow_fk(robot):
+    from app.kinematics import VisualModel
+
+    visual = VisualModel(robot)
+    assert {m.link for m in visual.meshes} >= {"base_link", "imaging_unit", "needle_slider", "yaw_link"}
+    pos = {1: 30.0, 2: 40.0, 3: 70.0, 4: -20.0, 5: 10.0, 6: 25.0}
+    poses = visual.poses(pos)
+    fk = robot.fk(pos)
+    for mesh in visual.meshes:
+        # every mesh is drawn in its link's frame (origin 0 0 0 in the URDF visuals)
+        np.testing.assert_allclose(poses[mesh.name], fk[f"base_T_{mesh.link}"], atol=1e-12)
+        assert mesh.mesh_path.endswith(".stl") and len(mesh.rgba) == 4

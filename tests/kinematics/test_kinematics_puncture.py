@@ -181,3 +181,25 @@ def test_shallow_target_above_reach_names_axis_6(kin, tmp_path):
 def test_lateral_tolerance_must_stay_below_the_tip_tolerance(kin):
     with pytest.raises(KinematicsError, match="lateral_tolerance_mm"):
         Kinematics(kin.robot, kin.probe, lateral_tolerance_mm=0.02)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    col=st.floats(0, 69),
+    row=st.floats(0, 69),
+    pose=st.fixed_dictionaries(
+        {1: st.floats(0, 100), 2: st.floats(0, 100), 3: st.floats(0, 100), 4: st.floats(-90, 90)}
+    ),
+    correct=st.booleans(),
+)
+def test_any_centroid_is_solved_within_limits_or_refused(kin, col, row, pose, correct):
+    """Safety: a solution never leaves axis travel and always hits the target; otherwise a typed refusal."""
+    try:
+        sol = kin.solve_puncture((col, row), pose, correct_lateral=correct)
+    except UnreachableError as exc:
+        assert exc.reason in ("axis_limit", "lateral_offset")
+        return
+    for axis, value in sol.positions.items():
+        cfg = kin.robot.axes[axis]
+        assert cfg.min_position <= value <= cfg.max_position, (axis, value)
+    assert sol.tip_error_mm <= TIP_TOLERANCE_MM
