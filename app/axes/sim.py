@@ -203,6 +203,8 @@ class SimulatedAxes:
         s = self.servo
         self._fe_limit = np.where(rotary, s.following_error_limit_deg, s.following_error_limit_mm)
         self._window = np.where(rotary, s.position_window_deg, s.position_window_mm)
+        # Below this speed (unit/s) an axis counts as at rest after a quick stop.
+        self._rest_velocity = self._window * 10.0
         self._qs_decel = np.array([c.max_acceleration for c in cfgs]) * s.quick_stop_deceleration_scale
         self._omega = 2.0 * math.pi * s.natural_frequency_hz
         self._coeffs: dict[float, np.ndarray] = {}
@@ -210,6 +212,7 @@ class SimulatedAxes:
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
         self._listeners: list[StatusListener] = []
+        self._failed_listeners: set[int] = set()
         self._thread: threading.Thread | None = None
         self._stop_thread = threading.Event()
 
@@ -327,7 +330,9 @@ class SimulatedAxes:
             try:
                 listener(snap)
             except Exception:  # a broken view must never stop the axes
-                log.exception("axes listener %r failed", listener)
+                if id(listener) not in self._failed_listeners:
+                    self._failed_listeners.add(id(listener))
+                    log.exception("axes listener %r failed (reported once)", listener)
 
     # --------------------------------------------------------------- protocol
     def connect(self) -> None:
@@ -468,8 +473,9 @@ class SimulatedAxes:
                     ok = False
                 if not ok:
                     unit = self.config.axes[self.axis_ids[i]].unit
+                    shown = f"{float(value):.4g}" if isinstance(value, int | float) else repr(value)
                     raise AxisLimitError(
-                        f"axis {a} target {value!r} {unit} is outside travel {self._min[i]:g}–{self._max[i]:g} "
+                        f"axis {a} target {shown} {unit} is outside travel {self._min[i]:g}–{self._max[i]:g} "
                         f"{unit} ({self.config.path}); nothing moved",
                         int(a),
                     )
@@ -661,17 +667,19 @@ class SimulatedAxes:
         end = self._time_s + duration_s
         # A generous wall-clock guard so a pathological case can never hang a caller.
         wall_end = time.monotonic() + 10.0 * duration_s + 5.0
-        notify_every = 64
         k = 0
         while not until() and self._time_s < end - 1e-12:
+            before = (self._state, self._outcome)
             self._step_once(min(step, end - self._time_s))
             k += 1
-            if k % notify_every == 0:
-                if self._listeners and self._time_s >= self._next_notify_s:
-                    self._next_notify_s = self._time_s + self.servo.notify_period_s
-                    self._notify()
-                if time.monotonic() > wall_end:
-                    break
+            if self._listeners and (
+                (self._state, self._outcome) != before
+                or (self._time_s >= self._next_notify_s and self._state is not BackendState.IDLE)
+            ):
+                self._next_notify_s = self._time_s + self.servo.notify_period_s
+                self._notify()
+            if k % 256 == 0 and time.monotonic() > wall_end:
+                break
 
     def step(self, dt_s: float) -> None:
         """Advance the simulation by ``dt_s`` seconds (split into steps of at most ``step_s``)."""
@@ -731,11 +739,6 @@ class SimulatedAxes:
             sp += 0.5 * (sv + new_sv) * h
             np.clip(sp, self._min, self._max, out=sp)
             sv[:] = new_sv
-            if not new_speed.any():
-                self._ramping = False
-                if self._state is BackendState.DISCONNECTED:
-                    self._enabled[:] = False
-                self._cond.notify_all()
         # 2. Servo dynamics (exact discretisation), only for powered, unblocked axes.
         x, v = self._x, self._v
         nx = c[0] * x + c[1] * v + c[4] * sp + c[5] * sv
@@ -752,6 +755,17 @@ class SimulatedAxes:
             sp[off] = x[off]
             sv[off] = 0.0
         self._time_s += h
+        # The quick stop ends when the demand is at rest and the servo has caught up.
+        if (
+            self._ramping
+            and not sv.any()
+            and np.all(np.abs(v) <= self._rest_velocity)
+            and np.all(np.abs(sp - x) <= self._window)
+        ):
+            self._ramping = False
+            if self._state is BackendState.DISCONNECTED:
+                self._enabled[:] = False
+            self._cond.notify_all()
         # 3. Supervision.
         xq = np.round(x * self._counts) * self._inv_counts
         err = np.abs(sp - xq)
