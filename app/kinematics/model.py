@@ -31,6 +31,36 @@ LIMIT_RTOL = 1e-9
 POSITION_TOLERANCE = 1e-3
 
 
+class _CapturedStderr:
+    """Capture what C++ code writes on file descriptor 2 (urdfdom reports parse errors there)."""
+
+    def __enter__(self):
+        import os
+        import sys
+        import tempfile
+
+        self.text = ""
+        self._file = tempfile.TemporaryFile(mode="w+b")
+        try:
+            sys.stderr.flush()
+            self._saved = os.dup(2)
+            os.dup2(self._file.fileno(), 2)
+        except (OSError, ValueError):  # no real fd 2 (embedded interpreters): do not capture
+            self._saved = None
+        return self
+
+    def __exit__(self, *exc_info):
+        import os
+
+        if self._saved is not None:
+            os.dup2(self._saved, 2)
+            os.close(self._saved)
+        self._file.seek(0)
+        self.text = self._file.read().decode("utf-8", "replace")
+        self._file.close()
+        return False
+
+
 def _import_pinocchio():
     try:
         import pinocchio as pin
@@ -102,10 +132,20 @@ class RobotModel:
             raise ModelError(f"malformed URDF (XML): {exc}", path) from None
         if root.tag != "robot":
             raise ModelError(f"not a URDF: root element is <{root.tag}>, expected <robot>", path)
-        try:
-            model = pin.buildModelFromXML(text)
-        except (RuntimeError, ValueError, IndexError) as exc:
-            raise ModelError(f"Pinocchio cannot build the model: {str(exc).strip()}", path) from None
+        with _CapturedStderr() as parser_log:
+            try:
+                model = pin.buildModelFromXML(text)
+                error = None
+            except (RuntimeError, ValueError, IndexError) as exc:
+                model, error = None, str(exc).strip()
+        if model is None:
+            # urdfdom prints the real cause (link, joint, value) on stderr; put it in the message
+            details = "; ".join(
+                line.strip().removeprefix("Error:").strip()
+                for line in parser_log.text.splitlines()
+                if line.strip() and not line.strip().startswith("at line")
+            )
+            raise ModelError(f"Pinocchio cannot build the model: {details or error}", path)
 
         axis_joints: dict[int, AxisJoint] = {}
         for axis in AXIS_IDS:

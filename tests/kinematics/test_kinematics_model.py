@@ -146,6 +146,11 @@ def _variant(tmp_path, edit):
     [
         (lambda t: t[: len(t) // 2], "malformed URDF"),
         (lambda t: "<robott/>", "root element is <robott>"),
+        (
+            lambda t: t.replace('<parent link="z_slide"/>', '<parent link="nolink"/>'),
+            r"parent link \[nolink\] of joint \[axis3_y\] not found",
+        ),
+        (lambda t: t.replace('upper="0.05"', 'upper="abc"'), r"upper value \(abc\) is not a valid float"),
         (lambda t: t.replace('name="axis6_needle"', 'name="axis6_renamed"'), "axis 6: joint 'axis6_needle'"),
         (
             lambda t: re.sub(r'(<joint name="axis5_depth".*?upper=")0\.05"', r'\g<1>0.06"', t, flags=re.S),
