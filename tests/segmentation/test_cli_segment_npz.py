@@ -1,0 +1,77 @@
+"""`venibot segment` end to end on a temporary npz."""
+
+import numpy as np
+import pytest
+import torch
+
+from app.cli import main
+from app.segmentation.inference import simulated_calibration_frames
+from app.segmentation.model import build_model
+from app.segmentation.weights import save_weights
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    torch.manual_seed(0)
+    return save_weights(tmp_path_factory.mktemp("w") / "w.safetensors", build_model().eval())
+
+
+def test_segment_npz_end_to_end(weights, tmp_path, capsys):
+    frames = simulated_calibration_frames(5, seed=21)
+    frames[2] = 0  # a black frame: no vein, NaN centroid row
+    big = np.stack([np.kron(f, np.ones((2, 2), np.uint8)) for f in frames])  # 140 x 140 input
+    src = tmp_path / "in.npz"
+    np.savez(src, frames=big)
+    out = tmp_path / "out" / "seg.npz"
+    rc = main(
+        ["segment", "--source", str(src), "--output", str(out), "--weights", str(weights), "--backend", "torch-fp32"]
+    )
+    assert rc == 0
+    d = np.load(out)
+    assert d["masks"].shape == (5, 140, 140) and d["masks"].dtype == np.uint8
+    assert set(np.unique(d["masks"])) <= {0, 1}
+    assert d["centroids"].shape == (5, 2) and d["centroids"].dtype == np.float64
+    assert np.isnan(d["centroids"][2]).all() and d["reason"][2] == "invalid_input"
+    assert d["confidence"][2] == 0.0 and not d["accepted"][2]
+    assert d["indices"].tolist() == [0, 1, 2, 3, 4]
+    found = ~np.isnan(d["centroids"][:, 0])
+    for i in np.flatnonzero(found):  # centroid lies inside the input frame, consistent with the mask
+        x, y = d["centroids"][i]
+        assert 0 <= x < 140 and 0 <= y < 140
+        rows, cols = np.nonzero(d["masks"][i])
+        assert abs(cols.mean() - x) < 2.0 and abs(rows.mean() - y) < 2.0
+    err = capsys.readouterr().err
+    assert "5 frames" in err and "torch-fp32" in err
+
+
+def test_frames_limit_and_bad_arguments(weights, tmp_path, capsys):
+    src = tmp_path / "in.npz"
+    np.savez(src, frames=simulated_calibration_frames(4, seed=22))
+    out = tmp_path / "o.npz"
+    args = ["segment", "--source", str(src), "--output", str(out), "--weights", str(weights), "--backend", "torch-fp32"]
+    assert main([*args, "--frames", "2"]) == 0
+    assert np.load(out)["masks"].shape[0] == 2
+    capsys.readouterr()
+    assert main([*args, "--frames", "0"]) == 2
+    assert "--frames" in capsys.readouterr().err
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a safetensors file at all")
+    assert main(["segment", "--source", str(src), "--output", str(out), "--weights", str(bad)]) == 2
+    msg = capsys.readouterr().err.strip().splitlines()[-1]
+    assert msg.startswith("venibot segment: error:") and "safetensors" in msg
+    assert (
+        main(
+            [
+                "segment",
+                "--source",
+                str(tmp_path / "missing.npz"),
+                "--output",
+                str(out),
+                "--weights",
+                str(weights),
+                "--backend",
+                "torch-fp32",
+            ]
+        )
+        == 2
+    )

@@ -1,0 +1,214 @@
+"""Inference engine: preprocessing, mapping back, bad frames, weights refusal, fast back-ends."""
+
+import logging
+
+import numpy as np
+import pytest
+import torch
+
+from app.errors import SegmentationError, WeightsError
+from app.segmentation import runtime
+from app.segmentation.inference import (
+    SegmentationResult,
+    Segmenter,
+    _map_centroid,
+    simulated_calibration_frames,
+    to_grey,
+)
+from app.segmentation.model import build_model
+from app.segmentation.postprocess import Verdict
+from app.segmentation.weights import save_weights
+
+
+def _model(seed: int):
+    torch.manual_seed(seed)
+    m = build_model()
+    with torch.no_grad():  # non-trivial BN statistics and affine terms, so folding them is exercised
+        for mod in m.modules():
+            if isinstance(mod, torch.nn.BatchNorm2d):
+                mod.running_mean.uniform_(-0.2, 0.2)
+                mod.running_var.uniform_(0.5, 2.0)
+                mod.weight.uniform_(0.5, 1.5)
+                mod.bias.uniform_(-0.1, 0.1)
+    return m.eval()
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    return save_weights(tmp_path_factory.mktemp("w") / "w.safetensors", _model(3))
+
+
+@pytest.fixture(scope="module")
+def pair_weights(tmp_path_factory):
+    path = tmp_path_factory.mktemp("w") / "mt.safetensors"
+    return save_weights(path, {"teacher": _model(4), "student": _model(5)}, primary="teacher")
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return simulated_calibration_frames(6, seed=11)
+
+
+def dark_disk_frame(shape, center_xy, radius):
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    img = np.full(shape, 200, np.uint8)
+    img[(xx - center_xy[0]) ** 2 + (yy - center_xy[1]) ** 2 <= radius**2] = 10
+    return img
+
+
+def oracle(batch):
+    """Probability = darkness: lets the tests check everything around the network exactly."""
+    return (1.0 - batch[:, 0]).astype(np.float32)
+
+
+@pytest.fixture()
+def oracle_segmenter(weights):
+    seg = Segmenter(weights, backend="torch-fp32")
+    seg._runner = oracle
+    return seg
+
+
+@pytest.mark.parametrize("shape", [(70, 70), (64, 64), (140, 210), (35, 50)])
+def test_mask_and_centroid_come_back_at_input_size(oracle_segmenter, shape):
+    h, w = shape
+    center = (0.55 * w, 0.4 * h)
+    radius = 0.15 * min(h, w)
+    res = oracle_segmenter.segment(dark_disk_frame(shape, center, radius))
+    assert res.mask.shape == shape and res.probability.shape == shape and res.mask.dtype == np.uint8
+    assert res.accepted, res
+    # Resampling to 64x64 and back costs at most about one input pixel per 64/side.
+    tol = 0.6 + 0.5 * max(h, w) / 64
+    assert res.centroid_px == pytest.approx(center, abs=tol)
+    rows, cols = np.nonzero(res.mask)
+    assert (cols.mean(), rows.mean()) == pytest.approx(center, abs=tol + 0.5)
+    assert bool(res.notes) == (shape not in ((70, 70), (64, 64)))
+
+
+def test_centroid_mapping_is_through_pixel_centres():
+    assert _map_centroid((31.5, 31.5), (70, 70)) == pytest.approx((34.5, 34.5))  # image centre to image centre
+    assert _map_centroid((0.0, 0.0), (128, 128)) == pytest.approx((0.5, 0.5))
+
+
+def test_colour_frames_converted_like_grey(oracle_segmenter, caplog):
+    grey = dark_disk_frame((70, 70), (30, 40), 8)
+    with caplog.at_level(logging.WARNING):
+        rgb = oracle_segmenter.segment(np.dstack([grey] * 3))
+        rgba = oracle_segmenter.segment(np.dstack([grey] * 3 + [np.full_like(grey, 255)]))
+    ref = oracle_segmenter.segment(grey)
+    assert np.array_equal(rgb.mask, ref.mask) and np.array_equal(rgba.mask, ref.mask)
+    assert rgb.centroid_px == pytest.approx(ref.centroid_px)
+    assert any("grey" in n for n in rgb.notes)
+    assert sum("converted to grey" in r.message for r in caplog.records) == 1  # noted once
+
+
+@pytest.mark.parametrize(
+    "image",
+    [
+        np.full((70, 70), np.nan, np.float32),
+        np.where(np.eye(70) > 0, np.nan, 100.0),
+        np.zeros((70, 70), np.uint8),
+        np.full((70, 70), 255, np.uint8),
+        np.zeros((0, 0), np.uint8),
+        np.full((70, 70, 3), 7, np.uint8),
+    ],
+    ids=["nan", "some-nan", "black", "white", "empty", "constant-colour"],
+)
+def test_doubtful_frames_give_no_vein_zero_confidence(weights, image):
+    seg = Segmenter(weights, backend="torch-fp32")
+    res = seg.segment(image)
+    assert isinstance(res, SegmentationResult)
+    assert res.verdict is Verdict.INVALID_INPUT and res.reason == "invalid_input"
+    assert res.confidence == 0.0 and not res.accepted and res.centroid_px is None
+    assert res.mask.shape == image.shape[:2] and res.mask.sum() == 0
+
+
+@pytest.mark.parametrize("bad", [np.zeros(70), np.zeros((2, 70, 70, 1)), np.zeros((70, 70, 2)), np.array([["a"]])])
+def test_non_images_raise_segmentation_error(bad):
+    with pytest.raises(SegmentationError, match="frame must be"):
+        to_grey(bad)
+
+
+def test_stream_listeners_and_snapshot(oracle_segmenter, tmp_path):
+    from app.imaging.sources import open_source
+
+    imgs = np.stack([dark_disk_frame((70, 70), (20 + 3 * i, 30), 7) for i in range(5)])
+    np.savez(tmp_path / "f.npz", frames=imgs)
+    seen = []
+    unsubscribe = oracle_segmenter.subscribe(seen.append)
+    with open_source(tmp_path / "f.npz", fps=0) as src:
+        out = list(oracle_segmenter.segment_stream(src, max_frames=4))
+    unsubscribe()
+    assert [f.index for f, _ in out] == [0, 1, 2, 3]
+    assert [r for _, r in out] == seen
+    xs = [r.centroid_px[0] for _, r in out]
+    assert np.all(np.diff(xs) > 2)  # follows the vein moving right
+    snap = oracle_segmenter.snapshot()
+    assert snap.frames == 4 and snap.accepted == 4 and snap.last is seen[-1] and snap.backend == "torch-fp32"
+    oracle_segmenter.segment(imgs[0])
+    assert len(seen) == 4  # unsubscribed
+
+
+def test_tampered_and_wrong_weights_refused(weights, tmp_path):
+    data = bytearray(weights.read_bytes())
+    data[-100] ^= 0xFF
+    (tmp_path / "tampered.safetensors").write_bytes(bytes(data))
+    with pytest.raises(WeightsError, match="tampered"):
+        Segmenter(tmp_path / "tampered.safetensors", backend="torch-fp32")
+    from safetensors.torch import save_file
+
+    save_file({"model/conv.weight": torch.zeros(3, 3)}, str(tmp_path / "other.safetensors"), metadata={"format": "x"})
+    with pytest.raises(WeightsError, match="not a VeniBot weights file"):
+        Segmenter(tmp_path / "other.safetensors", backend="torch-fp32")
+    torch.save(_model(0).state_dict(), tmp_path / "pickle.pt")
+    with pytest.raises(WeightsError, match="safetensors"):
+        Segmenter(tmp_path / "pickle.pt", backend="torch-fp32")
+
+
+def test_missing_default_weights_error_is_clear(monkeypatch, tmp_path):
+    from app.segmentation import weights as w
+
+    monkeypatch.setattr(w, "DEFAULT_WEIGHTS", tmp_path / "none.safetensors")
+    with pytest.raises(WeightsError, match="not found"):
+        Segmenter(backend="torch-fp32")
+
+
+def test_unknown_backend_refused(weights):
+    with pytest.raises(SegmentationError, match="unknown segmentation back-end"):
+        Segmenter(weights, backend="tpu")
+
+
+def test_folded_graph_is_exact():
+    m = _model(7)
+    x = torch.rand(2, 1, 64, 64)
+    with torch.inference_mode():
+        ref = torch.softmax(m(x), 1)[:, 1:2]
+        got = runtime.inference_graph(m)(x)
+    diff = float((got - ref).abs().max())
+    assert diff < 1e-5, f"folded graph max |Δp| {diff:.3g}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("backend", "mean_tol", "max_tol"), [("onnx-fp32", 1e-5, 1e-3), ("onnx-int8", 0.02, 0.5)])
+def test_fast_backend_agrees_with_eager_fp32(weights, frames, tmp_path, backend, mean_tol, max_tol):
+    fast = Segmenter(weights, backend=backend, calibration_frames=frames, cache_dir=tmp_path)
+    ref = Segmenter(weights, backend="torch-fp32")
+    assert fast.backend.value == backend
+    test = simulated_calibration_frames(6, seed=12)
+    a = np.stack([fast.segment(f).probability for f in test])
+    b = np.stack([ref.segment(f).probability for f in test])
+    diff = np.abs(a - b)
+    assert diff.mean() < mean_tol and diff.max() < max_tol, (
+        f"{backend}: mean |Δp| {diff.mean():.4g}, max {diff.max():.4g}"
+    )
+    # Second build comes from the on-disk cache.
+    assert any(tmp_path.glob(f"segmentation-{backend}-*.onnx"))
+
+
+def test_teacher_student_uncertainty(pair_weights):
+    seg = Segmenter(pair_weights, backend="torch-fp32", uncertainty=True)
+    assert seg.role == "teacher" and seg.partner_role == "student"
+    res = seg.segment(simulated_calibration_frames(1, seed=13)[0])
+    assert res.uncertainty is not None and res.uncertainty.shape == (70, 70)
+    assert float(res.uncertainty.max()) > 0.0  # two different random models disagree
+    single = Segmenter(pair_weights, backend="torch-fp32")
+    assert single.segment(simulated_calibration_frames(1, seed=13)[0]).uncertainty is None
