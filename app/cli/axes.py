@@ -116,7 +116,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--tolerance",
         type=_positive,
         default=REACHED_TOLERANCE,
-        help=f"largest |final - target| that counts as reached (default {REACHED_TOLERANCE})",
+        help=f"largest |final - target| that counts as reached (default {REACHED_TOLERANCE}; never below half "
+        "an encoder count)",
     )
     e = verbs.add_parser("enable", parents=[common], help="power the axes (all by default)")
     e.add_argument("axes_list", nargs="*", type=_axis, metavar="AXIS")
@@ -255,7 +256,9 @@ def _move(backend, args, config) -> dict:
     outcome = backend.wait(timeout_s)
     status = backend.status()
     errors = {str(a): status.axes[a].position - t for a, t in targets.items()}
-    reached = outcome is MotionOutcome.SUCCEEDED and all(abs(e) <= args.tolerance for e in errors.values())
+    # No axis can be read closer than half an encoder count (0.02 deg on axis 4).
+    tolerance = {str(a): max(args.tolerance, 0.5001 / config.axes[a].encoder_counts_per_unit) for a in targets}
+    reached = outcome is MotionOutcome.SUCCEEDED and all(abs(errors[a]) <= tolerance[a] for a in errors)
     out = _report(
         "move",
         status,
@@ -263,7 +266,7 @@ def _move(backend, args, config) -> dict:
         config,
         targets={str(a): t for a, t in targets.items()},
         error_to_target=errors,
-        tolerance=args.tolerance,
+        tolerance=tolerance,
         reached=reached,
         plan_duration_s=traj.duration_s,
     )
@@ -272,7 +275,7 @@ def _move(backend, args, config) -> dict:
         if outcome is MotionOutcome.SUCCEEDED:
             out["_failure"] = AxisError(
                 f"axis {worst} ended {errors[str(worst)]:+.4g} from its target {targets[worst]:g}, "
-                f"beyond the tolerance {args.tolerance:g}",
+                f"beyond the tolerance {tolerance[str(worst)]:g}",
                 worst,
             )
         else:
