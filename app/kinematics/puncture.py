@@ -409,7 +409,7 @@ class Kinematics:
                     f"{label()} is {off:+.3f} mm off the needle plane (tolerance {tol} mm along "
                     f"n = ({n_base[0]:+.3f}, {n_base[1]:+.3f}, {n_base[2]:+.3f}) in base); axes 5/6 alone cannot "
                     f"reach it: move axis 1 by {dq1:+.3f} mm and axis 3 by {dq3:+.3f} mm "
-                    f"(to {q1 + dq1:.3f} / {q3 + dq3:.3f} mm), or pass correct_lateral=True",
+                    f"(to {q1 + dq1:.3f} / {q3 + dq3:.3f} mm), or pass correct_lateral=True (CLI: --correct-lateral)",
                     reason="lateral_offset",
                 )
             q1 = self._check_axis(1, q1 + dq1, label() + " (lateral correction)")
