@@ -598,7 +598,12 @@ class ReplaySource(BaseSource):
 
     def _describe(self) -> str:
         n = self._reader.known_length() if self._reader is not None else None
-        rate = "as fast as possible" if self._fps == 0 else f"{self._effective_fps():g} fps"
+        if self._fps == 0:
+            rate = "as fast as possible"
+        elif self._fps is None:
+            rate = f"the file's own timing ({self._file_fps():g} fps when it has none)"
+        else:
+            rate = f"{self._fps:g} fps"
         return f"{'?' if n is None else n} frames, replay at {rate}{', looping' if self._loop else ''}"
 
     def _close(self) -> None:
@@ -1091,7 +1096,16 @@ class CameraSource(BaseSource):
             return self._factory()
         import cv2
 
-        return cv2.VideoCapture(self.index)
+        # OpenCV prints a backend warning per failed probe; our SourceError says it better.
+        log_api = getattr(getattr(cv2, "utils", None), "logging", None)
+        previous = log_api.getLogLevel() if log_api is not None else None
+        if log_api is not None:
+            log_api.setLogLevel(log_api.LOG_LEVEL_ERROR)
+        try:
+            return cv2.VideoCapture(self.index)
+        finally:
+            if log_api is not None:
+                log_api.setLogLevel(previous)
 
     def _open_capture(self, timeout_s: float) -> Any:
         """Open the device in a helper thread, so that a hanging driver cannot hang us."""
@@ -1319,17 +1333,12 @@ def make_source(uri: str | Path, **options: Any) -> FrameSource:
 
 
 def _sim_source(uri: str, options: Mapping[str, Any]) -> FrameSource:
+    # Imported lazily: the simulator pulls in the kinematics only when it is used.
     try:
-        from app.imaging import sim_source
+        from app.imaging.sim_source import SimSource
     except ImportError as exc:
         raise SourceError(f"{uri}: the simulator source (app.imaging.sim_source) is not available: {exc}") from None
-    factory = getattr(sim_source, "from_uri", None) or getattr(sim_source, "open_sim_source", None)
-    if factory is None:
-        cls = getattr(sim_source, "SimSource", None)
-        factory = getattr(cls, "from_uri", None) if cls is not None else None
-    if factory is None:
-        raise SourceError(f"{uri}: app.imaging.sim_source has no from_uri() factory for sim: URIs")
-    return factory(uri, **options)
+    return SimSource.from_uri(uri, **options)
 
 
 def open_source(uri: str | Path, **options: Any) -> FrameSource:

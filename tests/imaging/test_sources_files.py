@@ -427,3 +427,11 @@ def test_camera_grabber_delivers_and_recovers(tmp_path):
         indices = [src.read(3.0).index for _ in range(8)]
     assert indices == sorted(indices) and indices[-1] >= 6
     assert src.status().state is SourceState.CLOSED
+
+
+def test_sim_uris_go_to_the_simulator_source():
+    sim_source = pytest.importorskip("app.imaging.sim_source")
+    src = make_source("sim:?seed=4")
+    assert isinstance(src, sim_source.SimSource)
+    with pytest.raises(SourceError):
+        make_source("sim:?no_such_option=1")
