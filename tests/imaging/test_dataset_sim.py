@@ -1,0 +1,209 @@
+"""Dataset tool: simulated layout, determinism, streaming writer, folder import, validation."""
+
+from __future__ import annotations
+
+import zipfile
+
+import cv2
+import numpy as np
+import pytest
+
+from app.cli import main
+from app.errors import SourceError
+from app.imaging import dataset as ds
+from app.imaging.dataset import Condition, NpzStreamWriter, import_folder, load_dataset, simulate_dataset
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ds") / "small.npz"
+    simulate_dataset(path, volunteers=4, frames=12, labeled=1, seed=5, progress=False)
+    return path
+
+
+def test_layout_dtypes_and_shapes(small):
+    with np.load(small, allow_pickle=False) as z:
+        assert z["frames"].dtype == np.uint8 and z["frames"].shape == (48, 70, 70)
+        assert z["masks"].dtype == np.uint8 and z["masks"].shape == (48, 70, 70)
+        assert z["volunteer"].shape == (48,) and np.issubdtype(z["volunteer"].dtype, np.integer)
+        assert z["labeled"].dtype == bool and z["labeled"].shape == (48,)
+    d = load_dataset(small)
+    assert len(d) == 48
+    assert set(np.unique(d.masks)) <= {0, 1}
+    np.testing.assert_array_equal(d.volunteer, np.repeat(np.arange(4), 12))
+    np.testing.assert_array_equal(d.labeled, d.volunteer < 1)  # the first --labeled volunteers
+    np.testing.assert_allclose(d.centroid_px, ds.mask_centroids(d.masks), equal_nan=True, atol=1e-4)
+    assert d.condition_names[Condition.AIR_GAP] == "air_gap"
+    # Air-gap / collapsed frames have empty masks, the others a vein.
+    empty = ~d.masks.reshape(48, -1).any(axis=1)
+    no_vein = np.isin(d.condition, [Condition.AIR_GAP, Condition.COLLAPSED])
+    assert np.all(empty[no_vein])
+    assert np.mean(empty[d.condition == Condition.NOMINAL]) < 0.2
+
+
+def test_sessions_vary_like_a_scan(tmp_path):
+    path = simulate_dataset(tmp_path / "s.npz", volunteers=6, frames=30, labeled=2, seed=0, progress=False)
+    d = load_dataset(path)
+    counts = np.bincount(d.condition, minlength=len(Condition))
+    assert counts[Condition.NOMINAL] > 0.5 * len(d)
+    assert counts[Condition.AIR_GAP] > 0 and counts[Condition.COLLAPSED] > 0 and counts[Condition.COMPRESSED] > 0
+    air = d.frames[d.condition == Condition.AIR_GAP]
+    assert air[:, 10:].mean() < 15
+    # Frames of one volunteer differ from each other (pose, pressure, gain drift).
+    f = d.frames[d.volunteer == 0].astype(float)
+    assert np.mean(np.abs(np.diff(f, axis=0))) > 3
+
+
+def test_deterministic_by_seed(small, tmp_path):
+    again = simulate_dataset(tmp_path / "again.npz", volunteers=4, frames=12, labeled=1, seed=5, progress=False)
+    a, b = load_dataset(small), load_dataset(again)
+    np.testing.assert_array_equal(a.frames, b.frames)
+    np.testing.assert_array_equal(a.masks, b.masks)
+    other = load_dataset(
+        simulate_dataset(tmp_path / "o.npz", volunteers=4, frames=12, labeled=1, seed=6, progress=False)
+    )
+    assert np.mean(a.frames != other.frames) > 0.5
+
+
+def test_interrupted_run_leaves_nothing(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real = ds.ForearmSimulator.render
+
+    def flaky(self, state=None):
+        calls["n"] += 1
+        if calls["n"] > 15:
+            raise KeyboardInterrupt
+        return real(self, state)
+
+    monkeypatch.setattr(ds.ForearmSimulator, "render", flaky)
+    out = tmp_path / "cut.npz"
+    with pytest.raises(KeyboardInterrupt):
+        simulate_dataset(out, volunteers=3, frames=10, labeled=1, progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_stream_writer_refuses_incomplete_members(tmp_path):
+    w = NpzStreamWriter(tmp_path / "x.npz", {"a": ((3, 2), np.dtype(np.uint8))})
+    w.append("a", np.zeros((2, 2), np.uint8))
+    with pytest.raises(ValueError, match="2 of 3 rows"):
+        w.finish()
+    w.abort()
+    assert list(tmp_path.iterdir()) == []
+    with NpzStreamWriter(tmp_path / "y.npz", {"a": ((3, 2), np.dtype(np.float32))}) as w2:
+        w2.append("a", np.arange(6, dtype=np.float32).reshape(3, 2))
+        w2.finish()
+    with np.load(tmp_path / "y.npz") as z:
+        np.testing.assert_array_equal(z["a"], np.arange(6, dtype=np.float32).reshape(3, 2))
+    with pytest.raises(SourceError, match="does not exist"):
+        NpzStreamWriter(tmp_path / "nope" / "z.npz", {})
+
+
+def test_truncated_and_corrupt_files_raise_source_error(small, tmp_path):
+    data = small.read_bytes()
+    cut = tmp_path / "cut.npz"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(SourceError, match="corrupt or truncated"):
+        load_dataset(cut)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"this is not a zip file" * 10)
+    with pytest.raises(SourceError, match="corrupt or truncated"):
+        load_dataset(junk)
+    with pytest.raises(SourceError, match="not found"):
+        load_dataset(tmp_path / "missing.npz")
+    partial = tmp_path / "partial.npz"
+    np.savez(partial, frames=np.zeros((2, 70, 70), np.uint8))
+    with pytest.raises(SourceError, match="missing member"):
+        load_dataset(partial)
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"frames": np.zeros((2, 64, 64), np.uint8)}, "frames must be"),
+        ({"frames": np.zeros((2, 70, 70), np.float32)}, "frames must be"),
+        ({"masks": np.full((2, 70, 70), 2, np.uint8)}, "0/1"),
+        ({"volunteer": np.zeros(3, np.int32)}, "volunteer"),
+        ({"labeled": np.zeros(2, np.uint8)}, "labeled"),
+    ],
+)
+def test_wrong_members_are_refused(tmp_path, change, match):
+    arrays = {
+        "frames": np.zeros((2, 70, 70), np.uint8),
+        "masks": np.zeros((2, 70, 70), np.uint8),
+        "volunteer": np.zeros(2, np.int32),
+        "labeled": np.zeros(2, bool),
+    }
+    arrays.update(change)
+    path = tmp_path / "bad.npz"
+    np.savez(path, **arrays)
+    with pytest.raises(SourceError, match=match):
+        load_dataset(path)
+
+
+def _png(path, img):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    assert cv2.imwrite(str(path), img)
+
+
+def test_import_folder(tmp_path):
+    root = tmp_path / "real"
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 255, (70, 70), dtype=np.uint8)
+    mask = np.zeros((70, 70), np.uint8)
+    mask[30:36, 20:30] = 255
+    _png(root / "vol_a" / "001.png", frame)
+    _png(root / "vol_a" / "001_mask.png", mask)
+    colour = rng.integers(0, 255, (140, 100, 3), dtype=np.uint8)  # other size, colour
+    _png(root / "vol_a" / "002.png", colour)
+    _png(root / "vol_b" / "x.png", frame)
+    out = import_folder(root, tmp_path / "real.npz", progress=False)
+    d = load_dataset(out)
+    assert len(d) == 3 and d.volunteer_names == ("vol_a", "vol_b")
+    np.testing.assert_array_equal(d.volunteer, [0, 0, 1])
+    np.testing.assert_array_equal(d.labeled, [True, False, False])
+    np.testing.assert_array_equal(d.frames[0], frame)
+    np.testing.assert_array_equal(d.masks[0], (mask > 0).astype(np.uint8))
+    assert d.masks[1].sum() == 0
+    grey = cv2.resize(cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY), (70, 70), interpolation=cv2.INTER_AREA)
+    np.testing.assert_array_equal(d.frames[1], grey)
+    assert d.centroid_px[0] == pytest.approx([24.5, 32.5])
+    assert np.all(np.isnan(d.centroid_px[1]))
+
+
+def test_import_corrupt_png_names_the_file(tmp_path):
+    root = tmp_path / "real"
+    _png(root / "v1" / "a.png", np.zeros((70, 70), np.uint8))
+    bad = root / "v1" / "b.png"
+    bad.write_bytes(b"\x89PNG\r\n\x1a\n" + b"garbage")
+    with pytest.raises(SourceError, match="b.png"):
+        import_folder(root, tmp_path / "out.npz", progress=False)
+    assert not (tmp_path / "out.npz").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["real"]
+    (root / "v1" / "b.png").unlink()
+    _png(root / "v1" / "c_mask.png", np.zeros((70, 70), np.uint8))
+    with pytest.raises(SourceError, match="without a frame"):
+        import_folder(root, tmp_path / "out.npz", progress=False)
+    with pytest.raises(SourceError, match="no frames"):
+        import_folder(tmp_path / "real" / "v1", tmp_path / "out.npz", progress=False)
+
+
+def test_cli_simulate_info_and_errors(tmp_path, capsys):
+    out = tmp_path / "cli.npz"
+    rc = main(["dataset", "simulate", "--out", str(out), "--volunteers", "2", "--frames", "3", "--labeled", "1"])
+    assert rc == 0 and zipfile.is_zipfile(out)
+    assert "6 frames" in capsys.readouterr().out
+    assert main(["dataset", "info", str(out)]) == 0
+    assert '"labeled_frames": 3' in capsys.readouterr().out
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"nope")
+    assert main(["dataset", "info", str(bad)]) == 2
+    assert "corrupt" in capsys.readouterr().err
+    assert main(["dataset", "simulate", "--out", str(out), "--labeled", "50"]) == 2
+
+
+def test_contact_sheet(tmp_path):
+    from app.imaging.contact_sheet import CONDITIONS, write_contact_sheet
+
+    out = write_contact_sheet(tmp_path / "sheet.png", columns=1)
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[0] > len(CONDITIONS) * 210 and img.shape[1] > 420
