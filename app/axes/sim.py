@@ -940,3 +940,25 @@ class SimulatedAxes:
                 raise
         except OSError as exc:
             raise AxisError(f"cannot save the simulator state to {path}: {exc}") from None
+
+
+def kinematics_listener(kinematics: object, on_poses: Callable[[dict, AxesStatus], None]) -> StatusListener:
+    """A listener that turns each status into forward kinematics for a view.
+
+    ``kinematics`` is an :class:`app.kinematics.Kinematics` (anything with
+    ``fk(positions) -> {"base_T_<frame>": 4x4}``); ``on_poses(poses, status)`` receives the
+    result. Works with any backend: ``backend.subscribe(kinematics_listener(kin, view.update))``.
+    Positions the model refuses (e.g. outside the URDF limits) are logged and skipped, so
+    a view never shows a pose computed from doubtful data.
+    """
+    fk = kinematics.fk  # type: ignore[attr-defined]
+
+    def listener(status: AxesStatus) -> None:
+        try:
+            poses = fk(status.positions())
+        except Exception as exc:  # any model error: skip this frame, keep the axes running
+            log.warning("forward kinematics skipped for this status: %s", exc)
+            return
+        on_poses(poses, status)
+
+    return listener
