@@ -104,6 +104,7 @@ class _Axis:
         self.active = False  # RPDOs are sent cyclically (enabling / enabled)
         self.homed = False
         self.nmt_state = 0
+        self.nmt_supervised = False  # set once we have seen it OPERATIONAL after our NMT start
 
     @property
     def axis(self) -> int:
@@ -269,6 +270,8 @@ class CanopenAxes:
                 self._poller.start()
             self._wait_first_feedback()
             self._wait_operational()
+            for ax in self._axes.values():
+                ax.nmt_supervised = True
             self.supervisor.monitor_heartbeats(self._axes)
             self._settle_initial_state()
         except Exception:
@@ -470,6 +473,7 @@ class CanopenAxes:
             ax.node = None
             ax.active = False
             ax.nmt_state = 0
+            ax.nmt_supervised = False
             ax.feedback_count = 0
 
     # ------------------------------------------------------------------ SDO helpers
@@ -556,7 +560,7 @@ class CanopenAxes:
             ax.nmt_state = state
             self._cond.notify_all()
         self.supervisor.heartbeat(ax.axis)
-        if previous == 5 and state != 5:
+        if ax.nmt_supervised and previous == 5 and state != 5:
             what = "rebooted (boot-up message)" if state == 0 else f"left OPERATIONAL (NMT state {state})"
             self.supervisor.trip(TripCause.NMT_STATE, ax.axis, f"{ax.label()} {what}")
 
