@@ -140,20 +140,15 @@ def test_quick_stop_ramps_down_at_the_quick_stop_deceleration_and_blocks_motion(
 
 @pytest.mark.parametrize("state", ["disconnected", "disabled", "idle", "moving", "homing", "fault", "quick_stop"])
 def test_quick_stop_works_from_every_state_and_never_raises(state):
-    s = SimulatedAxes(AXES, homed=False)
+    s = SimulatedAxes(AXES, initial_positions={6: 30.0})
     if state != "disconnected":
         s.connect()
     if state in ("idle", "moving", "homing", "fault", "quick_stop"):
         s.enable()
     if state == "moving":
-        s._homed[:] = True  # noqa: SLF001 - shortcut to a homed machine
-        s.move_to({6: 30.0})
+        s.move_to({6: 50.0})
         s.step(0.3)
     if state == "homing":
-        s.move_to  # noqa: B018
-        s._homed[:] = True  # noqa: SLF001
-        s.move_to({6: 30.0})
-        s.wait(10.0)
         s.home([6])
         s.step(0.2)
     if state == "fault":
@@ -284,7 +279,7 @@ def test_realtime_thread_follows_in_wall_clock_time():
         assert abs(s.status().axes[6].position - 6.0) <= 0.01
     finally:
         s.close()
-    assert s._thread is None  # noqa: SLF001
+    assert s._thread is None
 
 
 def test_state_persists_between_instances_atomically(tmp_path):
