@@ -203,3 +203,34 @@ def test_any_centroid_is_solved_within_limits_or_refused(kin, col, row, pose, co
         cfg = kin.robot.axes[axis]
         assert cfg.min_position <= value <= cfg.max_position, (axis, value)
     assert sol.tip_error_mm <= TIP_TOLERANCE_MM
+
+
+def test_the_closed_form_follows_a_different_urdf(tmp_path, monkeypatch):
+    """Another needle angle, an offset needle plane and a tilted yaw axis: still within 0.01 mm."""
+    import robot_model.generate as gen
+
+    monkeypatch.setattr(gen, "NEEDLE_INCLINATION_DEG", 25.0)
+    monkeypatch.setattr(gen, "NEEDLE_TIP_HOME", (1.0, 9.0, -84.0))
+    original = gen.joint_origins
+
+    def tilted():
+        origins = original()
+        origins["axis4_yaw"] = (origins["axis4_yaw"][0], (0.02, -0.01, 0.3))
+        return origins
+
+    monkeypatch.setattr(gen, "joint_origins", tilted)
+    gen.generate(tmp_path)
+    other = Kinematics.load(urdf_path=tmp_path / "venibot.urdf")
+    assert other.needle_column_px() == pytest.approx(34.5 + 1.0 / (14.4 / 70), abs=0.05)
+    rng = np.random.default_rng(5)
+    first, last = other.reachable_rows()
+    assert last - first > 10
+    for _ in range(300):
+        pose = _random_pose(rng, margin_mm=8.0)
+        centroid = (rng.uniform(0, 69), rng.uniform(first + 1, last - 1))
+        try:
+            sol = other.solve_puncture(centroid, pose, correct_lateral=True)
+        except UnreachableError as exc:  # the tilt can push a few targets out of travel
+            assert exc.reason == "axis_limit"
+            continue
+        assert _tip_error_mm(other, sol) <= TIP_TOLERANCE_MM
