@@ -230,6 +230,10 @@ class RobotModel:
             If an axis is missing or unknown, a value is NaN/inf, or (``check_limits``) a
             position lies outside travel.
         """
+        if not isinstance(positions, Mapping):
+            raise KinematicsError(
+                f"positions must map axis -> position (mm/deg), e.g. {{1: 0, ..., 6: 0}}; got {type(positions).__name__}"
+            )
         unknown = set(positions) - set(AXIS_IDS)
         if unknown:
             raise KinematicsError(f"unknown axes {sorted(unknown)}; axes are {list(AXIS_IDS)}")

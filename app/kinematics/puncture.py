@@ -36,9 +36,9 @@ TIP_TOLERANCE_MM = 0.01
 LATERAL_TOLERANCE_MM = 0.005
 #: Axes of the positioning unit, and the two moved by the lateral correction.
 POSITIONING_AXES = (1, 2, 3, 4)
+LATERAL_AXES = (1, 3)
 #: Targets this close beyond a limit (floating-point noise, mm or deg) are put on the limit.
 LIMIT_SNAP = 1e-9
-LATERAL_AXES = (1, 3)
 
 
 def _finite(*values: float) -> bool:
@@ -452,6 +452,11 @@ class Kinematics:
 
     def _check_pose(self, positioning: Mapping[int, float]) -> tuple[float, float, float, float]:
         """Axes 1–4 of the current pose as floats; raises on missing, NaN or out-of-travel values."""
+        if not isinstance(positioning, dict) and not isinstance(positioning, Mapping):
+            # a sequence would be indexed from 0 and silently shift every axis by one
+            raise KinematicsError(
+                f"positioning must map axis -> position, e.g. {{1: 50, 2: 60, 3: 50, 4: 0}}; got {type(positioning).__name__}"
+            )
         try:
             q1, q2, q3, q4 = (
                 float(positioning[1]),
@@ -577,7 +582,8 @@ class Kinematics:
             If the FK tip misses the target by more than :data:`TIP_TOLERANCE_MM`; the robot
             must not move on such a solution.
         """
-        tip = self.robot.frame_pose(solution.positions, "needle_tip", self._data)[:3, 3] * 1e3
+        q = self.robot.q_from_positions(solution.positions)
+        tip = self.robot.frame_pose_q(q, self._tip_fid, self._data)[:3, 3] * 1e3
         err = float(np.linalg.norm(tip - np.asarray(solution.target_base_mm)))
         if not err <= TIP_TOLERANCE_MM:
             raise KinematicsError(

@@ -149,6 +149,7 @@ def test_lateral_offset_raises_with_the_axis_1_3_correction(kin):
         ((34.5, 20.0), {**POSE, 4: 120.0}, KinematicsError, None, None, "axis 4 current position 120.0000 deg"),
         ((34.5, 20.0), {1: 50.0, 2: 60.0, 3: 50.0}, KinematicsError, None, None, "lacks axis 4"),
         ("centre", POSE, KinematicsError, None, None, "centroid_px must be"),
+        ((34.5, 20.0), [50.0, 60.0, 50.0, 0.0], KinematicsError, None, None, "positioning must map axis"),
     ],
 )
 def test_unreachable_and_bad_input_raise_typed_errors(kin, centroid, pose, exc, reason, axis, fragment):
