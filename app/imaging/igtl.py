@@ -232,6 +232,11 @@ class IgtlSource(BaseSource):
         return self._connected
 
     @property
+    def dropped_frames(self) -> int:
+        """Frames dropped because the reader fell more than ``queue_size`` frames behind."""
+        return self._dropped_queue
+
+    @property
     def active_device(self) -> str | None:
         """The device whose IMAGE messages become frames (``None`` until one is seen)."""
         return self._active_device

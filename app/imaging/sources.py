@@ -229,6 +229,18 @@ class ImageNormalizer:
             raise SourceError(f"{self.uri}: cannot read an image of shape {a.shape} and type {a.dtype}")
         meta: dict = {}
         a = self._to_planar(a, meta)
+        if a.ndim == 3 and a.dtype == np.uint8:
+            import cv2
+
+            # fast path for 8-bit colour (video, grabbers): OpenCV does the same weights
+            self._note_once("colour", "colour frames converted to grey (ITU-R BT.601 weights)")
+            meta["converted"] = "colour_to_grey"
+            bgr = self.channel_order == "bgr"
+            if a.shape[-1] == 3:
+                code = cv2.COLOR_BGR2GRAY if bgr else cv2.COLOR_RGB2GRAY
+            else:
+                code = cv2.COLOR_BGRA2GRAY if bgr else cv2.COLOR_RGBA2GRAY
+            a = cv2.cvtColor(np.ascontiguousarray(a), code)
         a = self._scale(a, meta)
         if a.ndim == 3:
             self._note_once("colour", "colour frames converted to grey (ITU-R BT.601 weights)")
