@@ -28,6 +28,38 @@ def kin() -> Kinematics:
     return Kinematics.load()
 
 
+def _numbers(text: str) -> list[float] | None:
+    try:
+        return [float(v) for v in text.split()]
+    except ValueError:
+        return None
+
+
+def _assert_same_urdf(committed, regenerated) -> None:
+    """Same elements and attributes; numbers equal to 1e-12 (libm may differ by an ulp across machines)."""
+    a, b = ET.parse(committed).getroot(), ET.parse(regenerated).getroot()
+    ea, eb = list(a.iter()), list(b.iter())
+    assert [e.tag for e in ea] == [e.tag for e in eb], (
+        f"{committed}: structure differs; run python robot_model/generate.py"
+    )
+    for x, y in zip(ea, eb, strict=True):
+        assert x.keys() == y.keys(), f"{committed}: <{x.tag}> attributes differ"
+        for key in x.attrib:
+            nx, ny = _numbers(x.get(key)), _numbers(y.get(key))
+            if nx is None or ny is None:
+                assert x.get(key) == y.get(key), f"{committed}: <{x.tag} {key}> {x.get(key)!r} != {y.get(key)!r}"
+            else:
+                np.testing.assert_allclose(nx, ny, rtol=0, atol=1e-12, err_msg=f"{committed}: <{x.tag} {key}>")
+
+
+def _stl(path) -> tuple[bytes, np.ndarray]:
+    data = path.read_bytes()
+    count = int(np.frombuffer(data[80:84], "<u4")[0])
+    assert len(data) == 84 + 50 * count, f"{path}: truncated STL"
+    rec = np.frombuffer(data[84:], dtype=[("n", "<f4", 3), ("v", "<f4", (3, 3)), ("attr", "<u2")])
+    return data[:80], np.concatenate([rec["n"].reshape(count, -1), rec["v"].reshape(count, -1)], axis=1)
+
+
 def test_committed_urdf_and_meshes_equal_the_regenerated_ones(tmp_path):
     from robot_model.generate import generate
 
@@ -36,9 +68,33 @@ def test_committed_urdf_and_meshes_equal_the_regenerated_ones(tmp_path):
     for path in written:
         committed = ROBOT_MODEL / path.relative_to(tmp_path)
         assert committed.is_file(), f"{committed} is not committed; run python robot_model/generate.py"
-        assert committed.read_bytes() == path.read_bytes(), f"{committed} differs from the generator's output"
+        if path.suffix == ".urdf":
+            _assert_same_urdf(committed, path)
+        else:
+            (h1, v1), (h2, v2) = _stl(committed), _stl(path)
+            assert h1 == h2 and v1.shape == v2.shape, f"{committed} differs; run python robot_model/generate.py"
+            np.testing.assert_allclose(v1, v2, rtol=0, atol=1e-6, err_msg=str(committed))
     shipped = {p.name for p in (ROBOT_MODEL / "meshes").glob("*.stl")}
     assert shipped == {p.name for p in written if p.suffix == ".stl"}, "stale meshes in robot_model/meshes"
+
+
+def test_the_generator_is_deterministic(tmp_path):
+    from robot_model.generate import generate
+
+    first = {p.name: p.read_bytes() for p in generate(tmp_path / "a")}
+    second = {p.name: p.read_bytes() for p in generate(tmp_path / "b")}
+    assert first == second
+
+
+def test_a_stale_urdf_is_detected(tmp_path):
+    """The comparison above can fail: a changed limit is caught."""
+    from robot_model.generate import generate
+
+    generate(tmp_path)
+    stale = tmp_path / "stale.urdf"
+    stale.write_text((tmp_path / "venibot.urdf").read_text().replace('upper="0.05"', 'upper="0.051"'))
+    with pytest.raises(AssertionError):
+        _assert_same_urdf(stale, tmp_path / "venibot.urdf")
 
 
 def test_urdf_limits_equal_axes_toml():
