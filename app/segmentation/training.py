@@ -544,7 +544,7 @@ class Trainer:
         il, _ = self.lab_sampler.take(cfg.batch_size, g)
         sp_l = aug.sample_spatial(il.numel(), g)
         xl = aug.warp(self.xl[il], sp_l)
-        yl = (aug.warp(self.yl[il], sp_l, mode="nearest") > 0.5).float()
+        yl = aug.warp(self.yl[il], sp_l)  # soft targets, warped like the images (bilinear)
         xl = aug.intensity(xl, aug.sample_intensity(il.numel(), g), g)
         terms: dict[str, float] = {}
         if cfg.method is Method.SUPERVISED:

@@ -178,7 +178,10 @@ def test_resize_to_64():
     x, y = aug.resize_frames(frames), aug.resize_masks(masks)
     assert x.shape == y.shape == (3, 1, 64, 64)
     assert x.dtype == torch.float32 and float(x.min()) >= 0.0 and float(x.max()) <= 1.0
-    assert set(torch.unique(y).tolist()) <= {0.0, 1.0}
+    assert float(y.min()) >= 0.0 and float(y.max()) <= 1.0
+    hard = aug.resize_masks(masks, soft=False)
+    assert set(torch.unique(hard).tolist()) <= {0.0, 1.0}
+    assert torch.equal(hard, (y >= 0.5).float())
 
 
 def test_same_spatial_params_give_the_same_geometry_for_teacher_and_student():
