@@ -475,3 +475,25 @@ def test_listeners_see_state_changes(rig):
     b.reset()
     assert BackendState.DISABLED in seen and BackendState.IDLE in seen and BackendState.QUICK_STOP in seen
     assert seen[-1] is BackendState.QUICK_STOP
+
+
+def test_estop_from_an_unconnected_backend_reaches_the_drives(rig):
+    r = rig()
+    r.backend.connect()
+    r.backend.enable()
+    other = CanopenAxes(real=True, canopen_config=r.toml, can_interface="virtual", can_channel=r.channel)
+    other.quick_stop("second console")  # never connected: SDO quick stop to every node
+    assert wait_until(lambda: r.bank[5].state is r.bank[6].state is Cia402State.QUICK_STOP_ACTIVE)
+    assert other.supervisor.tripped.cause is TripCause.E_STOP
+
+
+def test_profile_position_mode_with_pdos(rig):
+    r = rig(mode="pp")
+    b = r.backend
+    b.connect()
+    b.enable()
+    assert r.bank[5].mode_display == 1
+    traj = move(b, {5: 1.5, 6: 2.5})
+    assert b.wait(traj.duration_s + 5.0) is MotionOutcome.SUCCEEDED, b.status().message
+    pos = b.status().positions()
+    assert abs(pos[5] - 1.5) <= 0.01 and abs(pos[6] - 2.5) <= 0.01

@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 import math
 import struct
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
@@ -75,7 +76,16 @@ _CW_ENABLED = int(Command.ENABLE_OPERATION)
 #: How close the trajectory start must be to the actual position, in axis units.
 _START_TOLERANCE = 0.05
 #: Objects some CiA 402 drives lack; a drive that refuses them is still usable.
-_OPTIONAL_OBJECTS = {Od.COMMUNICATION_CYCLE_PERIOD, Od.INTERPOLATION_TIME_PERIOD, Od.SOFTWARE_POSITION_LIMIT}
+#: (The host checks travel and following error itself; the drive's copies are backstops.)
+_OPTIONAL_OBJECTS = {
+    Od.COMMUNICATION_CYCLE_PERIOD,
+    Od.INTERPOLATION_TIME_PERIOD,
+    Od.SOFTWARE_POSITION_LIMIT,
+    Od.FOLLOWING_ERROR_WINDOW,
+    Od.MAX_PROFILE_VELOCITY,
+    Od.HOMING_SPEEDS,
+    Od.HOMING_ACCELERATION,
+}
 _NOT_IN_OD = {0x06020000, 0x06090011}
 #: Drive following error window 0x6065 = this x the host's following_error_limit.
 _DRIVE_WINDOW_FACTOR = 1.5
@@ -154,6 +164,11 @@ class CanopenAxes:
     spin_s : float
         The control thread sleeps until this long before each deadline, then spins,
         to cut SYNC jitter (0 disables spinning).
+    switch_interval_s : float or None
+        While connected, the interpreter's thread switch interval
+        (``sys.setswitchinterval``) is lowered to this (default 0.5 ms; Python's is
+        5 ms), so the control thread gets the GIL within a fraction of a period even
+        when other threads are busy. ``None`` leaves it alone. Restored on close.
 
     Raises
     ------
@@ -174,6 +189,7 @@ class CanopenAxes:
         can_bitrate: int | None = None,
         can_config: str | None = None,
         spin_s: float = 0.0003,
+        switch_interval_s: float | None = 0.0005,
     ) -> None:
         self.real = bool(real)
         axes = axes_config if isinstance(axes_config, AxesConfig) else load_axes_config(axes_config)
@@ -184,6 +200,8 @@ class CanopenAxes:
         self.axes_config = axes
         self.bus_settings = BusSettings(can_interface, can_channel, can_bitrate, can_config)
         self.spin_s = max(0.0, float(spin_s))
+        self.switch_interval_s = switch_interval_s
+        self._saved_switch_interval: float | None = None
         self._axes: dict[int, _Axis] = {a: _Axis(cfg) for a, cfg in self.config.drives.items()}
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
@@ -237,6 +255,9 @@ class CanopenAxes:
         import canopen
 
         bus = open_bus(self.bus_settings)
+        if self.switch_interval_s is not None and self._saved_switch_interval is None:
+            self._saved_switch_interval = sys.getswitchinterval()
+            sys.setswitchinterval(min(self._saved_switch_interval, self.switch_interval_s))
         network = canopen.Network(bus)
         network.NOTIFIER_CYCLE = 0.1
         network.NOTIFIER_SHUTDOWN_TIMEOUT = 2.0
@@ -443,6 +464,9 @@ class CanopenAxes:
                     except AxisError as exc:
                         logger.warning("close: %s", exc)
         self._teardown()
+        if self._saved_switch_interval is not None:
+            sys.setswitchinterval(self._saved_switch_interval)
+            self._saved_switch_interval = None
         with self._lock:
             self._state = BackendState.DISCONNECTED
         self._notify(force=True)
@@ -716,16 +740,48 @@ class CanopenAxes:
                 if self._outcome is MotionOutcome.RUNNING:
                     self._outcome = MotionOutcome.FAULTED
             self._cond.notify_all()
-        logger.error("supervision trip: %s", trip.message)
+        log = logger.warning if trip.cause is TripCause.E_STOP else logger.error
+        log("supervision trip: %s", trip.message)
         self._notify(force=True)
 
     def quick_stop(self, reason: str = "quick stop") -> None:
-        """E-stop: quick stop to every axis now; latched until :meth:`reset`. Never raises."""
+        """E-stop: quick stop to every axis now; latched until :meth:`reset`. Never raises.
+
+        Works from every state: when not connected (never, or after a failed connect),
+        it opens the bus just long enough to send an expedited SDO write of the
+        quick-stop controlword to every configured node (needs ``real=True``).
+        """
         try:
-            self._send_quick_stop_all()
+            if self._network is None:
+                self._quick_stop_unconnected()
+            else:
+                self._send_quick_stop_all()
             self.supervisor.trip(TripCause.E_STOP, None, f"E-stop: {reason}")
         except Exception:  # noqa: BLE001 - E-stop must never raise
             logger.exception("quick_stop")
+
+    def _quick_stop_unconnected(self) -> None:
+        if not self.real:
+            logger.error("quick_stop: not connected and real=False; no frame sent")
+            return
+        import can
+
+        try:
+            bus = open_bus(self.bus_settings)
+        except AxisError as exc:
+            logger.error("quick_stop: cannot open the bus: %s", exc)
+            return
+        try:
+            # SDO expedited download, 2 bytes (0x2B), to 0x6040:00 = quick stop; the
+            # answers are not awaited: nothing here may block an E-stop.
+            payload = bytes([0x2B, 0x40, 0x60, 0x00, int(Command.QUICK_STOP), 0x00, 0x00, 0x00])
+            for ax in self._axes.values():
+                try:
+                    bus.send(can.Message(arbitration_id=0x600 + ax.cfg.node_id, data=payload, is_extended_id=False))
+                except can.CanError as exc:
+                    logger.error("quick stop to %s failed: %s", ax.label(), exc)
+        finally:
+            bus.shutdown()
 
     def feed_segmentation(self) -> None:
         """A fresh segmentation arrived (insertion watchdog)."""
