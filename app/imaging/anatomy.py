@@ -105,7 +105,7 @@ class Volunteer:
         artery_r = rng.uniform(0.9, 1.6)
         artery_depth = rng.uniform(max(depth + 1.0, skin + fat - 1.0), min(skin + fat + 5.0, 17.0))
         bone = rng.uniform(max(skin + fat + 8.0, 19.0), 34.0)
-        tgc = 0.7
+        tgc = 0.8
         return cls(
             seed=int(seed),
             index=int(index),
@@ -126,12 +126,12 @@ class Volunteer:
             artery_wall_mm=rng.uniform(0.45, 0.75),
             heart_rate_hz=rng.uniform(0.9, 1.5),
             bone_depth_mm=bone,
-            fat_echo=rng.uniform(0.35, 0.6),
+            fat_echo=rng.uniform(0.25, 0.45),
             muscle_echo=rng.uniform(0.8, 1.2),
             lumen_echo=rng.uniform(0.01, 0.05),
             septa_spacing_mm=rng.uniform(2.0, 4.0),
             muscle_angle_deg=rng.uniform(-20.0, 20.0),
-            attenuation_db_cm_mhz=rng.uniform(0.5, 0.9),
+            attenuation_db_cm_mhz=rng.uniform(0.6, 1.0),
             tgc_attenuation_db_cm_mhz=tgc,
             gain_db=rng.normal(0.0, 2.5),
             dynamic_range_db=rng.uniform(45.0, 60.0),
@@ -230,7 +230,7 @@ def tissue_maps(volunteer: Volunteer, grid: TissueGrid) -> TissueMaps:
 
     echo = np.empty(shape, np.float32)
     # Dermis: bright, fine texture.
-    echo[:] = 2.6 * np.exp(0.25 * _smooth_noise(rng, shape, (0.3 * px_per_mm[0], 0.6 * px_per_mm[1])))
+    echo[:] = 3.2 * np.exp(0.25 * _smooth_noise(rng, shape, (0.3 * px_per_mm[0], 0.6 * px_per_mm[1])))
 
     # Fat: hypoechoic lobules separated by echogenic septa (a flattened Voronoi tiling).
     n_seeds = int(np.ptp(x) * (v.fascia_depth_mm + 2) / (v.septa_spacing_mm * v.septa_spacing_mm * 0.45)) + 8

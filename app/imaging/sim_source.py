@@ -26,7 +26,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from urllib.parse import parse_qsl, urlsplit
 
 import numpy as np
@@ -177,9 +177,35 @@ class SimSource:
         self.last_frame: Frame | None = None
 
     @classmethod
-    def from_uri(cls, uri: str, **kwargs) -> SimSource:
-        """Construct from a ``sim:`` URI (what an ``open_source`` factory calls)."""
-        return cls(uri, **kwargs)
+    def from_uri(
+        cls,
+        uri: str,
+        positions: PositionsLike | None = None,
+        arm: ArmPlacement | None = None,
+        kinematics=None,
+        probe: ProbeGeometry | None = None,
+        **overrides,
+    ) -> SimSource:
+        """Construct from a ``sim:`` URI (what an ``open_source`` factory calls).
+
+        ``overrides`` (``seed``, ``volunteer``, ``fps``, ``artery``, ``realtime``,
+        ``frames``) replace the URI's own options.
+
+        Raises
+        ------
+        SourceError
+            On a malformed URI or an unknown / invalid override.
+        """
+        src = cls(uri, positions=positions, arm=arm, kinematics=kinematics, probe=probe)
+        if overrides:
+            unknown = sorted(set(overrides) - set(SIM_URI_KEYS))
+            if unknown:
+                raise SourceError(f"{uri}: unknown sim option(s) {unknown}; known: {', '.join(SIM_URI_KEYS)}")
+            try:
+                src.options = replace(src.options, **overrides)
+            except (TypeError, ValueError) as exc:
+                raise SourceError(f"{uri}: invalid sim option: {exc}") from None
+        return src
 
     @staticmethod
     def _positions_callable(positions: PositionsLike | None) -> Callable[[], Mapping[int, float]] | None:
@@ -202,8 +228,6 @@ class SimSource:
             o = self.options
             volunteer = Volunteer.sample(o.seed, o.volunteer)
             if o.artery is not None and o.artery != volunteer.artery:
-                from dataclasses import replace
-
                 volunteer = replace(volunteer, artery=o.artery)
             try:
                 self._sim = ForearmSimulator(volunteer, self._probe)

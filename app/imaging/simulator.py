@@ -329,6 +329,23 @@ ELEVATION_SIGMA_MM = 0.6
 ARM_HALF_EXTENT_MM = 30.0
 
 
+#: Depth bands of the lateral PSF, fresh-noise fields in the bank and their spare margin.
+_LATERAL_BANDS = 8
+_BANK_SIZE = 8
+_BANK_PAD = 32
+
+
+@dataclass(frozen=True, slots=True)
+class _Geometry:
+    """Tissue sampled through one pose (simulation grid, rows = depth)."""
+
+    tissue_iq: np.ndarray  # complex64, echo x scatterers
+    specular_iq: np.ndarray  # complex64
+    echo: np.ndarray  # float32
+    attenuation: np.ndarray  # float32, dB/(cm MHz)
+    coupling: np.ndarray | None  # float32 (1, nx), None = full contact
+
+
 def _gaussian_kernel(sigma_samples: float) -> np.ndarray:
     half = max(1, int(math.ceil(3.0 * sigma_samples)))
     t = np.arange(-half, half + 1, dtype=np.float64)
@@ -379,12 +396,25 @@ class ForearmSimulator:
         self._wb_flat = m.scatter_b.ravel()
 
         self._k_axial = _gaussian_kernel(p.axial_sigma_mm / self._dzs)
-        self._k_lat_focus = _gaussian_kernel(float(p.lateral_sigma_mm(p.focus_mm)) / self._dxs)
-        self._k_lat_far = _gaussian_kernel(float(p.lateral_sigma_mm(0.0)) / self._dxs)
-        sig_focus = float(p.lateral_sigma_mm(p.focus_mm))
-        sig_far = float(p.lateral_sigma_mm(0.0))
-        w = (p.lateral_sigma_mm(self._zs) - sig_focus) / max(sig_far - sig_focus, 1e-9)
-        self._far_weight = np.clip(w, 0.0, 1.0).astype(np.float32)[:, None, None]
+        self._one = np.ones(1, np.float32)
+        # Lateral PSF per depth band (narrowest at the focus).
+        bands = np.linspace(0, self._nz, _LATERAL_BANDS + 1).round().astype(int)
+        self._lateral_bands = [
+            (int(r0), int(r1), _gaussian_kernel(float(p.lateral_sigma_mm(self._zs[(r0 + r1) // 2])) / self._dxs))
+            for r0, r1 in zip(bands[:-1], bands[1:], strict=True)
+        ]
+        # Per-volunteer products echo x scatterers, stored twice side by side so a column
+        # shift needs no modulo; echo and attenuation packed into one complex gather.
+        m = self._maps
+        self._pa_flat = np.tile(m.echo * m.scatter_a, (1, 2)).ravel()
+        self._pb_flat = np.tile(m.echo * m.scatter_b, (1, 2)).ravel()
+        self._echo_att_flat = (m.echo + 1j * m.attenuation).astype(np.complex64).ravel()
+        self._zs32 = self._zs.astype(np.float32)
+        bank_rng = np.random.default_rng([volunteer.seed & 0xFFFFFFFF, volunteer.index & 0xFFFFFFFF, 0xBA4C])
+        bank = bank_rng.standard_normal((_BANK_SIZE, self._nz + _BANK_PAD, self._nx + _BANK_PAD, 2), np.float32)
+        self._bank = (bank * np.float32(math.sqrt(0.5))).view(np.complex64)[..., 0]
+        self._geo_key: tuple | None = None
+        self._geo: _Geometry | None = None
 
         rng = np.random.default_rng([volunteer.seed & 0xFFFFFFFF, volunteer.index & 0xFFFFFFFF, 0x7C6])
         z_cm = self._zs / 10.0
@@ -408,6 +438,10 @@ class ForearmSimulator:
         dr = volunteer.dynamic_range_db
         self._floor_db = -1.0 - 0.43 * dr  # grey 0
         self._noise = np.float32(10 ** ((self._floor_db + 3.0 - float(self._tgc_db.max())) / 20))
+        self._noise2 = np.float32(self._noise**2)
+        self._neg_np_per_att = np.float32(-float(self._att_scale) * math.log(10.0) / 20.0)
+        tgc_full = np.repeat(self._tgc_db, self._nx, axis=1).astype(np.float32)
+        self._tgc_px = cv2.resize(tgc_full, (p.cols, p.rows), interpolation=cv2.INTER_AREA)
         self._compressible_mm = max(volunteer.bone_depth_mm, 12.0)
 
     # ----------------------------------------------------------------- geometry
@@ -496,61 +530,38 @@ class ForearmSimulator:
         """Simulate one frame for ``state`` (default: nominal pose over the vein)."""
         if state is None:
             state = ScanState(pose=ProbePose(lateral_mm=self.volunteer.vein_x_mm))
-        v, p, g = self.volunteer, self.probe, self._grid
+        v, p = self.volunteer, self.probe
         pose = state.pose
         nz, nx = self._nz, self._nx
         cos_yaw = math.cos(math.radians(pose.yaw_deg))
 
-        # Per column: local indentation and contact; per sample: tissue depth.
-        x_t = pose.lateral_mm + self._xs * cos_yaw
-        d_col = pose.indentation_mm - self._sag_mm(x_t)
-        d_c = np.where(np.isfinite(d_col), d_col, -100.0)[None, :]
-        h = self._compressible_mm
-        zs = self._zs[:, None]
-        dpos = np.maximum(d_c, 0.0)
-        z_t = np.where(zs < h - dpos, zs * h / (h - dpos), zs + dpos)
-        z_t = np.where(d_c >= 0, z_t, zs + d_c)
-        gel = z_t < 0
-        ri = np.clip(np.rint(z_t / g.dz_mm), 0, g.n_z - 1).astype(np.intp)
-        ci = np.clip(np.rint((x_t - g.x_min_mm) / g.dx_mm), 0, g.n_x - 1).astype(np.intp)
-
-        # Elevational decorrelation along the arm: blend two fields, re-drawing each one
-        # (by a column shift) only while its weight is zero, so the blend is continuous.
-        phi = math.pi / 2 * pose.along_mm / ELEVATION_DECORRELATION_MM
-        shift_a = (math.floor((phi + math.pi / 2) / math.pi) * 211) % g.n_x
-        shift_b = (math.floor(phi / math.pi) * 173) % g.n_x
-        flat = ri * g.n_x + ci[None, :]
-        row_base = ri * g.n_x
-        wa = self._wa_flat[row_base + (ci[None, :] + shift_a) % g.n_x]
-        wb = self._wb_flat[row_base + (ci[None, :] + shift_b) % g.n_x]
-        scat = wa * np.complex64(math.cos(phi)) + wb * np.complex64(math.sin(phi))
-        if state.decorrelation > 0:
-            rng = np.random.default_rng([v.seed & 0xFFFFFFFF, v.index & 0xFFFFFFFF, state.frame_index, 0xF4])
-            fresh = rng.standard_normal((nz, nx, 2), dtype=np.float32).view(np.complex64)[..., 0]
-            rho = state.decorrelation
-            scat = scat * np.complex64(math.sqrt(1 - rho * rho)) + fresh * np.complex64(rho * math.sqrt(0.5))
-        echo = self._echo_flat[flat]
-        att = self._att_flat[flat]
-        iq = echo * scat + self._spec_flat[flat]
-        iq[gel] = 0
-        att[gel] = 0.0
+        geo = self._geometry(pose, state.gel_mm)
+        # Speckle: the tissue's own (fixed) scatterers plus a fraction of fresh signal
+        # (probe jitter, breathing, electronics), taken from a precomputed bank at a
+        # position hashed from the frame index.
+        fresh = self._fresh_window(state.frame_index)
+        rho = state.decorrelation
+        iq = geo.tissue_iq * np.complex64(math.sqrt(1.0 - rho * rho))
+        if rho > 0:
+            iq += geo.echo * fresh * np.complex64(rho)
+        iq += geo.specular_iq
+        att = geo.attenuation.copy()
 
         vein, d_vein = self.vein_geometry(pose)
         artery = self.artery_geometry(pose, state.time_s)
         if vein is not None:
-            self._draw_vessel(iq, att, scat, vein, wall_mm=v.vein_wall_mm, wall_amp=1.4, around=0.06)
+            self._draw_vessel(iq, att, fresh, vein, wall_mm=v.vein_wall_mm, wall_amp=1.4, around=0.06)
         elif math.isfinite(d_vein) and d_vein > 0:
             self._draw_collapsed(iq, pose, d_vein)
         if artery is not None:
-            self._draw_vessel(iq, att, scat, artery, wall_mm=v.artery_wall_mm, wall_amp=2.0, around=0.35)
+            self._draw_vessel(iq, att, fresh, artery, wall_mm=v.artery_wall_mm, wall_amp=2.0, around=0.35)
         if state.needle is not None:
             self._draw_needle(iq, att, state.needle)
 
         # Coupling fades over the last 0.3 mm of gel gap; the uncoupled part of the face
         # rings (lens reverberation) instead of insonifying tissue.
-        coupling = np.clip((np.where(np.isfinite(d_col), d_col, -100.0) + state.gel_mm) / 0.3, 0.0, 1.0)
-        if (coupling < 1.0).any():
-            c = coupling.astype(np.float32)[None, :]
+        if geo.coupling is not None:
+            c = geo.coupling
             iq *= c
             iq += self._reverb * (1.0 - c)
             att *= c
@@ -558,22 +569,26 @@ class ForearmSimulator:
         # Two-way attenuation integrated along each beam, applied to the scatterers before
         # the PSF so that the beam's lateral spread carries attenuated signal (a bright
         # streak would appear at contact edges otherwise).
-        cum_db = np.cumsum(att, axis=0) * self._att_scale
-        iq *= np.power(np.float32(10.0), -cum_db / 20.0)
+        cum = np.cumsum(att, axis=0)
+        cum *= self._neg_np_per_att  # dB -> natural log of the amplitude factor
+        iq *= np.exp(cum)
 
-        # PSF: axial pass then two lateral passes (focal / far) blended by depth.
+        # PSF: one axial pass, then a lateral pass per depth band (the beam is narrowest
+        # at the focus); lateral filtering never mixes rows, so bands need no overlap.
         iq2 = iq.view(np.float32).reshape(nz, nx, 2)
-        ax = cv2.sepFilter2D(iq2, -1, np.ones(1, np.float32), self._k_axial, borderType=cv2.BORDER_REFLECT)
-        lat_f = cv2.sepFilter2D(ax, -1, self._k_lat_focus, np.ones(1, np.float32), borderType=cv2.BORDER_REFLECT)
-        lat_w = cv2.sepFilter2D(ax, -1, self._k_lat_far, np.ones(1, np.float32), borderType=cv2.BORDER_REFLECT)
-        out = lat_f + (lat_w - lat_f) * self._far_weight
-        power = out[..., 0] ** 2 + out[..., 1] ** 2
-
-        # Electronic noise floor, TGC, gain, log compression.
-        disp_db = 10.0 * np.log10(power + self._noise**2) + self._tgc_db
+        ax = cv2.sepFilter2D(iq2, -1, self._one, self._k_axial, borderType=cv2.BORDER_REFLECT)
+        out = np.empty_like(ax)
+        for r0, r1, kern in self._lateral_bands:
+            out[r0:r1] = cv2.sepFilter2D(ax[r0:r1], -1, kern, self._one, borderType=cv2.BORDER_REFLECT)
+        c = out.view(np.complex64)[..., 0]
+        power = c.real * c.real
+        power += c.imag * c.imag
+        power += self._noise2  # electronic noise floor, before the TGC
+        # Log compression; the scan converter's area averaging is linear, so the TGC and
+        # gain are added after it, on the 70x70 image.
+        level = cv2.resize(np.log10(power), (p.cols, p.rows), interpolation=cv2.INTER_AREA)
         gain = v.gain_db + state.gain_offset_db
-        grey = (disp_db + (gain - self._floor_db)) * (255.0 / v.dynamic_range_db)
-        grey = cv2.resize(grey.astype(np.float32), (p.cols, p.rows), interpolation=cv2.INTER_AREA)
+        grey = (level * 10.0 + self._tgc_px + (gain - self._floor_db)) * (255.0 / v.dynamic_range_db)
         image = np.clip(grey, 0, 255).astype(np.uint8)
 
         # Ground truth at pixel resolution: the lumen where the probe couples (> half).
@@ -596,6 +611,66 @@ class ForearmSimulator:
             collapsed=vein is None and math.isfinite(d_vein),
         )
 
+    def _geometry(self, pose: ProbePose, gel_mm: float) -> _Geometry:
+        """Tissue sampled through the pose and the pressure deformation (cached per pose)."""
+        key = (pose, gel_mm)
+        if self._geo_key == key and self._geo is not None:
+            return self._geo
+        g = self._grid
+        cos_yaw = math.cos(math.radians(pose.yaw_deg))
+        # Per column: local indentation; per sample: the undeformed tissue depth.
+        x_t = pose.lateral_mm + self._xs * cos_yaw
+        d_col = pose.indentation_mm - self._sag_mm(x_t)
+        d_col = np.where(np.isfinite(d_col), d_col, -100.0).astype(np.float32)
+        d_c = d_col[None, :]
+        h = np.float32(self._compressible_mm)
+        zs = self._zs32[:, None]
+        dpos = np.maximum(d_c, np.float32(0.0))
+        z_t = np.where(zs < h - dpos, zs * (h / (h - dpos)), zs + dpos)
+        z_t = np.where(d_c >= 0, z_t, zs + d_c)
+        gel = z_t < 0
+        ri = np.clip(np.rint(z_t * np.float32(1.0 / g.dz_mm)), 0, g.n_z - 1).astype(np.intp)
+        ci = np.clip(np.rint((x_t - g.x_min_mm) / g.dx_mm), 0, g.n_x - 1).astype(np.intp)
+        # Elevational decorrelation along the arm: blend two scatterer fields, re-drawing
+        # each (by a column shift) only while its weight is zero: continuous, aperiodic.
+        phi = math.pi / 2 * pose.along_mm / ELEVATION_DECORRELATION_MM
+        shift_a = (math.floor((phi + math.pi / 2) / math.pi) * 211) % g.n_x
+        shift_b = (math.floor(phi / math.pi) * 173) % g.n_x
+        row_base = ri * (2 * g.n_x)  # the echo x scatterer products are stored twice side by side
+        tissue = self._pa_flat[row_base + (ci + shift_a)[None, :]] * np.complex64(math.cos(phi))
+        tissue += self._pb_flat[row_base + (ci + shift_b)[None, :]] * np.complex64(math.sin(phi))
+        flat = ri * g.n_x + ci[None, :]
+        packed = self._echo_att_flat[flat]  # echo (real) and attenuation (imag) in one gather
+        echo = np.ascontiguousarray(packed.real)
+        att = np.ascontiguousarray(packed.imag)
+        spec = self._spec_flat[flat]
+        tissue[gel] = 0
+        spec[gel] = 0
+        echo[gel] = 0.0
+        att[gel] = 0.0
+        coupling = np.clip((d_col + np.float32(gel_mm)) / np.float32(0.3), 0.0, 1.0)
+        geo = _Geometry(
+            tissue_iq=tissue,
+            specular_iq=spec,
+            echo=echo,
+            attenuation=att,
+            coupling=None if bool((coupling >= 1.0).all()) else coupling[None, :].astype(np.float32),
+        )
+        self._geo_key, self._geo = key, geo
+        return geo
+
+    def _fresh_window(self, frame_index: int) -> np.ndarray:
+        """Unit-variance complex noise for ``frame_index``: a window of the precomputed bank."""
+        v = self.volunteer
+        h = (frame_index * 2654435761 + v.seed * 40503 + v.index * 9973 + 12345) & 0xFFFFFFFF
+        h ^= h >> 15
+        h = (h * 2246822519) & 0xFFFFFFFF
+        h ^= h >> 13
+        b = h % self._bank.shape[0]
+        r0 = (h >> 4) % _BANK_PAD
+        c0 = (h >> 12) % _BANK_PAD
+        return self._bank[b, r0 : r0 + self._nz, c0 : c0 + self._nx]
+
     def _ellipse_mask(self, ves: VesselGeometry) -> np.ndarray:
         xc, zc = ves.center_mm
         u = (self._xp[None, :] - xc) / ves.half_width_mm
@@ -611,7 +686,7 @@ class ForearmSimulator:
             return None
         return slice(r0, r1), slice(c0, c1)
 
-    def _draw_vessel(self, iq, att, scat, ves: VesselGeometry, wall_mm: float, wall_amp: float, around: float):
+    def _draw_vessel(self, iq, att, fresh, ves: VesselGeometry, wall_mm: float, wall_amp: float, around: float):
         """Anechoic lumen with low attenuation, and a specular wall brightest top and bottom."""
         xc, zc = ves.center_mm
         a, b = ves.half_width_mm, ves.half_height_mm
@@ -630,7 +705,7 @@ class ForearmSimulator:
         wall = np.exp(-0.5 * ((dist - wall_mm / 2) / (wall_mm / 2.355 + 0.03)) ** 2)
         strength = wall_amp * (around + (1 - around) * nz_abs**2)
         sub = iq[rs, cs]
-        sub = np.where(lumen, self.volunteer.lumen_echo * scat[rs, cs], sub) + (wall * strength).astype(np.float32)
+        sub = np.where(lumen, self.volunteer.lumen_echo * fresh[rs, cs], sub) + (wall * strength).astype(np.float32)
         iq[rs, cs] = sub
         att_sub = att[rs, cs]
         att_sub[lumen] = BLOOD_ATTENUATION_DB_CM_MHZ
