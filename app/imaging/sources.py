@@ -406,7 +406,9 @@ class BaseSource:
             becomes ERROR with the reason in ``status().message``.
         """
         with self._lock:
-            if self._state is not SourceState.CLOSED:
+            if self._state is SourceState.ERROR:
+                self._safe_close()  # retry from scratch after a failure
+            elif self._state is not SourceState.CLOSED:
                 return
             self._frames_read = 0
             self._dropped_nonfinite = 0
@@ -1315,7 +1317,13 @@ def make_source(uri: str | Path, **options: Any) -> FrameSource:
         If the URI scheme or file type is unknown or the file is missing; the message
         lists what is supported.
     """
-    uri_text = str(uri).strip()
+    try:
+        return _make_source(str(uri).strip(), options)
+    except TypeError as exc:  # an option the chosen source does not take
+        raise SourceError(f"{uri}: bad option for this kind of source: {exc}") from None
+
+
+def _make_source(uri_text: str, options: dict[str, Any]) -> FrameSource:
     if not uri_text:
         raise SourceError(f"empty source URI; supported sources: {SUPPORTED_URIS}")
     scheme, sep, rest = uri_text.partition(":")

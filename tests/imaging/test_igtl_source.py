@@ -272,3 +272,26 @@ def test_publisher_client_mode_connects_to_a_server():
         pub.publish_transform("NeedleTipToProbe", np.eye(4))
         msg = server.wait_for_message("NeedleTipToProbe", timeout=3)
     assert msg is not None and msg.message_type == "TRANSFORM"
+
+
+@pytest.mark.parametrize(
+    ("dtype", "scale"),
+    [(np.uint16, 4095 / 255), (np.float32, 1 / 255)],
+)
+def test_sixteen_bit_and_float_images_are_scaled(dtype, scale):
+    port = free_port()
+    with plus_like_server(port) as server, IgtlSource(port=port) as src:
+        wait_connected(src, server)
+        values = (image(0).astype(np.float64) * scale).astype(dtype)
+        values.flat[0] = 4095 if dtype == np.uint16 else 1.0  # the full-scale pixel fixes the range
+        server.send_message(pyigtl.ImageMessage(values[np.newaxis], device_name="Image_Reference"), wait=False)
+        f = read_frame(src)
+    expected = image(0).astype(np.int16)
+    diff = np.abs(f.image.astype(np.int16) - expected)
+    assert diff.flat[1:].max() <= 1
+    assert f.image.flat[0] == 255
+
+
+def test_options_a_source_does_not_take_are_source_errors():
+    with pytest.raises(SourceError, match="bad option"):
+        make_source("igtl://127.0.0.1:5", fps=0)

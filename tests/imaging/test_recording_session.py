@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from app.errors import RecordingError, SourceError
 from app.imaging.recording import (
@@ -307,3 +309,21 @@ def test_recording_survives_kill_9(tmp_path):
         assert reader.streams["axes"][-1].t_s >= frames[-1].meta["t_s"] - 1.0
     finally:
         reader.close()
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(n=st.integers(1, 12), seed=st.integers(0, 2**16), truth_every=st.integers(1, 4))
+def test_any_recorded_sequence_replays_identically(tmp_path_factory, n, seed, truth_every):
+    frames = [
+        Frame(image=f.image, timestamp_s=f.timestamp_s, index=f.index, truth=f.truth if i % truth_every == 0 else None)
+        for i, f in enumerate(make_frames(n, seed))
+    ]
+    path = tmp_path_factory.mktemp("prop") / "rec"
+    with SessionRecorder(path) as rec:
+        for f in frames:
+            rec.record_frame(f)
+    with RecordingSource(path, fps=0) as src:
+        replayed = list(src)
+    assert len(replayed) == n
+    for a, b in zip(replayed, frames, strict=True):
+        assert_same_frame(a, b)

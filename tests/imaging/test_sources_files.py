@@ -435,3 +435,17 @@ def test_sim_uris_go_to_the_simulator_source():
     assert isinstance(src, sim_source.SimSource)
     with pytest.raises(SourceError):
         make_source("sim:?no_such_option=1")
+
+
+def test_open_after_a_failed_open_tries_again(tmp_path):
+    path = tmp_path / "later.npz"
+    src = NpzSource(path)
+    with pytest.raises(SourceError):
+        src.open()
+    assert src.status().state is SourceState.ERROR
+    np.savez(path, frames=_frames(2))
+    src.open()
+    try:
+        assert src.status().state is SourceState.STREAMING
+    finally:
+        src.close()
