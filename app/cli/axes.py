@@ -162,7 +162,12 @@ def run(args: argparse.Namespace) -> int:
         config = replace(config, control_rate_hz=float(args.rate))
     backend = create_backend(args.axes, **_backend_options(args, config))
     try:
-        backend.connect()
+        try:
+            backend.connect()
+        except AxisError:
+            if args.verb == "estop":  # an E-stop must go out even if connecting fails
+                backend.quick_stop("E-stop from the command line (connect failed)")
+            raise
         out = _VERBS[args.verb](backend, args, config)
     except KeyboardInterrupt:
         backend.quick_stop("interrupted from the command line (Ctrl-C)")

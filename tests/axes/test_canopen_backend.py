@@ -59,6 +59,13 @@ def rig(tmp_path):
     yield make
     for r in reversed(made):
         r.close()
+    # Clean shutdown: no control loop, poller, worker or emulator thread outlives a test.
+    import threading
+
+    def leftovers():
+        return [t.name for t in threading.enumerate() if t.name.startswith(("canopen-", "emulated-drives-"))]
+
+    assert wait_until(lambda: not leftovers(), 2.0), leftovers()
 
 
 def wait_until(predicate, timeout_s=2.0):
@@ -497,3 +504,43 @@ def test_profile_position_mode_with_pdos(rig):
     assert b.wait(traj.duration_s + 5.0) is MotionOutcome.SUCCEEDED, b.status().message
     pos = b.status().positions()
     assert abs(pos[5] - 1.5) <= 0.01 and abs(pos[6] - 2.5) <= 0.01
+
+
+def test_trajectory_at_another_rate_is_resampled_to_the_control_rate(rig):
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    traj = plan_move(b.status().positions(), {6: 2.0}, b.axes_config, rate_hz=1000.0)
+    r.recorder.clear()
+    b.follow(traj)
+    assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED, b.status().message
+    streamed = [t for _, cw, t in decode_rpdo1(r.recorder.snapshot(), 6) if cw == 0x0F]
+    # One setpoint per 4 ms SYNC, not per 1 ms sample.
+    assert len(streamed) < len(traj) / 2
+    assert abs(b.status().positions()[6] - 2.0) <= 0.01
+
+
+def test_failed_connect_quick_stops_drives_left_enabled(rig):
+    r = rig(axes=(5, 6))
+    first = r.backend
+    first.connect()
+    first.enable()
+    first._teardown()  # the first session dies without disabling: drives stay enabled
+    assert r.bank[5].state is Cia402State.OPERATION_ENABLED
+    toml = write_canopen_toml(r.toml.with_name("bad.toml"), (5, 6), node_ids={6: 26})
+    second = CanopenAxes(real=True, canopen_config=toml, can_interface="virtual", can_channel=r.channel)
+    with pytest.raises(AxisTimeoutError, match="node 26"):
+        second.connect()
+    assert wait_until(lambda: r.bank[5].state is Cia402State.QUICK_STOP_ACTIVE)
+    # And the next session finds it quick-stopped: latched until reset.
+    third = CanopenAxes(real=True, canopen_config=r.toml, can_interface="virtual", can_channel=r.channel)
+    try:
+        third.connect()
+        assert third.status().state is BackendState.QUICK_STOP
+        with pytest.raises(AxisFaultError):
+            third.enable()
+        third.reset()
+        third.enable()
+    finally:
+        third.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 import uuid
 
 import pytest
@@ -69,3 +70,21 @@ def test_cli_wrong_node_id_exits_2(drives, capsys, tmp_path):
     rc = main(["axes", "status", *opts, "--real"])
     err = capsys.readouterr().err
     assert rc == 2 and "axis 6 (node 26)" in err and "no answer" in err
+
+
+def test_cli_estop_goes_out_even_when_connect_fails(drives, capsys, tmp_path):
+    bank, opts = drives
+    from app.axes.canopen import CanopenAxes
+
+    holder = CanopenAxes(real=True, canopen_config=opts[-1], can_interface="virtual", can_channel=opts[5])
+    holder.connect()
+    holder.enable()
+    holder._teardown()  # leave the drives enabled, as a crashed session would
+    bad = write_canopen_toml(tmp_path / "bad.toml", (5, 6), node_ids={6: 26})
+    # Node 26 does not answer, so connect fails; the E-stop still reaches node 5 (and 26).
+    rc = main(["axes", "estop", *opts[:-1], str(bad), "--real"])
+    assert rc == 2 and "node 26" in capsys.readouterr().err
+    deadline = time.monotonic() + 1.0
+    while bank[5].state.value != "quick_stop_active" and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert bank[5].state.value == "quick_stop_active"

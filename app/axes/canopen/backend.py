@@ -87,6 +87,8 @@ _OPTIONAL_OBJECTS = {
     Od.HOMING_ACCELERATION,
 }
 _NOT_IN_OD = {0x06020000, 0x06090011}
+#: Controlwords that only stop or reset, allowed while supervision is tripped.
+_ALWAYS_ALLOWED_CW = {int(Command.DISABLE_VOLTAGE), int(Command.QUICK_STOP), int(Command.FAULT_RESET)}
 #: Drive following error window 0x6065 = this x the host's following_error_limit.
 _DRIVE_WINDOW_FACTOR = 1.5
 
@@ -296,6 +298,9 @@ class CanopenAxes:
             self.supervisor.monitor_heartbeats(self._axes)
             self._settle_initial_state()
         except Exception:
+            # Nothing may keep moving because connect failed half-way: quick stop (SDO,
+            # not awaited) to every node that may have been left enabled, then let go.
+            self._sdo_quick_stop_frames(lambda cob, data: network.send_message(cob, data))
             self._teardown()
             raise
         with self._lock:
@@ -613,6 +618,9 @@ class CanopenAxes:
         return _RPDO1.pack(ax.controlword & 0xFFFF, ax.target_counts)
 
     def _set_controlword(self, ax: _Axis, controlword: int) -> None:
+        if controlword not in _ALWAYS_ALLOWED_CW and not self.supervisor.allow_setpoints():
+            # A worker half-way through enabling must not re-enable a quick-stopped drive.
+            self.supervisor.raise_if_tripped()
         ax.controlword = controlword
         if ax.pdo:
             ax.active = True
@@ -772,16 +780,21 @@ class CanopenAxes:
             logger.error("quick_stop: cannot open the bus: %s", exc)
             return
         try:
-            # SDO expedited download, 2 bytes (0x2B), to 0x6040:00 = quick stop; the
-            # answers are not awaited: nothing here may block an E-stop.
-            payload = bytes([0x2B, 0x40, 0x60, 0x00, int(Command.QUICK_STOP), 0x00, 0x00, 0x00])
-            for ax in self._axes.values():
-                try:
-                    bus.send(can.Message(arbitration_id=0x600 + ax.cfg.node_id, data=payload, is_extended_id=False))
-                except can.CanError as exc:
-                    logger.error("quick stop to %s failed: %s", ax.label(), exc)
+            self._sdo_quick_stop_frames(
+                lambda cob, data: bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+            )
         finally:
             bus.shutdown()
+
+    def _sdo_quick_stop_frames(self, send: Callable[[int, bytes], None]) -> None:
+        """Expedited SDO download of the quick-stop controlword to every node, not awaited."""
+        # 0x2B: expedited download of 2 bytes; index 0x6040, sub 0; nothing here may block.
+        payload = bytes([0x2B, 0x40, 0x60, 0x00, int(Command.QUICK_STOP), 0x00, 0x00, 0x00])
+        for ax in self._axes.values():
+            try:
+                send(0x600 + ax.cfg.node_id, payload)
+            except Exception as exc:  # noqa: BLE001 - E-stop path: log and go on
+                logger.error("quick stop to %s failed: %s", ax.label(), exc)
 
     def feed_segmentation(self) -> None:
         """A fresh segmentation arrived (insertion watchdog)."""
