@@ -27,6 +27,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import struct
 import threading
 import time
 import urllib.parse
@@ -833,6 +834,51 @@ def _truncated_error(path: Path, exc: BaseException) -> SourceError:
     )
 
 
+def load_npz(path: Path, mmap: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
+    """Read the arrays of an ``.npz``, memory-mapping the members named in ``mmap``.
+
+    ``np.load`` reads an npz member whole; a 100,000-frame dataset would then take its
+    full size in memory before the first frame. Members stored uncompressed (``np.savez``)
+    are memory-mapped instead; compressed ones (``np.savez_compressed``) are read whole.
+    Object arrays are refused (no pickles).
+    """
+    arrays: dict[str, np.ndarray] = {}
+    with zipfile.ZipFile(path) as zf, open(path, "rb") as raw:
+        for info in zf.infolist():
+            if not info.filename.endswith(".npy"):
+                continue
+            name = info.filename[:-4]
+            if name in mmap and info.compress_type == zipfile.ZIP_STORED and not info.flag_bits & 0x1:
+                # the member's bytes start after its local header (30 bytes + name + extra)
+                raw.seek(info.header_offset)
+                local = raw.read(30)
+                if len(local) < 30 or local[:4] != b"PK\x03\x04":
+                    raise zipfile.BadZipFile(f"member {info.filename}: bad local header")
+                name_len, extra_len = struct.unpack("<HH", local[26:30])
+                raw.seek(info.header_offset + 30 + name_len + extra_len)
+                version = np.lib.format.read_magic(raw)
+                if version == (1, 0):
+                    shape, fortran, dtype = np.lib.format.read_array_header_1_0(raw)
+                else:
+                    shape, fortran, dtype = np.lib.format.read_array_header_2_0(raw)
+                if dtype.hasobject:
+                    raise ValueError(f"member {name} holds Python objects; refused (no pickles)")
+                offset = raw.tell()
+                needed = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+                if offset + needed > info.header_offset + 30 + name_len + extra_len + info.file_size or needed == 0:
+                    if needed == 0:
+                        arrays[name] = np.zeros(shape, dtype)
+                        continue
+                    raise EOFError(f"member {name} is shorter than its header says")
+                arrays[name] = np.memmap(
+                    path, dtype=dtype, mode="r", offset=offset, shape=shape, order="F" if fortran else "C"
+                )
+            else:
+                with zf.open(info) as member:
+                    arrays[name] = np.lib.format.read_array(member, allow_pickle=False)
+    return arrays
+
+
 class NpzReader(FrameReader):
     """An ``.npz`` with ``frames`` (N, H, W[, C]) and optional ``masks``, ``timestamps_s``, ``fps``.
 
@@ -843,22 +889,21 @@ class NpzReader(FrameReader):
     def __init__(self, path: Path):
         self.path = path
         try:
-            with np.load(path, allow_pickle=False) as data:
-                keys = set(data.files)
-                if "frames" not in keys:
-                    raise SourceError(f"{path}: no 'frames' array (found {sorted(keys)}); expected frames (N, H, W)")
-                self.frames = data["frames"]
-                self.masks = data["masks"] if "masks" in keys else None
-                timestamps = data["timestamps_s"] if "timestamps_s" in keys else None
-                fps = data["fps"] if "fps" in keys else None
-                self.volunteer = data["volunteer"] if "volunteer" in keys else None
-                self.labeled = data["labeled"] if "labeled" in keys else None
+            data = load_npz(path, mmap=("frames", "masks"))
         except SourceError:
             raise
         except FileNotFoundError:
             raise SourceError(f"{path}: no such file") from None
-        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as exc:
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, struct.error) as exc:
             raise _truncated_error(path, exc) from None
+        if "frames" not in data:
+            raise SourceError(f"{path}: no 'frames' array (found {sorted(data)}); expected frames (N, H, W)")
+        self.frames = data["frames"]
+        self.masks = data.get("masks")
+        timestamps = data.get("timestamps_s")
+        fps = data.get("fps")
+        self.volunteer = data.get("volunteer")
+        self.labeled = data.get("labeled")
         n = self._check_frames()
         self.timestamps_s = self._check_timestamps(timestamps, n)
         self.native_fps = self._check_fps(fps)

@@ -449,3 +449,29 @@ def test_open_after_a_failed_open_tries_again(tmp_path):
         assert src.status().state is SourceState.STREAMING
     finally:
         src.close()
+
+
+@pytest.mark.parametrize("compressed", [False, True])
+def test_npz_stored_members_are_memory_mapped(tmp_path, compressed):
+    from app.imaging.sources import load_npz
+
+    frames = _frames(9)
+    fortran = np.asfortranarray(np.ones((9, 70, 70), np.uint8))
+    path = tmp_path / "big.npz"
+    (np.savez_compressed if compressed else np.savez)(path, frames=frames, masks=fortran, fps=np.array(25.0))
+    data = load_npz(path, mmap=("frames", "masks"))
+    assert isinstance(data["frames"], np.memmap) is (not compressed)
+    np.testing.assert_array_equal(data["frames"], frames)
+    np.testing.assert_array_equal(data["masks"], fortran)
+    assert float(data["fps"]) == 25.0
+    with open_source(path, fps=0) as src:
+        got = list(src)
+    assert len(got) == 9
+    np.testing.assert_array_equal(got[4].image, frames[4])
+
+
+def test_npz_with_python_objects_is_refused(tmp_path):
+    path = tmp_path / "pickle.npz"
+    np.savez(path, frames=np.array([{"a": 1}], dtype=object))
+    with pytest.raises(SourceError):
+        open_source(path)
