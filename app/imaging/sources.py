@@ -882,8 +882,9 @@ def load_npz(path: Path, mmap: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
 class NpzReader(FrameReader):
     """An ``.npz`` with ``frames`` (N, H, W[, C]) and optional ``masks``, ``timestamps_s``, ``fps``.
 
-    Files written by ``venibot dataset simulate`` also carry ``volunteer`` (N,) and
-    ``labeled`` (N,) bool: frames not labelled get no ground truth.
+    Files written by ``venibot dataset simulate`` also carry ``volunteer`` (N,),
+    ``condition`` (N,) and ``labeled`` (N,) bool: they go into ``Frame.meta``, and frames not
+    labelled get no ground truth.
     """
 
     def __init__(self, path: Path):
@@ -904,10 +905,11 @@ class NpzReader(FrameReader):
         fps = data.get("fps")
         self.volunteer = data.get("volunteer")
         self.labeled = data.get("labeled")
+        self.condition = data.get("condition")  # dataset tool: imaging condition code per frame
         n = self._check_frames()
         self.timestamps_s = self._check_timestamps(timestamps, n)
         self.native_fps = self._check_fps(fps)
-        for name in ("volunteer", "labeled"):
+        for name in ("volunteer", "labeled", "condition"):
             arr = getattr(self, name)
             if arr is not None and arr.shape != (n,):
                 raise SourceError(f"{path}: '{name}' has shape {arr.shape}, expected ({n},)")
@@ -959,6 +961,8 @@ class NpzReader(FrameReader):
         meta: dict = {}
         if self.volunteer is not None:
             meta["volunteer"] = int(self.volunteer[index])
+        if self.condition is not None:
+            meta["condition"] = int(self.condition[index])
         mask = None
         if self.masks is not None and (self.labeled is None or bool(self.labeled[index])):
             mask = self.masks[index]
