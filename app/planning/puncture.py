@@ -39,7 +39,8 @@ from app.planning.move import (
     kinematic_lists,
     solve,
 )
-from app.planning.trajectory import SampledTrajectory, concatenate
+from app.planning.sampling import sample_sequence
+from app.planning.trajectory import SampledTrajectory
 
 #: Depth axis (motor 5) and needle axis (motor 6).
 DEPTH_AXIS = 5
@@ -236,8 +237,31 @@ class PuncturePlan:
         return tuple(p.sample(rate_hz) for p in self.phases)
 
     def sample(self, rate_hz: float | None = None) -> SampledTrajectory:
-        """The whole plan as one trajectory at ``rate_hz`` (default: the planning rate)."""
-        return concatenate(self.sample_phases(rate_hz), name="puncture")
+        """The whole plan as one trajectory at ``rate_hz`` (default: the planning rate).
+
+        The samples lie on the grid ``i / rate_hz`` from the start of the plan; the last
+        one is exactly the end of ``retract``, at rest. With the planning rate (or a
+        multiple of it) every phase boundary is a sample, at exactly that phase's target.
+        """
+        rate = self.rate_hz if rate_hz is None else _check_rate(rate_hz)
+        parts = [(p.trajectory, p.duration_s) for p in self.phases]
+        time_s, pos, vel, acc, jerk = sample_sequence(parts, rate, len(self.axes))
+        last = self.phases[-1]
+        pos[-1] = last.target
+        vel[-1] = 0.0
+        acc[-1] = 0.0
+        jerk[-1] = 0.0
+        return SampledTrajectory(
+            axes=self.axes,
+            time_s=time_s,
+            position=pos,
+            velocity=vel,
+            acceleration=acc,
+            jerk=jerk,
+            rate_hz=rate,
+            duration_s=float(time_s[-1]),
+            name="puncture",
+        )
 
 
 _APPROACH = PuncturePhase.APPROACH.value

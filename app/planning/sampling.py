@@ -87,32 +87,80 @@ def sample_ruckig(
     position, velocity, acceleration, jerk : ndarray, shape (N, dofs)
         In the units the trajectory was planned in.
     """
-    times = sample_times(duration_s, rate_hz)
+    return sample_sequence([(trajectory, duration_s)], rate_hz, dofs)
+
+
+def sample_sequence(
+    parts: list[tuple[ruckig.Trajectory, float]], rate_hz: float, dofs: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Sample Ruckig trajectories played back to back (each starting where the last ends).
+
+    The pieces of all parts are put on one time line, so the whole sequence is evaluated
+    in a single vectorised pass per axis on a uniform grid ``i / rate_hz``, ending exactly
+    at the total duration.
+
+    Returns
+    -------
+    time_s : ndarray, shape (N,)
+    position, velocity, acceleration, jerk : ndarray, shape (N, dofs)
+    """
+    total = 0.0
+    offsets = []
+    for _, duration in parts:
+        offsets.append(total)
+        total += duration
+    times = sample_times(total, rate_hz)
     n = times.shape[0]
-    pos = np.empty((n, dofs))
-    vel = np.empty((n, dofs))
-    acc = np.empty((n, dofs))
-    jerk = np.empty((n, dofs))
-    sections = trajectory.profiles
-    if len(sections) != 1:
-        # Waypoint trajectories (several sections) are not planned by this app.
-        raise ValueError(f"expected a single-section trajectory, got {len(sections)} sections")
-    for dof, profile in enumerate(sections[0]):
-        seg = _segments(profile)
-        if seg is None:
-            for i, t in enumerate(times):
-                pi, vi, ai = trajectory.at_time(float(t))
-                pos[i, dof], vel[i, dof], acc[i, dof] = pi[dof], vi[dof], ai[dof]
-            jerk[:, dof] = np.gradient(acc[:, dof], times) if n > 1 else 0.0
+    # Rows per axis (contiguous), transposed to (N, dofs) at the end: a column-wise write
+    # into (N, dofs) is strided and measurably slower.
+    out = np.empty((4, dofs, n))
+    sections = []
+    for traj, _ in parts:
+        profiles = traj.profiles
+        if len(profiles) != 1:
+            # Waypoint trajectories (several sections) are not planned by this app.
+            raise ValueError(f"expected a single-section trajectory, got {len(profiles)} sections")
+        sections.append(profiles[0])
+    for dof in range(dofs):
+        pieces = []
+        for k, section in enumerate(sections):
+            seg = _segments(section[dof])
+            if seg is None:
+                break
+            starts = seg[0] + offsets[k]
+            if k + 1 < len(parts):
+                # Ruckig's pieces sum to its duration up to rounding; clamp them so the
+                # time line stays sorted and the next part takes over at its start.
+                np.minimum(starts, offsets[k + 1], out=starts)
+            pieces.append((starts, *seg[1:]))
+        else:
+            starts, p0, v0, a0, j0 = (np.concatenate(c) for c in zip(*pieces, strict=True))
+            # Sample i lies in the last piece whose start is <= t_i (at a shared start the
+            # later piece, i.e. the next part, wins). The grid is sorted, so counting the
+            # samples of each piece is cheaper than searching for every sample.
+            first = np.searchsorted(times, starts, side="left")
+            idx = np.repeat(np.arange(starts.shape[0]), np.diff(np.append(first, n)))
+            dt = times - starts[idx]
+            jj = j0[idx]
+            aa = a0[idx]
+            vv = v0[idx]
+            out[0, dof] = p0[idx] + dt * (vv + dt * (aa * 0.5 + dt * jj * (1.0 / 6.0)))
+            out[1, dof] = vv + dt * (aa + dt * jj * 0.5)
+            out[2, dof] = aa + dt * jj
+            out[3, dof] = jj
             continue
-        starts, p0, v0, a0, j0 = seg
-        idx = np.searchsorted(starts, times, side="right") - 1
-        dt = times - starts[idx]
-        jj = j0[idx]
-        aa = a0[idx]
-        vv = v0[idx]
-        pos[:, dof] = p0[idx] + dt * (vv + dt * (aa * 0.5 + dt * jj * (1.0 / 6.0)))
-        vel[:, dof] = vv + dt * (aa + dt * jj * 0.5)
-        acc[:, dof] = aa + dt * jj
-        jerk[:, dof] = jj
-    return times, pos, vel, acc, jerk
+        _sample_with_at_time(parts, offsets, times, dof, out)
+    # (N, dofs) views of the per-axis rows (Fortran order): a transposing copy would cost
+    # more than the whole evaluation.
+    return times, out[0].T, out[1].T, out[2].T, out[3].T
+
+
+def _sample_with_at_time(parts, offsets, times, dof: int, out: np.ndarray) -> None:
+    """Slow path for profiles :func:`_segments` does not model: ``at_time`` per sample."""
+    bounds = np.asarray(offsets[1:])
+    for i, t in enumerate(times):
+        k = int(np.searchsorted(bounds, t, side="right"))
+        traj, _ = parts[k]
+        p, v, a = traj.at_time(float(t - offsets[k]))
+        out[0, dof, i], out[1, dof, i], out[2, dof, i] = p[dof], v[dof], a[dof]
+    out[3, dof] = np.gradient(out[2, dof], times) if times.shape[0] > 1 else 0.0
