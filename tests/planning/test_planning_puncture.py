@@ -217,3 +217,24 @@ def test_1000_random_centroids_the_planned_tip_lands_within_10_um():
         assert_within_limits(insert, {**base, **insert_limits})
     assert corrected > 100  # the lateral axes were exercised, not only motors 5/6
     assert worst <= 0.01
+
+
+def test_whole_plan_sampling_equals_the_phases_joined_and_concatenate_checks_its_parts():
+    from app.planning import concatenate
+
+    plan = plan_puncture(START, {1: 52.0, 5: 12.0, 6: 25.0}, AXES, PUNCTURE, rate_hz=1000.0)
+    whole = plan.sample()
+    joined = concatenate(plan.sample_phases())
+    assert whole.axes == joined.axes and len(whole) == len(joined)
+    np.testing.assert_allclose(whole.time_s, joined.time_s, atol=1e-12)
+    np.testing.assert_allclose(whole.position, joined.position, atol=1e-9)
+    np.testing.assert_allclose(whole.velocity, joined.velocity, atol=1e-9)
+    np.testing.assert_allclose(whole.acceleration, joined.acceleration, atol=1e-7)
+    approach, insert, _, _ = plan.sample_phases()
+    with pytest.raises(PlanningError, match="starts .* away from the end"):
+        concatenate([insert, approach])
+    other = plan_puncture(START, {5: 12.0, 6: 25.0}, AXES, PUNCTURE).sample()
+    with pytest.raises(PlanningError, match="cannot join"):
+        concatenate([whole, other])
+    with pytest.raises(PlanningError, match="nothing to concatenate"):
+        concatenate([])
