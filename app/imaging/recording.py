@@ -32,7 +32,7 @@ import os
 import threading
 import time
 import zlib
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -260,6 +260,7 @@ class SessionRecorder:
         mask: np.ndarray | None = None,
         centroid_px: tuple[float, float] | None = None,
         t_s: float | None = None,
+        axes: Any = None,
     ) -> None:
         """Append one frame, its ground truth and the app's own mask / centroid.
 
@@ -273,6 +274,8 @@ class SessionRecorder:
             The app's vein centroid estimate, in pixels.
         t_s : float, optional
             Time on the recording clock; default now.
+        axes : AxesStatus or mapping, optional
+            The axes snapshot taken with this frame, recorded at the same ``t_s``.
 
         Raises
         ------
@@ -280,6 +283,8 @@ class SessionRecorder:
             On a frame of the wrong shape or type, a non-finite value, or a write error.
         """
         t = self._stamp(t_s)
+        if axes is not None:
+            self.record_axes(axes, t_s=t)
         image = np.asarray(frame.image)
         if image.shape != FRAME_SHAPE or image.dtype != np.uint8:
             raise RecordingError(
@@ -368,6 +373,24 @@ class SessionRecorder:
     def record_axes(self, status: Any, t_s: float | None = None) -> None:
         """Append an axes snapshot (``AxesStatus`` or a mapping, e.g. ``{axis: position}``)."""
         self._write_line("axes", {"t_s": self._stamp(t_s), "status": status})
+
+    def follow_axes(self, backend: Any) -> Callable[[], None]:
+        """Record every state change of an axes backend (``backend.subscribe``).
+
+        State changes only: sample positions during motion with ``record_axes`` or the
+        ``axes=`` argument of ``record_frame``. Returns the unsubscribe function.
+        """
+        subscribe = getattr(backend, "subscribe", None)
+        if not callable(subscribe):
+            raise RecordingError(f"{self.path}: {type(backend).__name__} has no subscribe(listener)")
+
+        def on_status(status: Any) -> None:
+            try:
+                self.record_axes(status)
+            except RecordingError as exc:  # a listener must not raise into the backend's thread
+                log.error("%s", exc)
+
+        return subscribe(on_status)
 
     def record_command(self, kind: str, payload: Any = None, t_s: float | None = None) -> None:
         """Append a command sent to the axes (``kind`` e.g. ``"follow"``, ``payload`` its targets)."""

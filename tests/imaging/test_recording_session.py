@@ -327,3 +327,32 @@ def test_any_recorded_sequence_replays_identically(tmp_path_factory, n, seed, tr
     assert len(replayed) == n
     for a, b in zip(replayed, frames, strict=True):
         assert_same_frame(a, b)
+
+
+def test_axes_backend_states_land_on_the_frame_timeline(tmp_path):
+    from app.axes.sim import SimulatedAxes
+
+    sim = SimulatedAxes()
+    path = tmp_path / "axes"
+    frames = make_frames(6)
+    with SessionRecorder(path) as rec:
+        unsubscribe = rec.follow_axes(sim)
+        sim.connect()
+        sim.enable()
+        rec.record_command("move_to", {"targets_mm": {5: 3.0}})
+        sim.move_to({5: 3.0})
+        for f in frames:
+            for _ in range(20):
+                sim.step(sim.servo.step_s)
+            rec.record_frame(f, axes=sim.status())
+        unsubscribe()
+        sim.close()
+    with RecordingSource(path, fps=0) as src:
+        replayed = list(src)
+    positions = [r.meta["axes"]["axes"]["5"]["position"] for r in replayed]
+    assert positions == sorted(positions) and positions[-1] > positions[0]
+    assert all(r.meta["command"]["kind"] == "move_to" for r in replayed)
+    reader = RecordingReader(path)
+    states = [e.data["status"]["state"] for e in reader.streams["axes"]]
+    reader.close()
+    assert "disabled" in states and "idle" in states  # state changes recorded through subscribe
