@@ -622,9 +622,12 @@ class ReplaySource(BaseSource):
         return f"{'?' if n is None else n} frames, replay at {rate}{', looping' if self._loop else ''}"
 
     def _close(self) -> None:
-        if self._reader is not None:
-            self._reader.close()
-            self._reader = None
+        # under the lock: a reader thread may be decoding a frame from this very file
+        with self._lock:
+            if self._reader is not None:
+                self._reader.close()
+                self._reader = None
+            self._cond.notify_all()
 
     def _file_fps(self) -> float:
         """The file's own rate (timestamps of files without timing are index / this)."""

@@ -475,3 +475,28 @@ def test_npz_with_python_objects_is_refused(tmp_path):
     np.savez(path, frames=np.array([{"a": 1}], dtype=object))
     with pytest.raises(SourceError):
         open_source(path)
+
+
+def test_close_from_another_thread_wakes_a_waiting_reader(tmp_path):
+    import threading
+
+    path = tmp_path / "slow2.npz"
+    np.savez(path, frames=_frames(3), fps=np.array(0.2))
+    src = open_source(path)
+    src.read(0.5)
+    errors = []
+
+    def reader():
+        try:
+            src.read(5.0)
+        except SourceError as exc:
+            errors.append(exc)
+
+    t = threading.Thread(target=reader)
+    t.start()
+    time.sleep(0.1)
+    t0 = time.monotonic()
+    src.close()
+    t.join(2.0)
+    assert not t.is_alive() and time.monotonic() - t0 < 1.0
+    assert errors and "closed" in str(errors[0])
