@@ -300,6 +300,13 @@ class Segmenter:
                 self._partner, _ = runtime.make_runner(
                     models[self.partner_role], self.backend, calibration=calib, cache_dir=cache
                 )
+        # Warm up: the first runs of a fresh ONNX Runtime session or oneDNN primitive are
+        # several times slower; pay that here, not on the first live frame.
+        warm = np.zeros((1, 1, NET_SIZE_PX, NET_SIZE_PX), np.float32)
+        for _ in range(2):
+            self._runner(warm)
+            if self._partner is not None:
+                self._partner(warm)
         log.info("segmenter: %s role %s on %s", path, role, self.backend.value)
 
     # -- observation -----------------------------------------------------------------

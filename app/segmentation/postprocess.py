@@ -29,6 +29,7 @@ NaN/inf, an empty map and an all-background map give ``no vein`` with confidence
 from __future__ import annotations
 
 import enum
+import functools
 import math
 from dataclasses import dataclass
 
@@ -172,6 +173,7 @@ def _check_map(prob: np.ndarray, name: str = "probability map") -> np.ndarray:
     return prob
 
 
+@functools.lru_cache(maxsize=16)
 def _kernel(size_px: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size_px, size_px))
 

@@ -69,6 +69,8 @@ class Backend(enum.Enum):
 
 #: Order tried by ``backend="auto"``.
 FALLBACK_CHAIN = (Backend.ONNX_INT8, Backend.ONNX_FP32, Backend.TORCH_BF16, Backend.TORCH_FP32)
+#: Frames of the probe batch a candidate back-end is checked on.
+PROBE_FRAMES = 8
 #: Mean |Δp| (vein probability, over all probe pixels) tolerated against eager fp32 when a
 #: back-end is validated; a broken export or calibration is far above these.
 MAX_PROBE_DIFF = {
@@ -251,9 +253,13 @@ def eager_runner(model: SemiResNeXtUnet) -> Runner:
     model = model.eval()
 
     def run(batch: np.ndarray) -> np.ndarray:
+        out = np.empty((batch.shape[0], batch.shape[2], batch.shape[3]), np.float32)
         with torch.inference_mode():
-            logits = model(torch.from_numpy(batch))
-            return torch.softmax(logits, dim=1)[:, 1].numpy()
+            # Frame by frame, as live: a large batch would only raise peak memory.
+            for i in range(batch.shape[0]):
+                logits = model(torch.from_numpy(batch[i : i + 1]))
+                out[i] = torch.softmax(logits, dim=1)[0, 1].numpy()
+        return out
 
     return run
 
@@ -458,6 +464,9 @@ def make_runner(
             raise SegmentationError(f"unknown segmentation back-end {backend!r}; choose one of {choices}") from None
     reference = eager_runner(model)
     probe = probe if probe is not None else calibration
+    if probe is not None:
+        # A few frames suffice to catch a broken export; more would only raise peak memory.
+        probe = np.ascontiguousarray(probe[:PROBE_FRAMES], np.float32)
     failures: list[str] = []
     for candidate in chain:
         try:

@@ -1,0 +1,230 @@
+"""Segmentation: single-frame latency vs eager fp32, DSC cost of the fast back-end, memory.
+
+Figures (issue 4, "Must show"):
+
+* ``single_frame_p50_ms`` / ``p99`` - one frame through :meth:`Segmenter.segment`
+  (preprocess + network + post-process) on the back-end ``auto`` picks; target p50 <= 6 ms.
+* ``eager_fp32_single_frame_p50_ms`` - the same pipeline with plain eager fp32 PyTorch,
+  timed in the same run, interleaved frame by frame with the fast one so both see the same
+  machine load; ``speedup_vs_eager_fp32`` is the ratio of the two p50s (target >= 3).
+* ``dsc_change_fast_vs_eager`` - |mean DSC (fast) - mean DSC (eager)| on simulated
+  frames with ground truth from volunteers never used for training or calibration
+  (target <= 0.005).
+* ``inference_rss_mb`` - peak resident memory (VmHWM) of a fresh process that loads the
+  segmenter (quantised model from the cache) and segments 50 frames (target <= 600 MB).
+* ``train_step_rss_mb_batch8`` - peak resident memory of a fresh process running
+  mean-teacher training steps at batch 8 (target <= 4096 MB).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from app.bench import Measurement
+
+SUITE = "segmentation"
+
+#: Seed of the simulated evaluation volunteers (not a training, test or calibration seed).
+EVAL_SEED = 424_242
+
+_RSS_SCRIPT = r"""
+import json, sys, time
+import numpy as np
+from app.segmentation.inference import Segmenter, simulated_calibration_frames
+frames = simulated_calibration_frames(50, seed=7)
+seg = Segmenter(sys.argv[1] or None, backend="auto", cache_dir=sys.argv[2])
+for f in frames:
+    seg.segment(f)
+status = {k: int(v.split()[0]) for k, v in (l.split(":", 1) for l in open("/proc/self/status")) if k in ("VmRSS", "VmHWM")}
+print(json.dumps({"rss_kb": status["VmRSS"], "hwm_kb": status["VmHWM"], "backend": seg.backend.value}))
+"""
+
+_TRAIN_SCRIPT = r"""
+import json, sys, tempfile
+import numpy as np
+from app.segmentation.inference import simulated_calibration_frames
+from app.segmentation.training import Method, TrainConfig, TrainData, Trainer
+from app.imaging.anatomy import Volunteer
+from app.imaging.simulator import ForearmSimulator, ProbePose, ScanState
+sim = ForearmSimulator(Volunteer.sample(seed=5, index=0))
+lab = [sim.render(ScanState(pose=ProbePose(indentation_mm=0.3 * k, lateral_mm=sim.volunteer.vein_x_mm))) for k in range(8)]
+frames = np.stack([f.image for f in lab]); masks = np.stack([f.mask for f in lab]).astype(np.uint8)
+data = TrainData(frames, masks, simulated_calibration_frames(16, seed=6))
+steps = int(sys.argv[1])
+with tempfile.TemporaryDirectory() as out:
+    cfg = TrainConfig(method=Method.MEAN_TEACHER, budget_iters=steps, batch_size=8, unlabeled_batch_size=8,
+                      eval_every=0, checkpoint_every=10**6)
+    trainer = Trainer(cfg, data, out, progress=False)
+    for _ in range(steps):
+        trainer.step()
+status = {k: int(v.split()[0]) for k, v in (l.split(":", 1) for l in open("/proc/self/status")) if k in ("VmRSS", "VmHWM")}
+print(json.dumps({"hwm_kb": status["VmHWM"], "bf16": cfg.bf16}))
+"""
+
+
+def _weights() -> tuple[Path, bool, tempfile.TemporaryDirectory | None]:
+    """Shipped weights when present, else an untrained model written to a temporary file."""
+    from app.segmentation.weights import DEFAULT_WEIGHTS
+
+    if DEFAULT_WEIGHTS.is_file():
+        return DEFAULT_WEIGHTS, True, None
+    import torch
+
+    from app.segmentation.model import build_model
+    from app.segmentation.weights import save_weights
+
+    tmp = tempfile.TemporaryDirectory(prefix="venibot-bench-")
+    torch.manual_seed(0)
+    path = save_weights(Path(tmp.name) / "untrained.safetensors", build_model().eval(), info={"note": "untrained"})
+    return path, False, tmp
+
+
+def _eval_set(n_volunteers: int, per_volunteer: int) -> tuple[np.ndarray, np.ndarray]:
+    from app.imaging.anatomy import Volunteer
+    from app.imaging.simulator import ForearmSimulator, ProbePose, ScanState
+
+    rng = np.random.default_rng(EVAL_SEED)
+    frames, masks = [], []
+    for i in range(n_volunteers):
+        sim = ForearmSimulator(Volunteer.sample(seed=EVAL_SEED, index=i))
+        for _ in range(per_volunteer):
+            pose = ProbePose(
+                indentation_mm=float(rng.uniform(0.0, 2.5)),
+                lateral_mm=float(sim.volunteer.vein_x_mm + rng.uniform(-4.0, 4.0)),
+            )
+            f = sim.render(ScanState(pose=pose))
+            frames.append(f.image)
+            masks.append(f.mask)
+    return np.stack(frames), np.stack(masks).astype(np.uint8)
+
+
+def _subprocess_json(script: str, args: list[str], timeout_s: float) -> dict:
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    proc = subprocess.run(
+        [sys.executable, "-c", script, *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        env=env,
+        cwd=str(Path(__file__).resolve().parents[2]),
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"subprocess failed ({proc.returncode}): {proc.stderr.strip()[-400:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def run(quick: bool) -> list[Measurement]:
+    from app.segmentation.inference import Segmenter
+    from app.segmentation.metrics import evaluate
+
+    weights, trained, tmp = _weights()
+    weights_note = (
+        f"shipped weights {weights.name}" if trained else "UNTRAINED random weights (shipped weights not present)"
+    )
+    load = os.getloadavg()[0]
+    cache = tempfile.TemporaryDirectory(prefix="venibot-bench-cache-")
+    try:
+        t0 = time.perf_counter()
+        fast = Segmenter(weights, backend="auto", cache_dir=cache.name)
+        build_s = time.perf_counter() - t0
+        eager = Segmenter(weights, backend="torch-fp32")
+        frames, masks = _eval_set(4 if quick else 10, 6 if quick else 10)
+
+        # Interleave fast and eager, frame by frame, so both see the same machine load.
+        reps = 30 if quick else 200
+        eager_every = 2 if quick else 4  # eager is slow; time it on every k-th round
+        for f in frames[:5]:
+            fast.segment(f)
+            eager.segment(f)
+        t_fast, t_eager = [], []
+        clock = time.perf_counter
+        for i in range(reps):
+            f = frames[i % len(frames)]
+            t = clock()
+            fast.segment(f)
+            t_fast.append(clock() - t)
+            if i % eager_every == 0:
+                t = clock()
+                eager.segment(f)
+                t_eager.append(clock() - t)
+        p50_fast = float(np.percentile(t_fast, 50) * 1e3)
+        p99_fast = float(np.percentile(t_fast, 99) * 1e3)
+        p50_eager = float(np.percentile(t_eager, 50) * 1e3)
+
+        res_fast = [fast.segment(f) for f in frames]
+        res_eager = [eager.segment(f) for f in frames]
+        ev_fast = evaluate(np.stack([r.mask for r in res_fast]), masks)
+        ev_eager = evaluate(np.stack([r.mask for r in res_eager]), masks)
+        dsc_fast, dsc_eager = ev_fast.overall.dice.mean, ev_eager.overall.dice.mean
+        dsc_change = abs(dsc_fast - dsc_eager) if np.isfinite(dsc_fast) and np.isfinite(dsc_eager) else float("nan")
+        backend = fast.backend.value
+        ctx = f"{backend}; {weights_note}; load avg {load:.1f} on {os.cpu_count()} CPUs; {len(t_fast)} frames"
+        out = [
+            Measurement(SUITE, "single_frame_p50_ms", p50_fast, "ms", 6.0, note=ctx),
+            Measurement(SUITE, "single_frame_p99_ms", p99_fast, "ms", note=backend),
+            Measurement(SUITE, "eager_fp32_single_frame_p50_ms", p50_eager, "ms", note=f"{len(t_eager)} frames"),
+            Measurement(
+                SUITE,
+                "speedup_vs_eager_fp32",
+                p50_eager / p50_fast,
+                "x",
+                3.0,
+                lower_is_better=False,
+                note=f"{backend} vs plain eager fp32, p50, interleaved",
+            ),
+            Measurement(
+                SUITE,
+                "dsc_change_fast_vs_eager",
+                dsc_change,
+                "DSC",
+                0.005,
+                note=f"DSC fast {dsc_fast:.4f} vs eager {dsc_eager:.4f} on {len(frames)} simulated frames; {weights_note}",
+            ),
+            Measurement(
+                SUITE, "backend_build_s", build_s, "s", note="calibration + export + quantisation (cold cache)"
+            ),
+        ]
+        try:
+            rss = _subprocess_json(_RSS_SCRIPT, [str(weights), cache.name], timeout_s=300)
+            out.append(
+                Measurement(
+                    SUITE,
+                    "inference_rss_mb",
+                    rss["hwm_kb"] / 1024,
+                    "MB",
+                    600.0,
+                    note=f"peak RSS of a fresh process, {rss['backend']}, 50 frames (steady {rss['rss_kb'] / 1024:.0f} MB)",
+                )
+            )
+        except (RuntimeError, subprocess.TimeoutExpired, ValueError, KeyError) as exc:
+            out.append(Measurement(SUITE, "inference_rss_mb", float("nan"), "MB", 600.0, note=f"failed: {exc}"))
+        try:
+            steps = 2 if quick else 3
+            tr = _subprocess_json(_TRAIN_SCRIPT, [str(steps)], timeout_s=600)
+            out.append(
+                Measurement(
+                    SUITE,
+                    "train_step_rss_mb_batch8",
+                    tr["hwm_kb"] / 1024,
+                    "MB",
+                    4096.0,
+                    note=f"peak RSS, mean teacher, batch 8 + 8 unlabeled, {steps} steps, bf16={tr['bf16']}",
+                )
+            )
+        except (RuntimeError, subprocess.TimeoutExpired, ValueError, KeyError) as exc:
+            out.append(
+                Measurement(SUITE, "train_step_rss_mb_batch8", float("nan"), "MB", 4096.0, note=f"failed: {exc}")
+            )
+        return out
+    finally:
+        cache.cleanup()
+        if tmp is not None:
+            tmp.cleanup()
