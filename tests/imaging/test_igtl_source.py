@@ -171,7 +171,7 @@ def test_server_drop_then_reconnect():
         src.close()
 
 
-def test_garbage_from_the_server_resets_the_link_without_crashing():
+def test_garbage_from_the_server_resets_the_link_without_crashing(caplog):
     port = free_port()
     with socket.socket() as srv:
         srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -185,7 +185,9 @@ def test_garbage_from_the_server_resets_the_link_without_crashing():
                 b"\x00\x01IMAGE\x00\x00\x00\x00\x00\x00\x00" + b"x" * 20 + b"\x00" * 8 + b"\xff" * 8 + b"\x00" * 8
             )
             conn2, _ = srv.accept()  # it dropped the link and came back
-            assert "exceeds" in src.status().message or src.connected
+            assert any("exceeds" in r.getMessage() for r in caplog.records)
+            with pytest.raises(SourceTimeoutError):
+                src.read(0.1)
             conn.close()
             conn2.close()
 
@@ -295,3 +297,51 @@ def test_sixteen_bit_and_float_images_are_scaled(dtype, scale):
 def test_options_a_source_does_not_take_are_source_errors():
     with pytest.raises(SourceError, match="bad option"):
         make_source("igtl://127.0.0.1:5", fps=0)
+
+
+def test_a_stalled_viewer_never_blocks_publishing():
+    with (
+        IgtlPublisher(port=0, max_backlog_bytes=64 * 1024) as pub,
+        socket.create_connection(("127.0.0.1", pub.port)) as c,
+    ):
+        c.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+        assert pub.wait_for_clients(1, 5)
+        t0 = time.monotonic()
+        for v in range(2000):  # ~10 MB, far more than the socket buffers and the backlog
+            pub.publish_image(image(v % 256))
+        assert time.monotonic() - t0 < 5.0
+        status = pub.status()
+        assert status.messages_dropped > 0 and status.clients == 1
+
+
+def test_a_message_stalled_half_way_resets_the_link(caplog):
+    port = free_port()
+    header_and_half = pyigtl.ImageMessage(image()[np.newaxis], device_name="Image_Reference").pack()[:2000]
+    with socket.socket() as srv:
+        srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        srv.bind(("127.0.0.1", port))
+        srv.listen(2)
+        srv.settimeout(5)
+        with IgtlSource(port=port, stall_timeout_s=0.3, initial_backoff_s=0.05) as src:
+            conn, _ = srv.accept()
+            conn.sendall(header_and_half)
+            t0 = time.monotonic()
+            conn2, _ = srv.accept()  # the source gave up on the stalled message and reconnected
+            assert time.monotonic() - t0 < 3.0
+            assert any("stalled" in r.getMessage() for r in caplog.records)
+            with pytest.raises(SourceTimeoutError):  # the torn message never became a frame
+                src.read(0.1)
+            conn.close()
+            conn2.close()
+
+
+def test_mask_device_can_be_selected():
+    mask = np.zeros(FRAME_SHAPE, np.uint8)
+    mask[5:9, 5:9] = 1
+    with IgtlPublisher(port=0) as pub, make_source(f"igtl://127.0.0.1:{pub.port}?device=Mask_Reference") as src:
+        wait_connected(src)
+        assert pub.wait_for_clients(1, 5)
+        pub.publish(image=image(1), mask=mask)
+        f = read_frame(src)
+    assert f.meta["device"] == "Mask_Reference"
+    np.testing.assert_array_equal(f.image, mask)
