@@ -103,10 +103,24 @@ class ProbeGeometry:
         return SOUND_SPEED_M_S * sigma_t_s / 2 * 1e3
 
     def lateral_sigma_mm(self, depth_mm: float | np.ndarray) -> float | np.ndarray:
-        """Lateral PSF sigma at ``depth_mm``: ~lambda F# at the focus, wider elsewhere."""
-        fwhm_focus = self.wavelength_mm * self.focus_mm / self.receive_aperture_mm
-        spread = 1.0 + 1.2 * np.minimum(((np.asarray(depth_mm) - self.focus_mm) / self.focus_mm) ** 2, 1.0)
-        return fwhm_focus * spread / 2.355
+        """Lateral sigma of the pulse-echo amplitude PSF at ``depth_mm``, mm.
+
+        Transmit focused at ``focus_mm``, receive dynamically focused at every depth,
+        both with ``receive_aperture_mm``; the pulse-echo beam is their product, so for
+        Gaussian beams ``1/s^2 = 1/s_tx^2 + 1/s_rx^2``. One-way FWHM: receive
+        ``1.3 lambda z / D`` (floored by the element size in the near field), transmit
+        ``1.3 lambda z_f / D`` widened by the geometric cone away from the focus.
+        Calibrated against, and tested with, ``pymust.pfield`` (within 20 % from 2 to
+        24 mm).
+        """
+        z = np.asarray(depth_mm, dtype=float)
+        lam, d, zf = self.wavelength_mm, self.receive_aperture_mm, self.focus_mm
+        rx = np.hypot(1.3 * lam * np.maximum(z, 0.0) / d, 0.15)
+        cone = np.where(z < zf, 0.8, 0.65) * d * np.abs(z - zf) / zf
+        tx = np.hypot(1.3 * lam * zf / d, cone)
+        fwhm = 1.0 / np.sqrt(1.0 / tx**2 + 1.0 / rx**2)
+        out = fwhm / 2.355
+        return float(out) if out.ndim == 0 else out
 
     def pixel_to_mm(self, col: float, row: float) -> tuple[float, float]:
         """Pixel (col, row) -> image (x_mm, z_mm)."""

@@ -200,7 +200,7 @@ def test_axial_psf_width_follows_the_bandwidth():
     fwhm_mm = 1540.0 * fwhm_s / 2 * 1e3
     assert 2.355 * p.axial_sigma_mm == pytest.approx(fwhm_mm, rel=0.05)
     assert p.wavelength_mm == pytest.approx(0.2053, abs=1e-3)
-    assert p.lateral_sigma_mm(p.focus_mm) < p.lateral_sigma_mm(0.0)
+    assert p.lateral_sigma_mm(p.focus_mm) < p.lateral_sigma_mm(p.depth_mm)
 
 
 def test_needle_crossing_shows_bright_dot_only_once_through_the_slice():
