@@ -126,11 +126,12 @@ class ServoModel:
             raise ValueError(f"step_s {self.step_s} s is too coarse for the servo model; use <= 0.01 s")
 
 
-def _discretise(omega: float, zeta: float, dt: float) -> np.ndarray:
-    """Exact zero-order-hold discretisation of the servo, flattened (8,).
+def _discretise(omega: float, zeta: float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation of the servo over ``dt``.
 
     ``[x, v]' = A [x, v] + B [x_sp, v_sp]`` with A = [[0, 1], [-w^2, -2 z w]], B = [[0, 0],
-    [w^2, 2 z w]]; returns Phi (2x2) and Gamma (2x2) row-major, concatenated.
+    [w^2, 2 z w]]; returns (Phi, Gamma), each (2, 2), so that
+    ``[x, v](t + dt) = Phi [x, v](t) + Gamma [x_sp, v_sp]``.
     """
     from scipy.linalg import expm
 
@@ -141,7 +142,7 @@ def _discretise(omega: float, zeta: float, dt: float) -> np.ndarray:
     m[1, 2] = omega**2
     m[1, 3] = 2.0 * zeta * omega
     e = expm(m * dt)
-    return np.concatenate((e[:2, :2].ravel(), e[:2, 2:].ravel()))
+    return np.ascontiguousarray(e[:2, :2]), np.ascontiguousarray(e[:2, 2:])
 
 
 #: States in which the following-error supervision no longer trips (already stopping).
@@ -208,7 +209,7 @@ class SimulatedAxes:
         self._rest_velocity = self._window * 10.0
         self._qs_decel = np.array([c.max_acceleration for c in cfgs]) * s.quick_stop_deceleration_scale
         self._omega = 2.0 * math.pi * s.natural_frequency_hz
-        self._coeffs: dict[float, np.ndarray] = {}
+        self._coeffs: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
@@ -230,11 +231,14 @@ class SimulatedAxes:
                 start[i] = value
         self._fresh_positions = start.copy()
         self._fresh_homed = bool(homed)
-        # Physical state (continuous), setpoint, per-axis flags.
-        self._x = start.copy()
-        self._v = np.zeros(n)
-        self._sp = start.copy()
-        self._sv = np.zeros(n)
+        # Physical state (continuous) and setpoint, each stacked (2, n) as (position,
+        # velocity) so one step is two 2x2 matrix products; _x, _v, _sp, _sv are row views.
+        self._xv = np.zeros((2, n))
+        self._spv = np.zeros((2, n))
+        self._x, self._v = self._xv[0], self._xv[1]
+        self._sp, self._sv = self._spv[0], self._spv[1]
+        self._x[:] = start
+        self._sp[:] = start
         self._enabled = np.zeros(n, dtype=bool)
         self._homed = np.full(n, bool(homed))
         self._blocked = np.zeros(n, dtype=bool)
@@ -248,6 +252,7 @@ class SimulatedAxes:
         self._command = _Command.NONE
         self._traj: SampledTrajectory | None = None
         self._traj_cols: np.ndarray | None = None
+        self._traj_pv: np.ndarray | None = None  # (N, 2, K) positions and velocities
         self._traj_t = 0.0
         self._deadline_s = math.inf
         self._home_axes: np.ndarray | None = None
@@ -498,9 +503,16 @@ class SimulatedAxes:
         with self._lock:
             if self._thread is not None and self._thread.is_alive():
                 self._cond.wait_for(self._done, timeout=timeout_s)
-            else:
-                self._run_fast(timeout_s, self._done)
-            return self._outcome
+                return self._outcome
+            end_s = self._time_s + timeout_s
+        wall_end = time.monotonic() + 10.0 * timeout_s + 5.0
+        while True:
+            # Run in short bursts and let go of the lock in between, so another thread
+            # (an E-stop button) is never kept waiting for a whole move.
+            with self._lock:
+                if self._done() or self._time_s >= end_s - 1e-12 or time.monotonic() > wall_end:
+                    return self._outcome
+                self._run_fast(end_s - self._time_s, self._done, max_steps=256)
 
     def status(self) -> AxesStatus:
         """Current snapshot (positions as read by the encoders)."""
@@ -631,6 +643,7 @@ class SimulatedAxes:
     def _start(self, traj: SampledTrajectory, command: _Command, timeout_s: float) -> None:
         self._traj = traj
         self._traj_cols = np.array([self._index[a] for a in traj.axes], dtype=int)
+        self._traj_pv = np.stack((traj.position, traj.velocity), axis=1)
         self._traj_t = 0.0
         self._command = command
         self._deadline_s = self._time_s + timeout_s
@@ -642,6 +655,7 @@ class SimulatedAxes:
         self._command = _Command.NONE
         self._traj = None
         self._traj_cols = None
+        self._traj_pv = None
         self._home_axes = None
 
     def _begin_quick_stop(self, reason: str, state: BackendState, outcome: MotionOutcome | None) -> None:
@@ -662,8 +676,8 @@ class SimulatedAxes:
     def _done(self) -> bool:
         return self._outcome is not MotionOutcome.RUNNING and not self._ramping
 
-    def _run_fast(self, duration_s: float, until: Callable[[], bool]) -> None:
-        """Advance simulated time by up to ``duration_s`` until ``until()`` (lock held)."""
+    def _run_fast(self, duration_s: float, until: Callable[[], bool], max_steps: int | None = None) -> None:
+        """Advance simulated time by up to ``duration_s`` (and ``max_steps``) until ``until()`` (lock held)."""
         step = self.servo.step_s
         end = self._time_s + duration_s
         # A generous wall-clock guard so a pathological case can never hang a caller.
@@ -679,6 +693,8 @@ class SimulatedAxes:
             ):
                 self._next_notify_s = self._time_s + self.servo.notify_period_s
                 self._notify()
+            if max_steps is not None and k >= max_steps:
+                break
             if k % 256 == 0 and time.monotonic() > wall_end:
                 break
 
@@ -715,24 +731,21 @@ class SimulatedAxes:
             if len(self._coeffs) > 16:
                 self._coeffs.clear()
             c = self._coeffs[h] = _discretise(self._omega, self.servo.damping_ratio, h)
+        spv = self._spv
         sp, sv = self._sp, self._sv
-        # 1. Setpoint generation: trajectory, or quick-stop ramp.
+        # 1. Setpoint generation: trajectory (linear interpolation between samples, as a
+        #    CSP drive does), or the quick-stop ramp.
         if self._traj is not None:
-            traj = self._traj
+            pv = self._traj_pv
             self._traj_t += h
-            f = self._traj_t * traj.rate_hz
-            n = traj.position.shape[0]
+            f = self._traj_t * self._traj.rate_hz
             i = int(f)
-            cols = self._traj_cols
-            if i >= n - 1:
-                sp[cols] = traj.position[-1]
-                sv[cols] = 0.0
+            if i >= pv.shape[0] - 1:
+                spv[0, self._traj_cols] = pv[-1, 0]
+                spv[1, self._traj_cols] = 0.0
             else:
-                w = f - i
-                p0 = traj.position[i]
-                v0 = traj.velocity[i]
-                sp[cols] = p0 + w * (traj.position[i + 1] - p0)
-                sv[cols] = v0 + w * (traj.velocity[i + 1] - v0)
+                row = pv[i]
+                spv[:, self._traj_cols] = row + (f - i) * (pv[i + 1] - row)
         elif self._ramping:
             speed = np.abs(sv)
             new_speed = np.maximum(speed - self._qs_decel * h, 0.0)
@@ -741,16 +754,14 @@ class SimulatedAxes:
             np.clip(sp, self._min, self._max, out=sp)
             sv[:] = new_sv
         # 2. Servo dynamics (exact discretisation), only for powered, unblocked axes.
+        xv = self._xv
         x, v = self._x, self._v
-        nx = c[0] * x + c[1] * v + c[4] * sp + c[5] * sv
-        nv = c[2] * x + c[3] * v + c[6] * sp + c[7] * sv
+        new = c[0] @ xv + c[1] @ spv
         moving = self._enabled & ~self._blocked
         if moving.all():
-            x[:] = nx
-            v[:] = nv
+            xv[:] = new
         else:
-            x[moving] = nx[moving]
-            v[moving] = nv[moving]
+            xv[:, moving] = new[:, moving]
             v[~moving] = 0.0
             off = ~self._enabled
             sp[off] = x[off]

@@ -353,3 +353,20 @@ def test_step_rejects_bad_dt(sim):
         with pytest.raises(AxisError, match="dt_s"):
             sim.step(bad)
     assert np.isfinite(sim.status().time_s)
+
+
+def test_estop_from_another_thread_interrupts_a_fast_wait():
+    import threading
+
+    s = SimulatedAxes(AXES)
+    s.connect()
+    s.enable()
+    s.move_to({6: 60.0}, velocity_scale=0.05)  # a minute of simulated motion
+    stopper = threading.Timer(0.02, s.quick_stop, args=("E-stop button",))
+    stopper.start()
+    try:
+        outcome = s.wait(120.0)
+    finally:
+        stopper.join(timeout=5.0)
+    assert outcome is MotionOutcome.STOPPED and s.status().message == "E-stop button"
+    assert s.status().axes[6].position < 59.0
