@@ -1,6 +1,6 @@
 """``venibot record``: record a frame source into a session recording.
 
-``venibot record --source URI --out DIR [--frames N | --seconds S]`` writes every frame
+``venibot record --source URI [--out DIR] [--frames N | --seconds S]`` writes every frame
 (with its ground-truth mask and centroid when the source has them) and the source's
 state changes as events, in the folder format of ``docs/recording-format.md``. Without
 ``--frames``/``--seconds`` it records until the source ends or Ctrl-C; either way the
@@ -18,7 +18,10 @@ import time
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("record", help="record a frame source into a session recording folder")
     p.add_argument("--source", required=True, help="frame source URI (sim:, file, folder, igtl://, camera:N)")
-    p.add_argument("--out", required=True, help="recording folder to create (must not exist or be empty)")
+    p.add_argument(
+        "--out",
+        help="recording folder to create (must not exist or be empty); default recordings/YYYYmmdd-HHMMSS",
+    )
     p.add_argument("--frames", type=int, help="stop after N frames")
     p.add_argument("--seconds", type=float, help="stop after S seconds")
     p.add_argument("--notes", default="", help="free text stored in the manifest")
@@ -34,8 +37,9 @@ def run(args: argparse.Namespace) -> int:
         raise RecordingError(f"--frames must be >= 1, got {args.frames}")
     if args.seconds is not None and not args.seconds > 0:
         raise RecordingError(f"--seconds must be > 0, got {args.seconds}")
+    out = args.out or f"recordings/{time.strftime('%Y%m%d-%H%M%S')}"
     src = make_source(args.source)
-    recorder = SessionRecorder(args.out, source_uri=args.source, notes=args.notes)
+    recorder = SessionRecorder(out, source_uri=args.source, notes=args.notes)
     count = 0
     last_state = None
 

@@ -785,7 +785,7 @@ def list_recordings(root: str | Path) -> list[RecordingInfo]:
     """
     root = Path(root)
     if not root.is_dir():
-        raise RecordingError(f"{root}: not a folder")
+        raise RecordingError(f"{root}: not a folder; give the folder that holds the recordings")
     candidates = [root] if (root / MANIFEST_NAME).is_file() else []
     candidates += sorted(p for p in root.iterdir() if p.is_dir() and (p / MANIFEST_NAME).is_file())
     infos = []
