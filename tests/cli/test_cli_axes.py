@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 
 import pytest
 
@@ -155,3 +156,21 @@ def test_bad_axes_config_is_reported(capsys, tmp_path):
     bad.write_text("control_rate_hz = -1\n")
     rc, _, err = run(capsys, "status", "--config", str(bad))
     assert rc == EXIT_ERROR and str(bad) in err and "control_rate_hz" in err
+
+
+def test_python_m_app_axes_move_runs_as_a_process(state_dir):
+    import subprocess
+    import sys
+
+    env = {**os.environ, "VENIBOT_STATE_DIR": str(state_dir)}
+    proc = subprocess.run(
+        [sys.executable, "-m", "app", "axes", "move", "5=10", "6=20", "--axes", "sim"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["reached"] is True and out["positions"]["5"] == pytest.approx(10.0, abs=0.01)
