@@ -715,6 +715,7 @@ class ReplaySource(BaseSource):
             self._next = int(index)
             self._ended = False
             self._anchor = None
+            self._last_ts = None  # after a seek the timestamps are the file's, even backwards
         self._set_state(self._derived_state())
 
     def _require_open(self) -> None:

@@ -319,8 +319,9 @@ def test_pause_step_seek_resume(npz_path):
         assert src.status().state is SourceState.STREAMING
         assert [f.index for f in src] == [8, 9, 10, 11]
         assert src.status().state is SourceState.ENDED
-        src.seek(0)  # seeking after the end replays
-        assert src.read(0.5).index == 0
+        src.seek(0)  # seeking after the end replays, with the file's own timestamps
+        again = src.read(0.5)
+        assert again.index == 0 and again.timestamp_s == pytest.approx(0.0)
         with pytest.raises(SourceError, match="past the last"):
             src.seek(12)
         with pytest.raises(SourceError):
