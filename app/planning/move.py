@@ -236,7 +236,11 @@ def compute_move(
     rate = _check_rate(config.control_rate_hz if rate_hz is None else rate_hz)
     if not targets:
         raise PlanningError("no target axes given; nothing to plan")
-    axes = tuple(sorted(int(a) for a in targets))
+    try:
+        targets = {int(a): v for a, v in targets.items()}
+    except (TypeError, ValueError):
+        raise PlanningError(f"target axes {list(targets)} must be axis numbers") from None
+    axes = tuple(sorted(targets))
     k = len(axes)
     p0 = [0.0] * k
     v0 = [0.0] * k

@@ -179,7 +179,10 @@ def puncture_targets(solution: object) -> dict[int, float]:
         raw = getter() if callable(getter) else getattr(solution, "targets", getattr(solution, "targets_mm", None))
         if not isinstance(raw, Mapping):
             raise PlanningError(f"cannot read axis targets from {type(solution).__name__}; pass {{axis: position}}")
-    targets = {int(a): v for a, v in raw.items()}
+    try:
+        targets = {int(a): v for a, v in raw.items()}
+    except (TypeError, ValueError):
+        raise PlanningError(f"puncture target axes {list(raw)} must be axis numbers") from None
     for axis in (DEPTH_AXIS, NEEDLE_AXIS):
         if axis not in targets:
             raise PlanningError(f"puncture targets lack motor {axis}; got axes {sorted(targets)}")

@@ -125,6 +125,7 @@ def test_zero_length_move_is_a_single_sample_at_the_target():
         ({5: 70.0}, {5: 1.0}, r"axis 5 is at 70 mm, outside travel"),
         ({5: 0.0}, {5: "x"}, r"axis 5: target 'x' is not a number"),
         ({}, {}, r"no target axes"),
+        ({5: 0.0}, {"five": 1.0}, r"must be axis numbers"),
     ],
 )
 def test_bad_input_raises_planning_error_naming_axis_value_and_limit(current, targets, match):
