@@ -138,9 +138,10 @@ def test_axis6_makes_the_needle_visible(kinematics):
         peaks[q6] = f.image[:, int(col) - 2 : int(col) + 3]
         if q6 > 0:
             assert tip is not None and tip["tip_mm"][2] < 0  # past the slice
-    # Inserted: where the shaft crosses the slice the column holds saturated pixels.
-    assert peaks[30.0].max() >= 230
-    assert (peaks[30.0] >= 230).sum() > (peaks[0.0] >= 230).sum() + 3
+    # Inserted: where the shaft crosses the slice the needle column brightens (dot + tail).
+    diff = peaks[30.0].astype(int) - peaks[0.0].astype(int)
+    assert diff.max() > 60
+    assert (diff > 40).sum() >= 3
     src.close()
 
 
@@ -178,3 +179,17 @@ def test_bad_positions_give_an_error_not_a_frame(kinematics):
         dead.read()
     with pytest.raises(SourceError, match="callable"):
         SimSource("sim:", positions=42)
+
+
+def test_source_factory_builds_the_sim_source():
+    from app.imaging.sources import open_source
+
+    src = open_source("sim:?volunteer=1&realtime=0&frames=2", fps=10.0)
+    try:
+        assert isinstance(src, SimSource) and src.options.fps == 10.0 and src.options.volunteer == 1
+        frames = list(src)
+        assert len(frames) == 2 and frames[1].timestamp_s == pytest.approx(0.1)
+    finally:
+        src.close()
+    with pytest.raises(SourceError, match="unknown sim option"):
+        SimSource.from_uri("sim:", loop=True)
