@@ -8,6 +8,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from app.axes import create_backend
 from app.axes.base import AxesBackend, BackendState, MotionOutcome
@@ -370,3 +372,27 @@ def test_estop_from_another_thread_interrupts_a_fast_wait():
         stopper.join(timeout=5.0)
     assert outcome is MotionOutcome.STOPPED and s.status().message == "E-stop button"
     assert s.status().axes[6].position < 59.0
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    st.dictionaries(st.sampled_from([1, 2, 3, 4, 5, 6]), st.floats(0.0, 1.0, allow_nan=False), min_size=1, max_size=6),
+    st.sampled_from([250.0, 1000.0]),
+)
+def test_property_any_move_within_travel_lands_within_the_encoder_window(fractions, rate):
+    """Any planned move within travel ends SUCCEEDED, on target to the position window, no fault."""
+    s = SimulatedAxes(AXES)
+    s.connect()
+    s.enable()
+    targets = {
+        a: AXES[a].min_position + f * (AXES[a].max_position - AXES[a].min_position) for a, f in fractions.items()
+    }
+    current = {a: s.status().axes[a].position for a in targets}
+    traj = plan_move(current, targets, AXES, rate_hz=rate)
+    s.follow(traj)
+    assert s.wait(traj.duration_s + 5.0) is MotionOutcome.SUCCEEDED, s.status().message
+    st_ = s.status()
+    for a, t in targets.items():
+        resolution = 1.0 / AXES[a].encoder_counts_per_unit
+        assert abs(st_.axes[a].position - t) <= max(0.01, 0.6 * resolution)
+        assert st_.axes[a].fault is None
