@@ -345,3 +345,36 @@ def test_mask_device_can_be_selected():
         f = read_frame(src)
     assert f.meta["device"] == "Mask_Reference"
     np.testing.assert_array_equal(f.image, mask)
+
+
+def test_header_v2_metadata_and_unknown_message_types():
+    import struct
+
+    from pyigtl.messages import CRC64
+
+    port = free_port()
+    with plus_like_server(port) as server, IgtlSource(port=port) as src:
+        wait_connected(src, server)
+        # an OpenIGTLink v3 peer: STATUS (unknown to pyigtl) then IMAGE with header v2 + metadata
+        body = struct.pack(">HQ20s", 1, 0, b"OK") + b"\0"
+        header = struct.pack(">H12s20sIIQQ", 1, b"STATUS", b"Server", 0, 0, len(body), CRC64(body))
+        msg = pyigtl.ImageMessage(image(3)[np.newaxis], device_name="Image_Reference")
+        msg.header_version = 2
+        msg.metadata = {"Vendor": "test"}
+        server.send_message(pyigtl.StringMessage("hello", device_name="Note"), wait=False)
+
+        class Raw(pyigtl.MessageBase):
+            def __init__(self, data):
+                super().__init__()
+                self._data = data
+                self._valid_message = True
+
+            def pack(self):  # prepacked bytes, sent as they are by the server's queue
+                return self._data
+
+        server.send_message(Raw(header + body), wait=False)
+        server.send_message(msg, wait=False)
+        f = read_frame(src)
+        seen = src.devices_seen()
+    np.testing.assert_array_equal(f.image, image(3))
+    assert seen["Server"] == {"STATUS": 1} and seen["Note"] == {"STRING": 1}
