@@ -203,8 +203,11 @@ class SimulatedAxes:
         rotary = np.array([c.kind == "revolute" for c in cfgs])
         s = self.servo
         self._fe_limit = np.where(rotary, s.following_error_limit_deg, s.following_error_limit_mm)
-        # A window below the encoder resolution could never be met: keep it above half a count.
-        self._window = np.maximum(np.where(rotary, s.position_window_deg, s.position_window_mm), 0.6 * self._inv_counts)
+        # A window below half an encoder count could never be met; the CLI reads "reached"
+        # with the same floor (app/cli/axes.py).
+        self._window = np.maximum(
+            np.where(rotary, s.position_window_deg, s.position_window_mm), 0.5001 * self._inv_counts
+        )
         # Below this speed (unit/s) an axis counts as at rest after a quick stop.
         self._rest_velocity = self._window * 10.0
         self._qs_decel = np.array([c.max_acceleration for c in cfgs]) * s.quick_stop_deceleration_scale

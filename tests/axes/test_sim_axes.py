@@ -394,5 +394,5 @@ def test_property_any_move_within_travel_lands_within_the_encoder_window(fractio
     st_ = s.status()
     for a, t in targets.items():
         resolution = 1.0 / AXES[a].encoder_counts_per_unit
-        assert abs(st_.axes[a].position - t) <= max(0.01, 0.6 * resolution)
+        assert abs(st_.axes[a].position - t) <= max(0.01, 0.5001 * resolution)
         assert st_.axes[a].fault is None
