@@ -154,6 +154,8 @@ def run(args: argparse.Namespace) -> int:
         "train_wall_s": round(result.wall_s, 1),
         "world_size": world,
         "param_checksums": result.param_checksums,
+        "step_time_s_median": _median_step_time(args.out, method.value, sup is not None),
+        "peak_rss_mb": _peak_rss_mb(),
     }
     if sup is not None:
         report["supervised"] = {"weights": sup.weights_path, "val": sup.val, "train_wall_s": round(sup.wall_s, 1)}
@@ -166,6 +168,26 @@ def run(args: argparse.Namespace) -> int:
         report["export"] = _export(result, data, args, report.get("test"), device)
     print(json.dumps(report, indent=2, default=float))
     return 0
+
+
+def _peak_rss_mb() -> float:
+    import resource
+
+    # ru_maxrss is in KiB on Linux: the peak resident memory of this process so far.
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1)
+
+
+def _median_step_time(out: str, method: str, nested: bool) -> float | None:
+    import csv
+    import statistics
+
+    path = os.path.join(out, method, "train_log.csv") if nested else os.path.join(out, "train_log.csv")
+    try:
+        with open(path, newline="") as f:
+            times = [float(r["step_time_s"]) for r in csv.DictReader(f)]
+    except (OSError, KeyError, ValueError):
+        return None
+    return round(statistics.median(times), 4) if times else None
 
 
 def _model(state):

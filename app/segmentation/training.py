@@ -704,6 +704,10 @@ class Trainer:
         # Budget and eval/checkpoint cadence may change on resume; everything else must match.
         for key in ("budget_iters", "eval_every", "checkpoint_every"):
             mine.pop(key), theirs.pop(key, None)
+        if s.get("phase") == "bce" and int(s["iteration"]) < self.config.effective_switch_iter:
+            # The BCE -> focal switch has not happened yet: its schedule may still change.
+            for key in ("switch_iter", "switch_dsc"):
+                mine.pop(key), theirs.pop(key, None)
         if mine != theirs:
             diff = {k: (theirs.get(k), mine.get(k)) for k in mine if theirs.get(k) != mine.get(k)}
             raise WeightsError(f"{path}: checkpoint was written with other settings {diff}; resume with the same ones")
@@ -736,6 +740,9 @@ class Trainer:
         if resume and ckpt.is_file():
             self.load_checkpoint(ckpt)
             log.info("resumed %s at iteration %d from %s", cfg.method.value, self.iteration, ckpt)
+            if self.rank == 0:
+                for name in ("train_log.csv", "eval_log.csv"):
+                    _truncate_log(self.out_dir / name, self.iteration)
         is_main = self.rank == 0
         if is_main:
             self.out_dir.mkdir(parents=True, exist_ok=True)
@@ -835,6 +842,22 @@ class Trainer:
             summary = {**info, "primary": primary, "param_checksums": checksums, "weights": path}
             (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
         return TrainResult(cfg.method, models, primary, val, self.iteration, self.wall_s, path, checksums)
+
+
+def _truncate_log(path: Path, iteration: int) -> None:
+    """Drop log rows past ``iteration`` (steps after the checkpoint are re-run on resume)."""
+    if not path.is_file():
+        return
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    kept = [rows[0]] + [r for r in rows[1:] if r and r[0].isdigit() and int(r[0]) <= iteration]
+    if len(kept) != len(rows):
+        tmp = path.with_name(path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            csv.writer(f).writerows(kept)
+        tmp.replace(path)
 
 
 class _CsvLog:
