@@ -207,3 +207,44 @@ def test_contact_sheet(tmp_path):
     out = write_contact_sheet(tmp_path / "sheet.png", columns=1)
     img = cv2.imread(str(out))
     assert img is not None and img.shape[0] > len(CONDITIONS) * 210 and img.shape[1] > 420
+
+
+def test_killed_run_leaves_no_file_that_looks_complete(tmp_path):
+    """SIGKILL mid-run: the output name never appears; only hidden temporaries remain."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    out = tmp_path / "killed.npz"
+    root = Path(__file__).resolve().parents[2]
+    code = (
+        "from app.imaging.dataset import simulate_dataset; import sys; "
+        "simulate_dataset(sys.argv[1], volunteers=200, frames=30, labeled=10, progress=False)"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, str(out)], cwd=root, env={**os.environ, "PYTHONPATH": str(root)}
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            tmp = [p for p in tmp_path.iterdir() if p.name.startswith(".killed.npz.")]
+            if tmp and (tmp[0] / "frames.npy").exists() and (tmp[0] / "frames.npy").stat().st_size > 200_000:
+                break
+            if proc.poll() is not None:
+                pytest.fail("the simulation ended before it could be killed")
+            time.sleep(0.05)
+        else:
+            pytest.fail("the simulation did not start writing within 60 s")
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+    assert not out.exists()
+    assert all(p.name.startswith(".") for p in tmp_path.iterdir())
+    with pytest.raises(SourceError, match="not found"):
+        load_dataset(out)
