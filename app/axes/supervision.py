@@ -33,6 +33,7 @@ class TripCause(enum.Enum):
     SETPOINT_LIMIT = "setpoint_limit"
     STALE_SEGMENTATION = "stale_segmentation"
     BUS_ERROR = "bus_error"  # send failed, adapter gone
+    FEEDBACK_LOST = "feedback_lost"  # no fresh position/status from a drive
     NMT_STATE = "nmt_state"  # drive rebooted or left OPERATIONAL
     E_STOP = "e_stop"  # operator / app quick stop
     COMMAND_FAILED = "command_failed"  # enable / home / move failed (timeout, refused)
@@ -61,7 +62,7 @@ class Trip:
     def error(self) -> AxisError:
         """The typed error a caller should see for this trip."""
         text = f"{self.message} [supervision: {self.cause.value}; axes quick-stopped, run reset]"
-        if self.cause in (TripCause.HEARTBEAT_LOST, TripCause.BUS_ERROR):
+        if self.cause in (TripCause.HEARTBEAT_LOST, TripCause.BUS_ERROR, TripCause.FEEDBACK_LOST):
             return AxisConnectionError(text, self.axis)
         if self.cause is TripCause.SETPOINT_LIMIT:
             return AxisLimitError(text, self.axis)

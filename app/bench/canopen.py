@@ -26,7 +26,7 @@ SUITE = "canopen"
 
 #: Issue 5: E-stop latency from the call to the quick-stop frames on the bus, in ms.
 ESTOP_TARGET_MS = 10.0
-_QUICK_STOP_CW = 0x02
+_QUICK_STOP_FRAME = bytes([0x02, 0x00])  # RPDO1: controlword 0x0002, little endian
 
 
 def _emulator():
@@ -103,7 +103,7 @@ def run(quick: bool) -> list[Measurement]:
                 raise ConfigError(f"bench move ended {outcome.value}: {backend.status().message}")
             frames = recorder.snapshot()
             syncs = [m.timestamp for m in frames if m.arbitration_id == 0x80]
-            rpdo6 = [m.timestamp for m in frames if m.arbitration_id == 0x206 and m.data[0] == 0x0F]
+            rpdo6 = [m.timestamp for m in frames if m.arbitration_id == 0x306]  # RPDO2: target of axis 6
             sync_dev = _deviation_us(syncs, period_s)
             rpdo_dev = _deviation_us(rpdo6, period_s)
             rate = backend.config.control_rate_hz
@@ -112,7 +112,7 @@ def run(quick: bool) -> list[Measurement]:
                 Measurement(SUITE, "sync interval deviation p50", float(np.percentile(sync_dev, 50)), "us", note=note),
                 Measurement(SUITE, "sync interval deviation p99", float(np.percentile(sync_dev, 99)), "us", note=note),
                 Measurement(SUITE, "sync interval deviation max", float(sync_dev.max()), "us", note=note),
-                Measurement(SUITE, "rpdo interval deviation p99 (axis 6)", float(np.percentile(rpdo_dev, 99)), "us"),
+                Measurement(SUITE, "setpoint (RPDO2) interval deviation p99", float(np.percentile(rpdo_dev, 99)), "us"),
                 Measurement(SUITE, "streamed setpoints", float(len(rpdo6)), "frames", note=f"plan {len(traj)} samples"),
             ]
             base = _timer_baseline_us(period_s, backend.spin_s, len(syncs))
@@ -142,7 +142,7 @@ def run(quick: bool) -> list[Measurement]:
                 while time.monotonic() < deadline and len(firsts) < len(axes):
                     for m in recorder.snapshot():
                         nid = m.arbitration_id - 0x200
-                        if nid in axes and nid not in firsts and m.data[0] == _QUICK_STOP_CW:
+                        if nid in axes and nid not in firsts and bytes(m.data[:2]) == _QUICK_STOP_FRAME:
                             firsts[nid] = m.timestamp
                     time.sleep(0.002)
                 if len(firsts) < len(axes):

@@ -177,7 +177,8 @@ class EmulatedDrive:
         self.sdo_aborts: dict[tuple[int, int], int] = {}
         self.heartbeat_enabled = True
         # PDO runtime
-        self._rpdo: dict[int, list[tuple[int, int, int]]] = {}  # cob -> entries
+        self._rpdo: dict[int, tuple[list[tuple[int, int, int]], int]] = {}  # cob -> (entries, type)
+        self._rpdo_pending: dict[int, bytes] = {}  # synchronous RPDOs waiting for SYNC
         self._tpdo: list[tuple[int, int, list[tuple[int, int, int]]]] = []  # (cob, type, entries)
         self._sync_count = 0
         self._last_statusword = -1
@@ -304,7 +305,7 @@ class EmulatedDrive:
         if not self.pdo_configurable:
             return
         with self.lock:
-            rpdo: dict[int, list[tuple[int, int, int]]] = {}
+            rpdo: dict[int, tuple[list[tuple[int, int, int]], int]] = {}
             tpdo: list[tuple[int, int, list[tuple[int, int, int]]]] = []
             for n in range(4):
                 for comm, is_rx in ((0x1400 + n, True), (0x1800 + n, False)):
@@ -317,7 +318,7 @@ class EmulatedDrive:
                         e = self._get(mapping, sub)
                         entries.append((e >> 16, (e >> 8) & 0xFF, e & 0xFF))
                     if is_rx:
-                        rpdo[cob & 0x7FF] = entries
+                        rpdo[cob & 0x7FF] = (entries, self._get(comm, 2))
                     else:
                         tpdo.append((cob & 0x7FF, self._get(comm, 2), entries))
             old = set(self._rpdo)
@@ -334,9 +335,17 @@ class EmulatedDrive:
     def _on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self.node.nmt.state != "OPERATIONAL":
             return
-        entries = self._rpdo.get(can_id)
-        if entries is None:
+        found = self._rpdo.get(can_id)
+        if found is None:
             return
+        entries, ttype = found
+        if ttype <= 240:  # synchronous: acted upon at the next SYNC (CiA 301)
+            with self.lock:
+                self._rpdo_pending[can_id] = bytes(data)
+            return
+        self._apply_rpdo(entries, data)
+
+    def _apply_rpdo(self, entries: list[tuple[int, int, int]], data: bytes) -> None:
         offset = 0
         with self.lock:
             self.received_rpdo += 1
@@ -364,6 +373,11 @@ class EmulatedDrive:
         """SYNC received: update the physics and send the synchronous TPDOs."""
         if self.node.nmt.state != "OPERATIONAL":
             return
+        with self.lock:
+            pending, self._rpdo_pending = self._rpdo_pending, {}
+            for cob, data in pending.items():
+                if cob in self._rpdo:
+                    self._apply_rpdo(self._rpdo[cob][0], data)
         self.step(time.monotonic())
         self._sync_count += 1
         frames = []
@@ -690,8 +704,10 @@ def write_canopen_toml(
     """
     axes = list(axes)
     settings = {
-        "heartbeat_period_ms": 20,
-        "heartbeat_timeout_ms": 100,
+        "heartbeat_period_ms": 25,
+        # Generous: the test machine is shared and a loaded scheduler delays heartbeats.
+        "heartbeat_timeout_ms": 250,
+        "feedback_timeout_ms": 250,
         "state_timeout_s": 0.5,
         "mode_timeout_s": 0.5,
         "homing_order": sorted(axes, reverse=True),
@@ -712,11 +728,19 @@ def write_canopen_toml(
     return path
 
 
-def decode_rpdo1(frames: Iterable[can.Message], node_id: int) -> list[tuple[float, int, int]]:
-    """(timestamp s, controlword, target counts) of every RPDO1 frame to ``node_id``."""
-    out = []
-    for msg in frames:
-        if msg.arbitration_id == 0x200 + node_id and len(msg.data) >= 6:
-            cw, target = struct.unpack_from("<Hi", bytes(msg.data))
-            out.append((msg.timestamp, cw, target))
-    return out
+def decode_controlwords(frames: Iterable[can.Message], node_id: int) -> list[tuple[float, int]]:
+    """(timestamp s, controlword) of every RPDO1 frame to ``node_id``."""
+    return [
+        (m.timestamp, struct.unpack_from("<H", bytes(m.data))[0])
+        for m in frames
+        if m.arbitration_id == 0x200 + node_id and len(m.data) >= 2
+    ]
+
+
+def decode_targets(frames: Iterable[can.Message], node_id: int) -> list[tuple[float, int]]:
+    """(timestamp s, target counts) of every RPDO2 (target position) frame to ``node_id``."""
+    return [
+        (m.timestamp, struct.unpack_from("<i", bytes(m.data))[0])
+        for m in frames
+        if m.arbitration_id == 0x300 + node_id and len(m.data) >= 4
+    ]

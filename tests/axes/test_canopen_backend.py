@@ -11,7 +11,7 @@ import uuid
 
 import numpy as np
 import pytest
-from emulated_drive import DriveBank, FrameRecorder, decode_rpdo1, write_canopen_toml
+from emulated_drive import DriveBank, FrameRecorder, decode_controlwords, decode_targets, write_canopen_toml
 
 from app.axes.base import BackendState, MotionOutcome
 from app.axes.canopen import CanopenAxes, Cia402State
@@ -84,15 +84,18 @@ def move(backend, targets, velocity_scale=1.0):
 
 
 def assert_quick_stopped_and_silent(r: Rig, since_s: float, nodes=(5, 6)):
-    """Every node got a quick-stop RPDO after ``since_s`` and no RPDO after it."""
+    """Every node got a quick-stop controlword after ``since_s``, then no setpoint and
+    no other controlword."""
     time.sleep(0.1)  # several control periods: a leaking stream would show
     frames = r.recorder.snapshot()
     for nid in nodes:
-        rpdos = [f for f in decode_rpdo1(frames, nid) if f[0] >= since_s]
-        qs = [i for i, f in enumerate(rpdos) if f[1] == QUICK_STOP_CW]
-        assert qs, f"node {nid}: no quick-stop RPDO after the trip"
-        after = [f for f in rpdos[qs[0] + 1 :] if f[1] != QUICK_STOP_CW]
-        assert after == [], f"node {nid}: {len(after)} RPDO frames after the quick stop: {after[:3]}"
+        cws = [f for f in decode_controlwords(frames, nid) if f[0] >= since_s]
+        qs = [ts for ts, cw in cws if cw == QUICK_STOP_CW]
+        assert qs, f"node {nid}: no quick-stop controlword after the trip"
+        other = [f for f in cws if f[0] > qs[0] and f[1] != QUICK_STOP_CW]
+        assert other == [], f"node {nid}: controlwords after the quick stop: {other[:3]}"
+        setpoints = [f for f in decode_targets(frames, nid) if f[0] > qs[0]]
+        assert setpoints == [], f"node {nid}: {len(setpoints)} setpoints after the quick stop: {setpoints[:3]}"
         assert wait_until(lambda n=nid: r.bank[n].state in (Cia402State.QUICK_STOP_ACTIVE, Cia402State.FAULT))
 
 
@@ -113,7 +116,7 @@ def test_connect_enable_disable_all_six_axes(rig):
     b.disable()
     assert b.status().state is BackendState.DISABLED
     # Heartbeat producer configured by the backend.
-    assert r.bank[1]._get(0x1017) == 20
+    assert r.bank[1]._get(0x1017) == 25
 
 
 def test_home_runs_each_axis_in_mode_6_and_returns_to_csp(rig):
@@ -128,7 +131,7 @@ def test_home_runs_each_axis_in_mode_6_and_returns_to_csp(rig):
     assert st.axes[5].position == pytest.approx(0.0) and st.axes[6].position == pytest.approx(0.0)
     assert r.bank[5].mode_display == 8 and r.bank[6].mode_display == 8
     # Homing was started with a rising edge of bit 4 and HALT (bit 8) clear.
-    cws = [cw for _, cw, _ in decode_rpdo1(r.recorder.snapshot(), 6)]
+    cws = [cw for _, cw in decode_controlwords(r.recorder.snapshot(), 6)]
     assert 0x1F in cws and all(not cw & 0x100 for cw in cws)
 
 
@@ -147,7 +150,7 @@ def test_planned_move_lands_on_target_and_stream_respects_limits(rig):
     for axis, nid in ((5, 5), (6, 6)):
         lim = b.axes_config[axis]
         cpu = b.config[axis].counts_per_unit
-        targets = np.array([t for _, cw, t in decode_rpdo1(frames, nid) if cw == 0x0F], dtype=float) / cpu
+        targets = np.array([t for _, t in decode_targets(frames, nid)], dtype=float) / cpu
         assert len(targets) >= len(traj) - 1
         assert targets.min() >= lim.min_position and targets.max() <= lim.max_position
         # Consecutive setpoints never step faster than max_velocity (one count of rounding).
@@ -177,7 +180,7 @@ def test_trajectory_outside_limits_is_refused_before_anything_is_sent(rig):
     with pytest.raises(AxisLimitError, match="axis 6 .*outside the software travel"):
         b.follow(bad)
     time.sleep(0.05)
-    assert {t for _, _, t in decode_rpdo1(r.recorder.snapshot(), 6)} <= {0}
+    assert {t for _, t in decode_targets(r.recorder.snapshot(), 6)} <= {0}
     assert b.status().outcome is MotionOutcome.NONE
 
 
@@ -276,7 +279,7 @@ def test_out_of_limit_setpoint_in_the_stream_is_never_sent(rig):
     trip = b.supervisor.tripped
     assert trip.cause is TripCause.SETPOINT_LIMIT and trip.axis == 6
     assert "75.0000 is outside the limits 0–60" in trip.message
-    targets = [t for ts, _, t in decode_rpdo1(r.recorder.snapshot(), 6) if ts >= t0]
+    targets = [t for ts, t in decode_targets(r.recorder.snapshot(), 6) if ts >= t0]
     assert max(targets) < 60 * 1024
     assert_quick_stopped_and_silent(r, t0)
 
@@ -306,7 +309,7 @@ def test_estop_latency_and_latch(rig):
     assert b.status().state is BackendState.QUICK_STOP
 
     def first_quick_stop(nid):
-        stamps = [ts for ts, cw, _ in decode_rpdo1(r.recorder.snapshot(), nid) if cw == QUICK_STOP_CW]
+        stamps = [ts for ts, cw in decode_controlwords(r.recorder.snapshot(), nid) if cw == QUICK_STOP_CW]
         return min(stamps) if stamps else None
 
     assert wait_until(lambda: first_quick_stop(5) is not None and first_quick_stop(6) is not None)
@@ -325,7 +328,7 @@ def test_reconnect_after_the_drives_vanish(rig):
     b = start_move(r)
     r.bank.close()  # cable pulled: the drives go silent
     assert b.wait(3.0) is MotionOutcome.FAULTED
-    with pytest.raises(AxisConnectionError, match="heartbeat lost"):
+    with pytest.raises(AxisConnectionError, match="heartbeat lost|no TPDO"):
         b.raise_if_faulted()
     with pytest.raises(AxisTimeoutError):
         b.reset()  # nobody answers
@@ -344,7 +347,7 @@ def test_adapter_loss_is_a_bus_error_and_connect_recovers(rig):
     b.enable()
     b._network.bus.shutdown()  # the USB adapter is unplugged under us
     assert wait_until(lambda: b.supervisor.tripped is not None)
-    assert b.supervisor.tripped.cause in (TripCause.BUS_ERROR, TripCause.HEARTBEAT_LOST)
+    assert b.supervisor.tripped.cause in (TripCause.BUS_ERROR, TripCause.HEARTBEAT_LOST, TripCause.FEEDBACK_LOST)
     assert b.status().state is BackendState.FAULT
     b.connect()
     b.enable()
@@ -383,7 +386,8 @@ def test_sdo_abort_on_configuration_is_a_clear_error_and_nothing_moves(rig):
     with pytest.raises(AxisFaultError, match=r"axis 6 \(node 6\).*0x6085.*0x06090031.*too high"):
         r.backend.connect()
     assert r.bank[5].state is Cia402State.SWITCH_ON_DISABLED
-    assert decode_rpdo1(r.recorder.snapshot(), 5) == []
+    frames = r.recorder.snapshot()
+    assert decode_controlwords(frames, 5) == [] and decode_targets(frames, 5) == []
 
 
 def test_wrong_node_id_times_out_naming_the_axis(rig):
@@ -492,6 +496,12 @@ def test_estop_from_an_unconnected_backend_reaches_the_drives(rig):
     other.quick_stop("second console")  # never connected: SDO quick stop to every node
     assert wait_until(lambda: r.bank[5].state is r.bank[6].state is Cia402State.QUICK_STOP_ACTIVE)
     assert other.supervisor.tripped.cause is TripCause.E_STOP
+    # The connected session sees its drives leave "operation enabled" uncommanded and
+    # trips instead of re-enabling them with its cyclic controlword (transition 16).
+    assert wait_until(lambda: r.backend.supervisor.tripped is not None)
+    assert "left operation enabled without a command" in r.backend.supervisor.tripped.message
+    time.sleep(0.05)
+    assert r.bank[5].state is r.bank[6].state is Cia402State.QUICK_STOP_ACTIVE
 
 
 def test_profile_position_mode_with_pdos(rig):
@@ -515,7 +525,7 @@ def test_trajectory_at_another_rate_is_resampled_to_the_control_rate(rig):
     r.recorder.clear()
     b.follow(traj)
     assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED, b.status().message
-    streamed = [t for _, cw, t in decode_rpdo1(r.recorder.snapshot(), 6) if cw == 0x0F]
+    streamed = [t for _, t in decode_targets(r.recorder.snapshot(), 6)]
     # One setpoint per 4 ms SYNC, not per 1 ms sample.
     assert len(streamed) < len(traj) / 2
     assert abs(b.status().positions()[6] - 2.0) <= 0.01

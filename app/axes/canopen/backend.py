@@ -1,9 +1,9 @@
 """The real axes: Maxon EPOS4 (or any CiA 402 position drive) over CANopen.
 
 python-canopen does the CiA 301 services — SDO, NMT, EMCY, the bus notifier — and this
-module owns everything timing-critical: the PDO frames (RPDO1 = controlword 0x6040 +
-target position 0x607A, TPDO1 = statusword 0x6041 + position actual 0x6064 + mode
-display 0x6061, sent on every SYNC), the SYNC producer at the control rate, the CiA 402
+module owns everything timing-critical: the PDO frames (RPDO1 = controlword 0x6040,
+sent on change; RPDO2 = target position 0x607A, one per SYNC; TPDO1 = statusword 0x6041
++ position actual 0x6064 + mode display 0x6061, sent on every SYNC), the SYNC producer at the control rate, the CiA 402
 state machine driver (event-driven waits on fresh statuswords with our own timeouts,
 transition numbers from :mod:`.cia402`), homing, cyclic synchronous position streaming
 and the profile position fallback. ``canopen.BaseNode402`` is deliberately not used: it
@@ -67,7 +67,8 @@ from app.planning.trajectory import SampledTrajectory
 logger = logging.getLogger(__name__)
 
 S = Cia402State
-_RPDO1 = struct.Struct("<Hi")  # controlword, target position
+_RPDO1 = struct.Struct("<H")  # controlword: sent only when the host commands a change
+_RPDO2 = struct.Struct("<i")  # target position: one per SYNC while streaming (CSP)
 _TPDO1 = struct.Struct("<Hib")  # statusword, position actual, modes of operation display
 _SYNC_COB_ID = 0x80
 #: Setpoints held while enabled but idle are re-sent every period (drives in CSP expect
@@ -114,6 +115,7 @@ class _Axis:
         self.setpoint = 0.0  # last commanded position, axis unit
         self.previous_setpoint = 0.0  # the setpoint the latest feedback answers
         self.active = False  # RPDOs are sent cyclically (enabling / enabled)
+        self.expect_enabled = False  # we enabled it; leaving OPERATION_ENABLED uncommanded trips
         self.homed = False
         self.nmt_state = 0
         self.nmt_supervised = False  # set once we have seen it OPERATIONAL after our NMT start
@@ -383,20 +385,29 @@ class CanopenAxes:
         ax.mode = self.config.mode if ax.pdo else MotionMode.PP
 
     def _map_pdos(self, ax: _Axis) -> None:
-        """CiA 301 mapping procedure for RPDO1 / TPDO1; PDOs 2–4 disabled."""
+        """CiA 301 mapping procedure: RPDO1 controlword, RPDO2 target, TPDO1 status.
+
+        The controlword has its own PDO, sent only when the host commands a change:
+        a controlword repeated with every setpoint would re-enable a drive that
+        quick-stopped by itself (transition 16) before the host even saw it stop.
+        """
         nid = ax.cfg.node_id
         w = self._sdo_write
-        for n in (1, 2, 3):  # stray factory PDOs would load the bus and confuse nothing but timing
+        for n in (2, 3):  # stray factory PDOs would only load the bus
             w(ax, Od.RPDO1_COMMUNICATION + n, 1, "I", PDO_COB_ID_INVALID | (0x200 + 0x100 * n + nid), optional=True)
+        for n in (1, 2, 3):
             w(ax, Od.TPDO1_COMMUNICATION + n, 1, "I", PDO_COB_ID_INVALID | (0x180 + 0x100 * n + nid), optional=True)
-        rx_comm, rx_map = Od.RPDO1_COMMUNICATION, Od.RPDO1_MAPPING
-        w(ax, rx_comm, 1, "I", PDO_COB_ID_INVALID | (0x200 + nid))
-        w(ax, rx_map, 0, "B", 0)
-        w(ax, rx_map, 1, "I", pdo_map_entry(Od.CONTROLWORD, 0, 16))
-        w(ax, rx_map, 2, "I", pdo_map_entry(Od.TARGET_POSITION, 0, 32))
-        w(ax, rx_map, 0, "B", 2)
-        w(ax, rx_comm, 2, "B", 255)  # event driven: acted upon on reception
-        w(ax, rx_comm, 1, "I", 0x200 + nid)
+        for n, entry, ttype in (
+            (0, pdo_map_entry(Od.CONTROLWORD, 0, 16), 255),  # event driven: acted upon on reception
+            (1, pdo_map_entry(Od.TARGET_POSITION, 0, 32), 1),  # synchronous: taken at the next SYNC
+        ):
+            comm, mapping, cob = Od.RPDO1_COMMUNICATION + n, Od.RPDO1_MAPPING + n, 0x200 + 0x100 * n + nid
+            w(ax, comm, 1, "I", PDO_COB_ID_INVALID | cob)
+            w(ax, mapping, 0, "B", 0)
+            w(ax, mapping, 1, "I", entry)
+            w(ax, mapping, 0, "B", 1)
+            w(ax, comm, 2, "B", ttype)
+            w(ax, comm, 1, "I", cob)
         tx_comm, tx_map = Od.TPDO1_COMMUNICATION, Od.TPDO1_MAPPING
         w(ax, tx_comm, 1, "I", PDO_COB_ID_INVALID | (0x180 + nid))
         w(ax, tx_map, 0, "B", 0)
@@ -503,6 +514,7 @@ class CanopenAxes:
             ax.active = False
             ax.nmt_state = 0
             ax.nmt_supervised = False
+            ax.expect_enabled = False
             ax.feedback_count = 0
 
     # ------------------------------------------------------------------ SDO helpers
@@ -576,7 +588,17 @@ class CanopenAxes:
             ax.mode_display = mode
             ax.feedback_count += 1
             ax.feedback_time_s = now
+            unexpected = ax.expect_enabled and ax.state is not S.OPERATION_ENABLED
+            if unexpected:
+                ax.expect_enabled = False
             self._cond.notify_all()
+        if unexpected and not statusword & Statusword.FAULT:
+            # E.g. a quick stop from a limit switch or a second master. Our cyclic
+            # "enable operation" would otherwise re-enable it (transition 16).
+            self.supervisor.drive_fault(
+                ax.axis,
+                f"left operation enabled without a command: now {ax.state.value} (statusword 0x{statusword:04X})",
+            )
         if statusword & Statusword.FAULT and rising_fault:
             self.supervisor.drive_fault(ax.axis, f"statusword 0x{statusword:04X} has the fault bit ({ax.state.value})")
 
@@ -614,9 +636,6 @@ class CanopenAxes:
         except Exception as exc:  # noqa: BLE001 - can.CanError, the notifier's exception
             raise AxisConnectionError(f"CAN send of 0x{cob_id:03X} failed: {exc}") from None
 
-    def _rpdo(self, ax: _Axis) -> bytes:
-        return _RPDO1.pack(ax.controlword & 0xFFFF, ax.target_counts)
-
     def _set_controlword(self, ax: _Axis, controlword: int) -> None:
         if controlword not in _ALWAYS_ALLOWED_CW and not self.supervisor.allow_setpoints():
             # A worker half-way through enabling must not re-enable a quick-stopped drive.
@@ -624,7 +643,7 @@ class CanopenAxes:
         ax.controlword = controlword
         if ax.pdo:
             ax.active = True
-            self._send(0x200 + ax.cfg.node_id, self._rpdo(ax))
+            self._send(0x200 + ax.cfg.node_id, _RPDO1.pack(controlword & 0xFFFF))
         else:
             self._sdo_write(ax, Od.CONTROLWORD, 0, "H", controlword)
 
@@ -636,10 +655,11 @@ class CanopenAxes:
             return
         sdo_axes = []
         for ax in self._axes.values():
+            ax.expect_enabled = False
             ax.controlword = cw
             if ax.pdo:
                 try:
-                    network.send_message(0x200 + ax.cfg.node_id, _RPDO1.pack(cw, ax.target_counts))
+                    network.send_message(0x200 + ax.cfg.node_id, _RPDO1.pack(cw))
                 except Exception as exc:  # noqa: BLE001
                     logger.error("quick stop to %s failed: %s", ax.label(), exc)
             else:
@@ -684,6 +704,17 @@ class CanopenAxes:
         if network is None:
             return
         self.supervisor.poll()
+        now = time.monotonic()
+        feedback_timeout_s = self.config.feedback_timeout_ms / 1000.0
+        for ax in self._axes.values():
+            age = now - ax.feedback_time_s
+            if ax.pdo and ax.feedback_count and age > feedback_timeout_s and self.supervisor.allow_setpoints():
+                self.supervisor.trip(
+                    TripCause.FEEDBACK_LOST,
+                    ax.axis,
+                    f"{ax.label()}: no TPDO (statusword, position) for {age * 1e3:.0f} ms, limit "
+                    f"{self.config.feedback_timeout_ms} ms; check the cable and the drive",
+                )
         allowed = self.supervisor.allow_setpoints()
         stream = self._stream
         frames: list[tuple[int, bytes]] = []
@@ -699,14 +730,15 @@ class CanopenAxes:
                     ax.setpoint = float(position)
                     ax.target_counts = ax.cfg.to_counts(float(position))
             for ax in self._axes.values():
-                if ax.pdo and ax.active:
-                    if ax.state is S.OPERATION_ENABLED and ax.mode_display == OperationMode.CYCLIC_SYNCHRONOUS_POSITION:
-                        # The TPDO of the previous SYNC answers the setpoint sent before it.
+                if ax.pdo and ax.active and ax.mode_display == OperationMode.CYCLIC_SYNCHRONOUS_POSITION:
+                    if ax.state is S.OPERATION_ENABLED and now - ax.feedback_time_s < 2.5 * self.config.period_s:
+                        # The TPDO of the previous SYNC answers the setpoint sent before it
+                        # (stale feedback says nothing; the feedback timeout covers it).
                         self.supervisor.check_following_error(ax.axis, ax.previous_setpoint, ax.position)
                         if not self.supervisor.allow_setpoints():
                             return
                     ax.previous_setpoint = ax.setpoint
-                    frames.append((0x200 + ax.cfg.node_id, self._rpdo(ax)))
+                    frames.append((0x300 + ax.cfg.node_id, _RPDO2.pack(ax.target_counts)))
         for cob_id, data in frames:
             self._send(cob_id, data)
         if any(ax.pdo for ax in self._axes.values()):
@@ -843,6 +875,8 @@ class CanopenAxes:
             If a transition is not confirmed in time (message: number, states, statusword).
         """
         timeout_s = self.config.state_timeout_s if timeout_s is None else timeout_s
+        if target is not S.OPERATION_ENABLED:
+            ax.expect_enabled = False
         for _ in range(8):  # the longest route has 4 hops; a bound against oscillation
             current = ax.state
             if current is target:
@@ -945,12 +979,14 @@ class CanopenAxes:
         ax.setpoint = ax.previous_setpoint = ax.position
         if ax.state is S.OPERATION_ENABLED:
             ax.active = ax.pdo
+            ax.expect_enabled = True
             self._set_mode(ax, self._run_mode(ax))
             return
         self._set_mode(ax, self._run_mode(ax))
         ax.target_counts = ax.position_counts
         ax.setpoint = ax.previous_setpoint = ax.position
         self._drive_to(ax, S.OPERATION_ENABLED)
+        ax.expect_enabled = True
 
     def disable(self, axes: Iterable[int] | None = None) -> None:
         """Remove power (CiA 402 transitions 9/10/7 to switch on disabled)."""

@@ -138,6 +138,7 @@ class CanopenConfig:
     pdo: PdoUse = PdoUse.AUTO
     heartbeat_period_ms: int = 50
     heartbeat_timeout_ms: int = 150
+    feedback_timeout_ms: int = 100
     sdo_timeout_s: float = 0.3
     state_timeout_s: float = 0.5
     mode_timeout_s: float = 0.5
@@ -154,6 +155,8 @@ class CanopenConfig:
                 f"heartbeat_timeout_ms {self.heartbeat_timeout_ms} must exceed heartbeat_period_ms "
                 f"{self.heartbeat_period_ms} (use 2–3 periods)"
             )
+        if not self.feedback_timeout_ms > 0:
+            raise ValueError(f"feedback_timeout_ms must be > 0, got {self.feedback_timeout_ms}")
         for key in ("sdo_timeout_s", "state_timeout_s", "mode_timeout_s", "target_tolerance"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value > 0):
@@ -181,6 +184,7 @@ _TOP_KEYS = {
     "pdo",
     "heartbeat_period_ms",
     "heartbeat_timeout_ms",
+    "feedback_timeout_ms",
     "sdo_timeout_s",
     "state_timeout_s",
     "mode_timeout_s",
@@ -289,7 +293,7 @@ def load_canopen_config(
         except ValueError as exc:
             raise ConfigError(str(exc), path) from None
     top: dict[str, Any] = {}
-    for name in ("heartbeat_period_ms", "heartbeat_timeout_ms"):
+    for name in ("heartbeat_period_ms", "heartbeat_timeout_ms", "feedback_timeout_ms"):
         if name in raw:
             top[name] = _number(raw[name], int, name, path)
     for name in ("sdo_timeout_s", "state_timeout_s", "mode_timeout_s", "target_tolerance"):
