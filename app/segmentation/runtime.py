@@ -10,19 +10,20 @@ quantised:
 
    * every batch norm is folded into the convolution before it;
    * each 3 x 3 stride-2 transposed convolution (``padding=1, output_padding=1``) becomes
-     a 2 x 2 convolution with ``4 x C_out`` outputs followed by a pixel shuffle (the four
-     output phases of a stride-2 transposed convolution are four small convolutions);
-     quantised runtimes have no fast transposed convolution, they have fast convolutions;
-   * the grouped 3 x 3 ResNeXt convolutions (4-8 channels per group) become dense
-     convolutions with block-diagonal weights: more MACs, but one large GEMM is several
-     times faster than 32 tiny ones;
+     four small convolutions, one per output phase (1 x 1, 1 x 2, 2 x 1, 2 x 2 taps), and a
+     pixel shuffle: quantised runtimes have no fast transposed convolution, they have fast
+     convolutions;
+   * the 32-group ResNeXt 3 x 3 convolutions (4-8 channels per group) are merged into 4
+     groups with block-diagonal weights: more MACs, but a few large GEMMs beat 32 tiny ones;
+   * each convolution on a skip concatenation ``conv(cat([u, s]))`` becomes
+     ``conv_u(u) + conv_s(s)``;
    * the two-class softmax head becomes ``sigmoid(l_vein - l_background)``, one output
      channel (identical maths), so the runtime returns the vein probability directly.
 
 2. :data:`Backend.ONNX_INT8` exports that graph to ONNX and quantises it statically with
    ONNX Runtime (QDQ, per-channel symmetric int8 weights, uint8 activations calibrated on
-   ultrasound frames), which uses the AVX-512 VNNI int8 kernels of this CPU. The first and
-   last convolutions stay fp32 (cheap, and they touch the raw image and the logits).
+   ultrasound frames), which uses the AVX-512 VNNI int8 kernels of this CPU. The first
+   convolution (raw image) and the final sigmoid stay fp32.
    The quantised model is cached on disk, keyed by the weights' content, the calibration
    frames and the ONNX Runtime version.
 
@@ -55,7 +56,7 @@ from app.segmentation.model import INPUT_SIZE_PX, SemiResNeXtUnet
 log = logging.getLogger(__name__)
 
 #: Version of the graph rewrite and quantisation recipe; part of the cache key.
-RECIPE_VERSION = "1"
+RECIPE_VERSION = "3"
 
 
 class Backend(enum.Enum):
@@ -109,16 +110,27 @@ def _fold_conv_bn(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
     return _densify(out)
 
 
-def _densify(conv: nn.Conv2d) -> nn.Conv2d:
-    """Grouped convolution -> dense convolution with block-diagonal weights (exact)."""
-    if conv.groups == 1:
-        return conv
+#: Groups the 32-group ResNeXt convolutions are merged into (block-diagonal weights).
+#: Measured (ORT int8, one core): 32 groups 11.1 ms, 8: 10.3, 4: 10.1, dense: 10.9.
+MERGED_GROUPS = 4
+
+
+def _densify(conv: nn.Conv2d, groups: int = MERGED_GROUPS) -> nn.Conv2d:
+    """Grouped convolution -> one with fewer, larger groups and block-diagonal weights (exact).
+
+    ``g`` groups become ``groups``: original group ``k`` lands in new group ``k // (g / groups)``
+    at block ``k % (g / groups)`` of it; the other blocks are zero.
+    """
     g, cin, cout = conv.groups, conv.in_channels, conv.out_channels
+    if g <= groups or g % groups:
+        return conv
     ig, og = cin // g, cout // g
-    weight = torch.zeros(cout, cin, *conv.kernel_size)
+    per = g // groups  # original groups per merged group
+    weight = torch.zeros(cout, cin // groups, *conv.kernel_size)
     for k in range(g):
-        weight[k * og : (k + 1) * og, k * ig : (k + 1) * ig] = conv.weight.detach()[k * og : (k + 1) * og]
-    out = nn.Conv2d(cin, cout, conv.kernel_size, stride=conv.stride, padding=conv.padding, bias=True)
+        blk = k % per
+        weight[k * og : (k + 1) * og, blk * ig : (blk + 1) * ig] = conv.weight.detach()[k * og : (k + 1) * og]
+    out = nn.Conv2d(cin, cout, conv.kernel_size, stride=conv.stride, padding=conv.padding, groups=groups, bias=True)
     out.weight.data = weight
     out.bias.data = conv.bias.detach().clone() if conv.bias is not None else torch.zeros(cout)
     return out
@@ -138,7 +150,7 @@ class ConvReLU(nn.Module):
 
 
 class SubPixelDeconv(nn.Module):
-    """``ConvTranspose2d(k=3, s=2, p=1, output_padding=1)`` + BN + ReLU as conv 2 x 2 + pixel shuffle.
+    """``ConvTranspose2d(k=3, s=2, p=1, output_padding=1)`` + BN + ReLU as 4 phase convolutions + pixel shuffle.
 
     Output pixel ``(2i + a, 2j + b)`` of the transposed convolution only sees inputs
     ``(i + dy, j + dx)`` with ``dy, dx in {0, 1}`` through kernel tap
@@ -169,13 +181,48 @@ class SubPixelDeconv(nn.Module):
         scale, shift = _bn_scale_shift(bn)
         bias = deconv.bias.detach() if deconv.bias is not None else torch.zeros(cout)
         kernel = kernel * scale[:, None, None, None, None, None]
-        self.conv = nn.Conv2d(cin, 4 * cout, 2, bias=True)
-        self.conv.weight.data = kernel.reshape(4 * cout, cin, 2, 2).contiguous()
-        # PixelShuffle reads channel c * 4 + a * 2 + b as output (c, 2i + a, 2j + b).
-        self.conv.bias.data = (bias * scale + shift)[:, None].expand(cout, 4).reshape(-1).contiguous()
+        folded_bias = bias * scale + shift
+        # One convolution per output phase with only the taps it uses: (0, 0) 1 x 1,
+        # (0, 1) 1 x 2, (1, 0) 2 x 1, (1, 1) 2 x 2 - 9 taps in all instead of 16.
+        self.phases = nn.ModuleList()
+        for a, b in ((0, 0), (0, 1), (1, 0), (1, 1)):
+            conv = nn.Conv2d(cin, cout, (a + 1, b + 1), bias=True)
+            conv.weight.data = kernel[:, a, b, :, : a + 1, : b + 1].contiguous()
+            conv.bias.data = folded_bias.clone()
+            self.phases.append(conv)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return F.pixel_shuffle(F.relu(self.conv(F.pad(x, (0, 1, 0, 1)))), 2)
+        p00, p01, p10, p11 = self.phases
+        ys = [
+            F.relu(p00(x)),
+            F.relu(p01(F.pad(x, (0, 1, 0, 0)))),
+            F.relu(p10(F.pad(x, (0, 0, 0, 1)))),
+            F.relu(p11(F.pad(x, (0, 1, 0, 1)))),
+        ]
+        n, c, h, w = ys[0].shape
+        # pixel_shuffle reads channel c * 4 + (2a + b) as output pixel (c, 2i + a, 2j + b).
+        return F.pixel_shuffle(torch.stack(ys, dim=2).reshape(n, 4 * c, h, w), 2)
+
+
+class SplitConcatConv(nn.Module):
+    """``relu(conv(cat([u, s], 1)))`` as ``relu(conv_u(u) + conv_s(s))`` (exact, linear).
+
+    Measured: the quantised convolution on a 512-channel concatenation ran at half the
+    speed of two 256-channel ones.
+    """
+
+    def __init__(self, folded: nn.Conv2d, channels_u: int):
+        super().__init__()
+        w = folded.weight.detach()
+        self.conv_u = nn.Conv2d(channels_u, folded.out_channels, folded.kernel_size, padding=folded.padding, bias=True)
+        self.conv_u.weight.data = w[:, :channels_u].contiguous()
+        self.conv_u.bias.data = folded.bias.detach().clone()
+        cs = folded.in_channels - channels_u
+        self.conv_s = nn.Conv2d(cs, folded.out_channels, folded.kernel_size, padding=folded.padding, bias=False)
+        self.conv_s.weight.data = w[:, channels_u:].contiguous()
+
+    def forward(self, u: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.conv_u(u) + self.conv_s(s))
 
 
 class _Bottleneck(nn.Module):
@@ -212,11 +259,14 @@ class InferenceNet(nn.Module):
         self.conv2 = nn.Sequential(*[_Bottleneck(b) for b in m.conv2])
         self.conv3 = nn.Sequential(*[_Bottleneck(b) for b in m.conv3])
         self.deconv4 = SubPixelDeconv(m.deconv4[0], m.deconv4[1])
-        self.conv5, self.conv6 = cbr(m.conv5), cbr(m.conv6)
+        self.conv5 = SplitConcatConv(_fold_conv_bn(m.conv5[0], m.conv5[1]), m.deconv4[0].out_channels)
+        self.conv6 = cbr(m.conv6)
         self.deconv7 = SubPixelDeconv(m.deconv7[0], m.deconv7[1])
-        self.conv8, self.conv9 = cbr(m.conv8), cbr(m.conv9)
+        self.conv8 = SplitConcatConv(_fold_conv_bn(m.conv8[0], m.conv8[1]), m.deconv7[0].out_channels)
+        self.conv9 = cbr(m.conv9)
         self.deconv10 = SubPixelDeconv(m.deconv10[0], m.deconv10[1])
-        self.conv11, self.conv12 = cbr(m.conv11), cbr(m.conv12)
+        self.conv11 = SplitConcatConv(_fold_conv_bn(m.conv11[0], m.conv11[1]), m.deconv10[0].out_channels)
+        self.conv12 = cbr(m.conv12)
         head = m.conv13
         self.head = nn.Conv2d(head.in_channels, 1, head.kernel_size, padding=head.padding, bias=True)
         self.head.weight.data = (head.weight.detach()[1] - head.weight.detach()[0])[None]
@@ -226,9 +276,9 @@ class InferenceNet(nn.Module):
         c1 = self.conv1(x)
         c2 = self.conv2(self.pool(c1))
         c3 = self.conv3(c2)
-        c6 = self.conv6(self.conv5(torch.cat([self.deconv4(c3), c2], dim=1)))
-        c9 = self.conv9(self.conv8(torch.cat([self.deconv7(c6), c1], dim=1)))
-        c12 = self.conv12(self.conv11(torch.cat([self.deconv10(c9), x], dim=1)))
+        c6 = self.conv6(self.conv5(self.deconv4(c3), c2))
+        c9 = self.conv9(self.conv8(self.deconv7(c6), c1))
+        c12 = self.conv12(self.conv11(self.deconv10(c9), x))
         return torch.sigmoid(self.head(c12))
 
 
@@ -328,12 +378,17 @@ class _Calibration:
 
 
 def _fp32_node_names(onnx_path: Path) -> list[str]:
-    """Names of the first and the last Conv nodes (kept in fp32)."""
+    """Nodes kept in fp32: the first convolution (raw image) and the final sigmoid.
+
+    The sigmoid stays fp32 so the probability is not cut to 1/255 steps. The one-channel
+    head convolution is quantised: in fp32 it took ~0.75 ms, quantised ~0.4 ms (one core).
+    """
     import onnx
 
     graph = onnx.load(str(onnx_path), load_external_data=False).graph
     convs = [n.name for n in graph.node if n.op_type == "Conv"]
-    return [convs[0], convs[-1]] if convs else []
+    sigmoids = [n.name for n in graph.node if n.op_type == "Sigmoid"]
+    return convs[:1] + sigmoids
 
 
 def build_onnx_model(
