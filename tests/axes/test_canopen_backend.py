@@ -554,3 +554,28 @@ def test_failed_connect_quick_stops_drives_left_enabled(rig):
         third.enable()
     finally:
         third.close()
+
+
+def test_backend_follows_the_protocol_and_the_factory(tmp_path):
+    from app.axes import create_backend
+    from app.axes.base import AxesBackend
+
+    toml = write_canopen_toml(tmp_path / "c.toml")
+    b = create_backend("canopen", canopen_config=str(toml), can_interface="virtual", can_channel="unused")
+    assert isinstance(b, AxesBackend) and isinstance(b, CanopenAxes)
+    assert b.real is False  # the factory never opts in by itself
+    with pytest.raises(ConfigError, match="do not apply"):
+        create_backend("canopen", servo=None)
+
+
+def test_a_tripped_backend_never_sends_enabling_controlwords(rig):
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.quick_stop("test")
+    r.recorder.clear()
+    with pytest.raises(AxisFaultError):
+        b._enable_one(b._axes[5])  # as a worker half-way through a command would
+    time.sleep(0.05)
+    assert [cw for _, cw in decode_controlwords(r.recorder.snapshot(), 5) if cw not in (0x00, 0x02, 0x80)] == []
+    assert r.bank[5].state is Cia402State.SWITCH_ON_DISABLED
