@@ -65,6 +65,8 @@ class Volunteer:
     tgc_attenuation_db_cm_mhz: float  # what the TGC assumes (mostly, not exactly, right)
     gain_db: float
     dynamic_range_db: float
+    #: Departure of the vein cross-section from an ellipse (see ``VesselGeometry.lobes``).
+    vein_lobes: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         for name in self.__dataclass_fields__:
@@ -80,6 +82,10 @@ class Volunteer:
             raise ValueError(f"volunteer {self.index}: vein depth {self.vein_depth_mm:.2f} mm is outside 1-20 mm")
         if self.vein_depth_mm - self.vein_half_height_mm < self.skin_mm:
             raise ValueError(f"volunteer {self.index}: the vein reaches into the skin ({self.skin_mm:.2f} mm)")
+        if len(self.vein_lobes) != 4 or abs(self.vein_lobes[0]) + abs(self.vein_lobes[2]) > 0.3:
+            raise ValueError(
+                f"volunteer {self.index}: vein lobes {self.vein_lobes} must be 4 values, |eps2|+|eps3| <= 0.3"
+            )
         if self.vein_collapse_mm <= 0 or self.dynamic_range_db <= 10 or self.arm_radius_mm < 15:
             raise ValueError(f"volunteer {self.index}: collapse, dynamic range or arm radius out of range")
 
@@ -135,6 +141,12 @@ class Volunteer:
             tgc_attenuation_db_cm_mhz=tgc,
             gain_db=rng.normal(0.0, 2.5),
             dynamic_range_db=rng.uniform(45.0, 60.0),
+            vein_lobes=(
+                float(rng.uniform(0.0, 0.08)),
+                float(rng.uniform(0, 2 * np.pi)),
+                float(rng.uniform(0.0, 0.06)),
+                float(rng.uniform(0, 2 * np.pi)),
+            ),
         )
 
     def with_vein(self, diameter_mm: float | None = None, depth_mm: float | None = None) -> Volunteer:

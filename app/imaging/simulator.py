@@ -290,15 +290,27 @@ class VesselGeometry:
     center_mm: tuple[float, float]  # image (x, z)
     half_width_mm: float
     half_height_mm: float
+    #: Small departures from the ellipse: (eps2, phase2, eps3, phase3) of the radial
+    #: harmonics ``1 + eps2 cos(2 t + phase2) + eps3 cos(3 t + phase3)``; they leave the
+    #: centroid where it is.
+    lobes: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     @property
     def aspect_ratio(self) -> float:
-        """Height over width (1 = round, -> 0 when flattened)."""
+        """Height over width of the underlying ellipse (1 = round, -> 0 when flattened)."""
         return self.half_height_mm / self.half_width_mm
 
     @property
     def area_mm2(self) -> float:
-        return math.pi * self.half_width_mm * self.half_height_mm
+        e2, _, e3, _ = self.lobes
+        return math.pi * self.half_width_mm * self.half_height_mm * (1.0 + 0.5 * (e2 * e2 + e3 * e3))
+
+    def radial_scale(self, theta: np.ndarray) -> np.ndarray:
+        """Boundary radius (in ellipse-normalised units) at parametric angle ``theta``."""
+        e2, p2, e3, p3 = self.lobes
+        if e2 == 0.0 and e3 == 0.0:
+            return np.ones_like(theta)
+        return 1.0 + e2 * np.cos(2 * theta + p2) + e3 * np.cos(3 * theta + p3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -516,6 +528,7 @@ class ForearmSimulator:
                 center_mm=(xc, zc),
                 half_width_mm=a,
                 half_height_mm=b,
+                lobes=v.vein_lobes,
             ),
             d,
         )
@@ -689,7 +702,8 @@ class ForearmSimulator:
         xc, zc = ves.center_mm
         u = (self._xp[None, :] - xc) / ves.half_width_mm
         w = (self._zp[:, None] - zc) / ves.half_height_mm
-        return u * u + w * w < 1.0
+        r = ves.radial_scale(np.arctan2(w, u))
+        return u * u + w * w < r * r
 
     def _bbox(self, xc: float, zc: float, hx: float, hz: float) -> tuple[slice, slice] | None:
         c0 = int(max(0, math.floor((xc - hx + self.probe.width_mm / 2) / self._dxs)))
@@ -711,10 +725,11 @@ class ForearmSimulator:
         x = self._xs[cs][None, :] - xc
         z = self._zs[rs][:, None] - zc
         rho = np.sqrt((x / a) ** 2 + (z / b) ** 2)
+        edge = ves.radial_scale(np.arctan2(z / b, x / a))
         gx, gz = x / (a * a), z / (b * b)
         grad = np.sqrt(gx * gx + gz * gz) / np.maximum(rho, 1e-6)
-        dist = (rho - 1.0) / np.maximum(grad, 1e-6)  # ~signed distance to the wall, mm
-        lumen = rho < 1.0
+        dist = (rho - edge) / np.maximum(grad, 1e-6)  # ~signed distance to the wall, mm
+        lumen = rho < edge
         nz_abs = np.abs(gz) / np.maximum(np.sqrt(gx * gx + gz * gz), 1e-9)
         wall = np.exp(-0.5 * ((dist - wall_mm / 2) / (wall_mm / 2.355 + 0.03)) ** 2)
         strength = wall_amp * (around + (1 - around) * nz_abs**2)

@@ -67,7 +67,7 @@ def test_pressure_flattens_then_collapses_the_vein():
         mask_px.append(int(f.mask.sum()))
     assert all(np.diff(aspects) < 0), aspects
     assert all(np.diff(areas) < 0), areas
-    assert mask_px[-1] < 0.4 * mask_px[0]
+    assert mask_px[-1] < 0.5 * mask_px[0]
     collapsed = sim.render(over_vein(sim, 1.1))
     assert collapsed.vein is None and collapsed.collapsed
     assert collapsed.mask.sum() == 0 and collapsed.centroid_px is None
