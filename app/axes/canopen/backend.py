@@ -283,10 +283,13 @@ class CanopenAxes:
                 self._attach(ax)
             for ax in self._axes.values():
                 self._probe(ax)
-            network.send_message(0, bytes([0x80, 0]))  # NMT: all nodes to PRE-OPERATIONAL
+            # NMT per node, not broadcast: other devices may share the bus.
+            for ax in self._axes.values():
+                network.send_message(0, bytes([0x80, ax.cfg.node_id]))  # enter PRE-OPERATIONAL
             for ax in self._axes.values():
                 self._configure(ax)
-            network.send_message(0, bytes([0x01, 0]))  # NMT: start all nodes (OPERATIONAL)
+            for ax in self._axes.values():
+                network.send_message(0, bytes([0x01, ax.cfg.node_id]))  # start: OPERATIONAL
             self._stop.clear()
             self._control = threading.Thread(target=self._control_loop, name="canopen-control", daemon=True)
             self._control.start()
@@ -419,7 +422,8 @@ class CanopenAxes:
         w(ax, tx_comm, 1, "I", 0x180 + nid)
 
     def _wait_first_feedback(self) -> None:
-        deadline = time.monotonic() + max(self.config.state_timeout_s, 5 * self.config.period_s)
+        timeout_s = max(self.config.state_timeout_s, 5 * self.config.period_s)
+        deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
                 missing = [ax for ax in self._axes.values() if ax.feedback_count == 0]
@@ -430,14 +434,15 @@ class CanopenAxes:
                     ax = missing[0]
                     kind = "TPDO1 (statusword) after SYNC" if ax.pdo else "statusword over SDO"
                     raise AxisTimeoutError(
-                        f"{ax.label()}: no {kind} within {self.config.state_timeout_s} s of NMT start; "
+                        f"{ax.label()}: no {kind} within {timeout_s:g} s of NMT start; "
                         "check the drive's PDO configuration and NMT state",
                         ax.axis,
                     )
                 self._cond.wait(remaining)
 
     def _wait_operational(self) -> None:
-        deadline = time.monotonic() + self.config.heartbeat_timeout_ms / 1000.0 + self.config.state_timeout_s
+        timeout_s = self.config.heartbeat_timeout_ms / 1000.0 + self.config.state_timeout_s
+        deadline = time.monotonic() + timeout_s
         with self._cond:
             while True:
                 missing = [ax for ax in self._axes.values() if ax.nmt_state != 5]
@@ -447,8 +452,8 @@ class CanopenAxes:
                 if remaining <= 0:
                     ax = missing[0]
                     raise AxisTimeoutError(
-                        f"{ax.label()}: no heartbeat reporting OPERATIONAL within "
-                        f"{deadline - time.monotonic() + remaining:.2f} s (last NMT state {ax.nmt_state}); "
+                        f"{ax.label()}: no heartbeat reporting OPERATIONAL within {timeout_s:.2f} s "
+                        f"(last NMT state {ax.nmt_state}); "
                         "check 0x1017 and the drive's NMT state",
                         ax.axis,
                     )
