@@ -45,10 +45,8 @@ def condition_frame(condition: str, seed: int, index: int) -> SimFrame:
     v = Volunteer.sample(seed, index)
     if condition == "small vein":
         v = v.with_vein(diameter_mm=1.2)
-    if condition == "artery":
-        v = replace(v, artery=True)
-    elif condition != "nominal":
-        v = replace(v, artery=False)
+    # The artery appears only in its own row, so every other row shows one thing.
+    v = replace(v, artery=condition == "artery")
     sim = ForearmSimulator(v)
     x_v = sim._vein_course(0.0)[0]
     sag_v = float(sim._sag_mm(np.array([x_v]))[0])

@@ -329,7 +329,7 @@ class SimFrame:
     artery_mask : (70, 70) uint8
         Artery lumen (never part of ``mask``).
     contact_fraction : float
-        Fraction of image columns in acoustic contact.
+        Fraction of image columns with any acoustic coupling (0: all black).
     vein_indentation_mm : float
         Probe indentation of the tissue above the vein, mm.
     collapsed : bool
@@ -347,6 +347,8 @@ class SimFrame:
 
 #: Lumen narrower than this (axial half-height, mm) counts as collapsed.
 COLLAPSED_HALF_HEIGHT_MM = 0.12
+#: Width over which the coupling goes from none to full as the gel gap closes, mm.
+COUPLING_RAMP_MM = 0.15
 #: Elevational decorrelation length of the speckle when moving along the arm, mm.
 ELEVATION_DECORRELATION_MM = 1.5
 #: Sigma of the elevation (slice thickness) beam profile, mm (~1.4 mm FWHM).
@@ -468,7 +470,8 @@ class ForearmSimulator:
         self._neg_np_per_att = np.float32(-float(self._att_scale) * math.log(10.0) / 20.0)
         tgc_full = np.repeat(self._tgc_db, self._nx, axis=1).astype(np.float32)
         self._tgc_px = cv2.resize(tgc_full, (p.cols, p.rows), interpolation=cv2.INTER_AREA)
-        self._compressible_mm = max(volunteer.bone_depth_mm, 12.0)
+        # Above 15 mm indentation ProbePose refuses; keeping h > 15 mm keeps h - d > 0.
+        self._compressible_mm = max(volunteer.bone_depth_mm, 20.0)
 
     # ----------------------------------------------------------------- geometry
     def _sag_mm(self, x_t: np.ndarray) -> np.ndarray:
@@ -585,7 +588,7 @@ class ForearmSimulator:
         if state.needle is not None:
             self._draw_needle(iq, att, state.needle)
 
-        # Coupling fades over the last 0.3 mm of gel gap; the uncoupled part of the face
+        # Coupling fades over the last COUPLING_RAMP_MM of gel gap; the uncoupled part of the face
         # rings (lens reverberation) instead of insonifying tissue.
         if geo.coupling is not None:
             c = geo.coupling
@@ -619,7 +622,9 @@ class ForearmSimulator:
         image = np.clip(grey, 0, 255).astype(np.uint8)
 
         # Ground truth at pixel resolution: the lumen where the probe couples (> half).
-        contact_px = (pose.indentation_mm - self._sag_mm(pose.lateral_mm + self._xp * cos_yaw)) + state.gel_mm > 0.15
+        bridge_px = (pose.indentation_mm - self._sag_mm(pose.lateral_mm + self._xp * cos_yaw)) + state.gel_mm
+        coupled_px = bridge_px > 0.0  # any signal at all
+        contact_px = bridge_px >= 0.5 * COUPLING_RAMP_MM  # coupled well enough to delineate the vein
         mask = self._ellipse_mask(vein) & contact_px[None, :] if vein is not None else np.zeros((p.rows, p.cols), bool)
         amask = self._ellipse_mask(artery) & contact_px[None, :] if artery is not None else np.zeros_like(mask)
         mask &= ~amask
@@ -633,7 +638,7 @@ class ForearmSimulator:
             centroid_px=centroid,
             vein=vein,
             artery_mask=amask.astype(np.uint8),
-            contact_fraction=float(contact_px.mean()),
+            contact_fraction=float(coupled_px.mean()),
             vein_indentation_mm=d_vein,
             collapsed=vein is None and math.isfinite(d_vein),
         )
@@ -675,7 +680,7 @@ class ForearmSimulator:
         spec[gel] = 0
         echo[gel] = 0.0
         att[gel] = 0.0
-        coupling = np.clip((d_col + np.float32(gel_mm)) / np.float32(0.3), 0.0, 1.0)
+        coupling = np.clip((d_col + np.float32(gel_mm)) / np.float32(COUPLING_RAMP_MM), 0.0, 1.0)
         geo = _Geometry(
             tissue_iq=tissue,
             specular_iq=spec,

@@ -262,3 +262,26 @@ def test_probe_geometry_reads_the_calibration(tmp_path):
     # pixel <-> mm round trip with the calibration's convention (pixel 0 centre at dx/2 from the edge)
     assert p.mm_to_pixel(*p.pixel_to_mm(12.0, 33.0)) == pytest.approx((12.0, 33.0))
     assert p.pixel_to_mm(0, 0)[0] == pytest.approx(-7.2 + 14.4 / 140)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    index=st.integers(0, 5),
+    indentation=st.floats(-3.0, 12.0),
+    lateral=st.floats(-25.0, 25.0),
+    along=st.floats(-60.0, 60.0),
+    yaw=st.floats(-40.0, 40.0),
+    gel=st.floats(0.0, 1.0),
+    frame=st.integers(0, 10_000),
+)
+def test_any_pose_gives_a_valid_frame(index, indentation, lateral, along, yaw, gel, frame):
+    sim = sim_for(index)
+    pose = ProbePose(indentation_mm=indentation, lateral_mm=lateral, along_mm=along, yaw_deg=yaw)
+    f = sim.render(ScanState(pose=pose, gel_mm=gel, frame_index=frame, time_s=frame / 30))
+    assert f.image.shape == (70, 70) and f.image.dtype == np.uint8
+    assert set(np.unique(f.mask)) <= {0, 1}
+    assert not np.any(f.mask & f.artery_mask)
+    if f.contact_fraction == 0.0:
+        assert f.mask.sum() == 0 and f.image[12:].mean() < 20
+    if f.centroid_px is not None:
+        assert 0 <= f.centroid_px[0] <= 69 and 0 <= f.centroid_px[1] <= 69
