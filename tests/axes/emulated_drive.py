@@ -139,9 +139,12 @@ class EmulatedDrive:
         initial_position_counts: int = 0,
         ignore_homing_start: bool = False,
         fail_homing: bool = False,
+        tpdo_maps_mode: bool = True,
     ) -> None:
         self.node_id = node_id
         self.pdo_configurable = pdo_configurable
+        #: False: 0x6061 cannot be mapped into a TPDO (as on some drives).
+        self.tpdo_maps_mode = tpdo_maps_mode
         self.time_constant_s = time_constant_s
         self.max_velocity_counts_s = max_velocity_counts_s
         self.homing_duration_s = homing_duration_s
@@ -274,7 +277,7 @@ class EmulatedDrive:
                 elif value != 0:
                     key = (value >> 16, (value >> 8) & 0xFF)
                     allowed = _RPDO_MAPPABLE if index < 0x1A00 else _TPDO_MAPPABLE
-                    if allowed.get(key) != value & 0xFF:
+                    if allowed.get(key) != value & 0xFF or (key == (0x6061, 0) and not self.tpdo_maps_mode):
                         raise SdoAbortedError(0x06040041)
             elif index == 0x6040:
                 self._apply_controlword(int(value))

@@ -579,3 +579,51 @@ def test_a_tripped_backend_never_sends_enabling_controlwords(rig):
     time.sleep(0.05)
     assert [cw for _, cw in decode_controlwords(r.recorder.snapshot(), 5) if cw not in (0x00, 0x02, 0x80)] == []
     assert r.bank[5].state is Cia402State.SWITCH_ON_DISABLED
+
+
+def test_drive_that_cannot_map_the_mode_display_keeps_pdos(rig):
+    r = rig(per_node={6: {"tpdo_maps_mode": False, "mode_switch_delay_s": 0.1}})
+    b = r.backend
+    b.connect()
+    assert b.transports() == {5: "pdo", 6: "pdo"}
+    b.home(timeout_s=5.0)
+    assert b.wait(5.0) is MotionOutcome.SUCCEEDED, b.status().message
+    assert r.bank[6].mode_display == 8
+    traj = move(b, {6: 1.0})
+    assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED, b.status().message
+    assert abs(b.status().positions()[6] - 1.0) <= 0.01
+
+
+def test_random_trajectories_leaving_the_travel_are_refused_whole(rig):
+    """Property (seeded): one sample outside the travel anywhere -> AxisLimitError and
+    not a single setpoint of it on the bus."""
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    rng = np.random.default_rng(1234)
+    base = plan_move(b.status().positions(), {5: 0.0, 6: 0.0}, b.axes_config)
+    r.recorder.clear()
+    for _ in range(40):
+        n = int(rng.integers(2, 200))
+        pos = np.zeros((n, 2))
+        pos[1:, :] = rng.uniform(0.0, 40.0, size=(n - 1, 2))
+        i, k = int(rng.integers(1, n)), int(rng.integers(0, 2))
+        lim = b.config[(5, 6)[k]]
+        pos[i, k] = lim.max_position + rng.uniform(1e-3, 100.0) if rng.random() < 0.5 else -rng.uniform(1e-3, 100.0)
+        traj = type(base)(
+            axes=(5, 6),
+            time_s=np.arange(n) / 250.0,
+            position=pos,
+            velocity=np.zeros((n, 2)),
+            acceleration=np.zeros((n, 2)),
+            jerk=np.zeros((n, 2)),
+            rate_hz=250.0,
+            duration_s=(n - 1) / 250.0,
+        )
+        with pytest.raises(AxisLimitError, match=f"axis {(5, 6)[k]} sample {i} "):
+            b.follow(traj)
+    time.sleep(0.05)
+    frames = r.recorder.snapshot()
+    assert {t for _, t in decode_targets(frames, 5)} <= {0} and {t for _, t in decode_targets(frames, 6)} <= {0}
+    assert b.supervisor.allow_setpoints()  # refused up front: nothing had to be stopped

@@ -107,6 +107,7 @@ class _Axis:
         self.state = S.NOT_READY_TO_SWITCH_ON
         self.position_counts = 0
         self.mode_display = 0
+        self.mode_in_tpdo = True  # 0x6061 mapped into TPDO1 (else read over SDO when needed)
         self.feedback_count = 0  # bumps on every fresh statusword
         self.feedback_time_s = 0.0
         self.velocity = 0.0
@@ -386,6 +387,8 @@ class CanopenAxes:
                     raise
                 logger.warning("%s: PDO mapping refused (%s); using SDO and profile position (slow)", ax.label(), exc)
         ax.mode = self.config.mode if ax.pdo else MotionMode.PP
+        if ax.pdo and not ax.mode_in_tpdo:
+            ax.mode_display = self._sdo_read(ax, Od.MODES_OF_OPERATION_DISPLAY, 0, "b")
 
     def _map_pdos(self, ax: _Axis) -> None:
         """CiA 301 mapping procedure: RPDO1 controlword, RPDO2 target, TPDO1 status.
@@ -416,8 +419,14 @@ class CanopenAxes:
         w(ax, tx_map, 0, "B", 0)
         w(ax, tx_map, 1, "I", pdo_map_entry(Od.STATUSWORD, 0, 16))
         w(ax, tx_map, 2, "I", pdo_map_entry(Od.POSITION_ACTUAL_VALUE, 0, 32))
-        w(ax, tx_map, 3, "I", pdo_map_entry(Od.MODES_OF_OPERATION_DISPLAY, 0, 8))
-        w(ax, tx_map, 0, "B", 3)
+        try:
+            w(ax, tx_map, 3, "I", pdo_map_entry(Od.MODES_OF_OPERATION_DISPLAY, 0, 8))
+            ax.mode_in_tpdo = True
+        except AxisFaultError:
+            # Some drives cannot map 0x6061: keep the PDO path, read the mode over SDO.
+            logger.info("%s: 0x6061 cannot be mapped; mode display read over SDO", ax.label())
+            ax.mode_in_tpdo = False
+        w(ax, tx_map, 0, "B", 3 if ax.mode_in_tpdo else 2)
         w(ax, tx_comm, 2, "B", 1)  # synchronous: sent after every SYNC
         w(ax, tx_comm, 1, "I", 0x180 + nid)
 
@@ -574,10 +583,14 @@ class CanopenAxes:
 
     # ------------------------------------------------------------------ bus callbacks
     def _on_tpdo(self, ax: _Axis, data: bytes) -> None:
-        if len(data) < _TPDO1.size:
+        data = bytes(data)
+        if ax.mode_in_tpdo and len(data) >= _TPDO1.size:
+            statusword, position, mode = _TPDO1.unpack_from(data)
+        elif not ax.mode_in_tpdo and len(data) >= 6:
+            (statusword, position), mode = struct.unpack_from("<Hi", data), ax.mode_display
+        else:
             logger.warning("%s: short TPDO1 (%d bytes)", ax.label(), len(data))
             return
-        statusword, position, mode = _TPDO1.unpack_from(bytes(data))
         self._feedback(ax, statusword, position, mode)
 
     def _feedback(self, ax: _Axis, statusword: int, position_counts: int, mode: int) -> None:
@@ -916,13 +929,27 @@ class CanopenAxes:
             ax.target_counts = ax.position_counts  # CSP starts from where the axis is
             ax.setpoint = ax.previous_setpoint = ax.position
         self._sdo_write(ax, Od.MODES_OF_OPERATION, 0, "b", int(mode))
-        if not self._wait_for(ax, lambda a: a.mode_display == mode, self.config.mode_timeout_s):
+        if ax.pdo and not ax.mode_in_tpdo:
+            shown = self._poll_mode_display(ax, mode)
+        else:
+            shown = self._wait_for(ax, lambda a: a.mode_display == mode, self.config.mode_timeout_s)
+        if not shown:
             raise AxisTimeoutError(
                 f"{ax.label()}: modes of operation display 0x6061 shows {ax.mode_display}, not {int(mode)} "
                 f"({mode.name.lower()}), {self.config.mode_timeout_s} s after writing 0x6060; raise mode_timeout_s "
                 f"in {self.config.path} if the drive is just slow",
                 ax.axis,
             )
+
+    def _poll_mode_display(self, ax: _Axis, mode: OperationMode) -> bool:
+        deadline = time.monotonic() + self.config.mode_timeout_s
+        while True:
+            ax.mode_display = self._sdo_read(ax, Od.MODES_OF_OPERATION_DISPLAY, 0, "b")
+            if ax.mode_display == mode:
+                return True
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.005)
 
     def _run_mode(self, ax: _Axis) -> OperationMode:
         return (
