@@ -4,6 +4,8 @@ Figures (issue 4, "Must show"):
 
 * ``single_frame_p50_ms`` / ``p99`` - one frame through :meth:`Segmenter.segment`
   (preprocess + network + post-process) on the back-end ``auto`` picks; target p50 <= 6 ms.
+* ``single_frame_process_cpu_p50_ms`` - CPU time the process spends per frame, all
+  threads together: a load-insensitive view of the same work (report only).
 * ``eager_fp32_single_frame_p50_ms`` - the same pipeline with plain eager fp32 PyTorch,
   timed in the same run, interleaved frame by frame with the fast one so both see the same
   machine load; ``speedup_vs_eager_fp32`` is the ratio of the two p50s (target >= 3).
@@ -88,22 +90,20 @@ def _weights() -> tuple[Path, bool, tempfile.TemporaryDirectory | None]:
 
 
 def _eval_set(n_volunteers: int, per_volunteer: int) -> tuple[np.ndarray, np.ndarray]:
-    from app.imaging.anatomy import Volunteer
-    from app.imaging.simulator import ForearmSimulator, ProbePose, ScanState
+    """A fresh simulated test set (the project's dataset generator, seed :data:`EVAL_SEED`)."""
+    from app.imaging.dataset import load_dataset, simulate_dataset
 
-    rng = np.random.default_rng(EVAL_SEED)
-    frames, masks = [], []
-    for i in range(n_volunteers):
-        sim = ForearmSimulator(Volunteer.sample(seed=EVAL_SEED, index=i))
-        for _ in range(per_volunteer):
-            pose = ProbePose(
-                indentation_mm=float(rng.uniform(0.0, 2.5)),
-                lateral_mm=float(sim.volunteer.vein_x_mm + rng.uniform(-4.0, 4.0)),
-            )
-            f = sim.render(ScanState(pose=pose))
-            frames.append(f.image)
-            masks.append(f.mask)
-    return np.stack(frames), np.stack(masks).astype(np.uint8)
+    with tempfile.TemporaryDirectory(prefix="venibot-bench-data-") as tmp:
+        path = simulate_dataset(
+            Path(tmp) / "eval.npz",
+            volunteers=n_volunteers,
+            frames=per_volunteer,
+            labeled=n_volunteers,
+            seed=EVAL_SEED,
+            progress=False,
+        )
+        data = load_dataset(path)
+        return data.frames.copy(), data.masks.copy()
 
 
 def _subprocess_json(script: str, args: list[str], timeout_s: float) -> dict:
@@ -144,13 +144,15 @@ def run(quick: bool) -> list[Measurement]:
         for f in frames[:5]:
             fast.segment(f)
             eager.segment(f)
-        t_fast, t_eager = [], []
+        t_fast, t_eager, cpu_fast = [], [], []
         clock = time.perf_counter
         for i in range(reps):
             f = frames[i % len(frames)]
+            c = time.process_time()
             t = clock()
             fast.segment(f)
             t_fast.append(clock() - t)
+            cpu_fast.append(time.process_time() - c)
             if i % eager_every == 0:
                 t = clock()
                 eager.segment(f)
@@ -170,6 +172,13 @@ def run(quick: bool) -> list[Measurement]:
         out = [
             Measurement(SUITE, "single_frame_p50_ms", p50_fast, "ms", 6.0, note=ctx),
             Measurement(SUITE, "single_frame_p99_ms", p99_fast, "ms", note=backend),
+            Measurement(
+                SUITE,
+                "single_frame_process_cpu_p50_ms",
+                float(np.percentile(cpu_fast, 50) * 1e3),
+                "ms",
+                note="CPU time of all threads per frame (less sensitive to other processes' load)",
+            ),
             Measurement(SUITE, "eager_fp32_single_frame_p50_ms", p50_eager, "ms", note=f"{len(t_eager)} frames"),
             Measurement(
                 SUITE,
