@@ -147,7 +147,7 @@ def test_python_can_config_file(clean_can_env, tmp_path):
 
 
 def test_no_interface_anywhere_is_a_connection_error(clean_can_env):
-    with pytest.raises(AxisConnectionError, match="--can-interface"):
+    with pytest.raises(AxisConnectionError, match="no CAN interface configured: give --can-interface"):
         open_bus(BusSettings())
 
 

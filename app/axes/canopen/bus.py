@@ -75,6 +75,11 @@ def resolve_bus_config(settings: BusSettings) -> dict[str, Any]:
     try:
         cfg = can.util.load_config(path=settings.config_path, config=settings.overrides())
     except (can.CanInterfaceNotImplementedError, ValueError) as exc:
+        if '"None"' in str(exc):  # python-can found no interface in any source
+            raise AxisConnectionError(
+                "no CAN interface configured: give --can-interface (e.g. socketcan, pcan, kvaser, ixxat, virtual) "
+                "or set CAN_INTERFACE / a python-can config file (~/.canrc)"
+            ) from None
         raise AxisConnectionError(
             f"cannot configure the CAN bus: {exc}; give --can-interface (e.g. socketcan, pcan, kvaser, ixxat, "
             "virtual) or set CAN_INTERFACE / a python-can config file"
