@@ -55,7 +55,7 @@ def _sim_fps(quick: bool) -> list[Measurement]:
     rates, rates_needle = [], []
     for vi in range(volunteers):
         sim = ForearmSimulator(Volunteer.sample(0, vi))
-        x_v = sim._vein_course(0.0)[0]
+        x_v = sim.vein_course(0.0)[0]
         for k in range(5):  # warm-up
             sim.render(ScanState(pose=ProbePose(1.0, x_v), frame_index=k))
         per = n // volunteers

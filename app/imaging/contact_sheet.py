@@ -48,8 +48,8 @@ def condition_frame(condition: str, seed: int, index: int) -> SimFrame:
     # The artery appears only in its own row, so every other row shows one thing.
     v = replace(v, artery=condition == "artery")
     sim = ForearmSimulator(v)
-    x_v = sim._vein_course(0.0)[0]
-    sag_v = float(sim._sag_mm(np.array([x_v]))[0])
+    x_v = sim.vein_course(0.0)[0]
+    sag_v = float(sim.skin_sag_mm(np.array([x_v]))[0])
     lateral = x_v if condition != "artery" else 0.5 * (x_v + v.artery_x_mm)
     press = {"compressed": 0.65, "collapsed": 1.25}.get(condition, 0.2) * v.vein_collapse_mm
     indentation = sag_v + press
@@ -59,7 +59,7 @@ def condition_frame(condition: str, seed: int, index: int) -> SimFrame:
         indentation, gel = -1.5, 0.3
     elif condition == "partial contact":
         lateral = x_v + 4.0
-        edge = float(np.max(sim._sag_mm(np.array([lateral - 7.2, lateral + 7.2]))))
+        edge = float(np.max(sim.skin_sag_mm(np.array([lateral - 7.2, lateral + 7.2]))))
         indentation, gel = 0.3 * edge, 0.0
     pose = ProbePose(indentation_mm=indentation, lateral_mm=lateral)
     if condition == "needle":

@@ -245,11 +245,11 @@ def session_states(sim: ForearmSimulator, n_frames: int, seed: int) -> Iterator[
     yaw = rng.normal(0.0, 6.0)
     gain = 0.0
     half = sim.probe.width_mm / 2
-    edge_sag = float(np.max(sim._sag_mm(np.array([lateral - half, lateral + half]))))
+    edge_sag = float(np.max(sim.skin_sag_mm(np.array([lateral - half, lateral + half]))))
     # Make the course follow the vein a bit: the operator re-centres it.
     for i in range(n_frames):
         lateral += rng.normal(0.0, 0.25)
-        course_x = sim._vein_course(along)[0]
+        course_x = sim.vein_course(along)[0]
         lateral += 0.2 * (course_x - lateral)
         along += rng.normal(0.0, 0.4)
         yaw = float(np.clip(yaw + rng.normal(0.0, 1.0), -25.0, 25.0))

@@ -400,7 +400,7 @@ class SimSource:
     def _robot_pose(self, sim: ForearmSimulator) -> tuple[ProbePose, Needle | None, np.ndarray | None]:
         if self._positions_fn is None:
             pose = ProbePose(
-                indentation_mm=NOMINAL_INDENTATION_MM, lateral_mm=sim._vein_course(0.0)[0], along_mm=0.0, yaw_deg=0.0
+                indentation_mm=NOMINAL_INDENTATION_MM, lateral_mm=sim.vein_course(0.0)[0], along_mm=0.0, yaw_deg=0.0
             )
             return pose, None, None
         pose, needle, img = self.probe_pose(self._read_positions())

@@ -416,12 +416,7 @@ class ForearmSimulator:
         n_x_t = int(math.ceil(2 * ARM_HALF_EXTENT_MM / self._dxs)) + 1
         self._grid = TissueGrid(dx_mm=self._dxs, dz_mm=self._dzs, x_min_mm=-ARM_HALF_EXTENT_MM, n_x=n_x_t, n_z=n_z_t)
         self._maps = tissue_maps(volunteer, self._grid)
-        m = self._maps
-        self._echo_flat = m.echo.ravel()
-        self._spec_flat = m.specular.ravel()
-        self._att_flat = m.attenuation.ravel()
-        self._wa_flat = m.scatter_a.ravel()
-        self._wb_flat = m.scatter_b.ravel()
+        self._spec_flat = self._maps.specular.ravel()
 
         self._k_axial = _gaussian_kernel(p.axial_sigma_mm / self._dzs)
         self._one = np.ones(1, np.float32)
@@ -464,7 +459,9 @@ class ForearmSimulator:
         self._reverb = rev[:, None].astype(np.complex64)
         # Electronic noise, in receive units before the TGC: 3 dB above black at full depth.
         dr = volunteer.dynamic_range_db
-        self._floor_db = -1.0 - 0.43 * dr  # grey 0
+        # Grey 0: puts diffuse muscle (echo ~1, mean envelope -1 dB) at ~43 % of the grey
+        # scale whatever the dynamic range; the volunteer's gain then shifts it.
+        self._floor_db = -1.0 - 0.43 * dr
         self._noise = np.float32(10 ** ((self._floor_db + 3.0 - float(self._tgc_db.max())) / 20))
         self._noise2 = np.float32(self._noise**2)
         self._neg_np_per_att = np.float32(-float(self._att_scale) * math.log(10.0) / 20.0)
@@ -474,7 +471,7 @@ class ForearmSimulator:
         self._compressible_mm = max(volunteer.bone_depth_mm, 20.0)
 
     # ----------------------------------------------------------------- geometry
-    def _sag_mm(self, x_t: np.ndarray) -> np.ndarray:
+    def skin_sag_mm(self, x_t: np.ndarray) -> np.ndarray:
         """Depth of the undeformed skin below the arm crest at lateral ``x_t`` (inf off the arm)."""
         r = self.volunteer.arm_radius_mm
         inside = np.abs(x_t) < 0.97 * r
@@ -489,7 +486,7 @@ class ForearmSimulator:
             return z_t * (h - d_mm) / h if z_t < h else z_t - d_mm
         return z_t - d_mm
 
-    def _vein_course(self, along_mm: float) -> tuple[float, float, float]:
+    def vein_course(self, along_mm: float) -> tuple[float, float, float]:
         """Lateral position, depth and size scale of the vein at ``along_mm`` (arm coordinates)."""
         v = self.volunteer
         ph = (v.seed * 7919 + v.index * 104729) % 1000 / 1000.0 * 2 * np.pi
@@ -508,8 +505,8 @@ class ForearmSimulator:
         v = self.volunteer
         p = self.probe
         cos_yaw = math.cos(math.radians(pose.yaw_deg))
-        x_v, z_v, scale = self._vein_course(pose.along_mm)
-        d = float(pose.indentation_mm - self._sag_mm(np.array([x_v]))[0])
+        x_v, z_v, scale = self.vein_course(pose.along_mm)
+        d = float(pose.indentation_mm - self.skin_sag_mm(np.array([x_v]))[0])
         a0 = v.vein_half_width_mm * scale
         b0 = v.vein_half_height_mm * scale
         f = min(max(d / v.vein_collapse_mm, 0.0), 1.0) if d > 0 else 0.0
@@ -544,7 +541,7 @@ class ForearmSimulator:
         p = self.probe
         cos_yaw = math.cos(math.radians(pose.yaw_deg))
         x_a = v.artery_x_mm + 0.4 * math.sin(2 * math.pi * pose.along_mm / 70.0)
-        d = float(pose.indentation_mm - self._sag_mm(np.array([x_a]))[0])
+        d = float(pose.indentation_mm - self.skin_sag_mm(np.array([x_a]))[0])
         if not math.isfinite(d):
             return None
         beat = (time_s * v.heart_rate_hz) % 1.0
@@ -622,7 +619,7 @@ class ForearmSimulator:
         image = np.clip(grey, 0, 255).astype(np.uint8)
 
         # Ground truth at pixel resolution: the lumen where the probe couples (> half).
-        bridge_px = (pose.indentation_mm - self._sag_mm(pose.lateral_mm + self._xp * cos_yaw)) + state.gel_mm
+        bridge_px = (pose.indentation_mm - self.skin_sag_mm(pose.lateral_mm + self._xp * cos_yaw)) + state.gel_mm
         coupled_px = bridge_px > 0.0  # any signal at all
         contact_px = bridge_px >= 0.5 * COUPLING_RAMP_MM  # coupled well enough to delineate the vein
         mask = self._ellipse_mask(vein) & contact_px[None, :] if vein is not None else np.zeros((p.rows, p.cols), bool)
@@ -652,7 +649,7 @@ class ForearmSimulator:
         cos_yaw = math.cos(math.radians(pose.yaw_deg))
         # Per column: local indentation; per sample: the undeformed tissue depth.
         x_t = pose.lateral_mm + self._xs * cos_yaw
-        d_col = pose.indentation_mm - self._sag_mm(x_t)
+        d_col = pose.indentation_mm - self.skin_sag_mm(x_t)
         d_col = np.where(np.isfinite(d_col), d_col, -100.0).astype(np.float32)
         d_c = d_col[None, :]
         h = np.float32(self._compressible_mm)
@@ -748,7 +745,7 @@ class ForearmSimulator:
     def _draw_collapsed(self, iq, pose: ProbePose, d_mm: float) -> None:
         """A collapsed vein: its two walls touch, one short bright flat line."""
         v = self.volunteer
-        x_v, z_v, scale = self._vein_course(pose.along_mm)
+        x_v, z_v, scale = self.vein_course(pose.along_mm)
         cos_yaw = math.cos(math.radians(pose.yaw_deg))
         xc = (x_v - pose.lateral_mm) / cos_yaw
         zc = self._tissue_to_image_depth(z_v + v.vein_half_height_mm * scale, d_mm)

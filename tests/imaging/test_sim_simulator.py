@@ -29,8 +29,8 @@ def sim_for(index: int, seed: int = 0, artery: bool | None = None) -> ForearmSim
 
 def over_vein(sim: ForearmSimulator, press_fraction: float, **kw) -> ScanState:
     """State with the probe centred over the vein, pressing ``press_fraction`` x collapse above it."""
-    x_v = sim._vein_course(0.0)[0]
-    sag = float(sim._sag_mm(np.array([x_v]))[0])
+    x_v = sim.vein_course(0.0)[0]
+    sag = float(sim.skin_sag_mm(np.array([x_v]))[0])
     pose = ProbePose(indentation_mm=sag + press_fraction * sim.volunteer.vein_collapse_mm, lateral_mm=x_v)
     return ScanState(pose=pose, **kw)
 
@@ -78,8 +78,8 @@ def test_pressure_flattens_then_collapses_the_vein():
 def test_more_pressure_never_rounds_or_enlarges_the_vein(index, a, b):
     sim = sim_for(index)
     lo, hi = sorted((a, b))
-    x_v = sim._vein_course(0.0)[0]
-    base = float(sim._sag_mm(np.array([x_v]))[0])
+    x_v = sim.vein_course(0.0)[0]
+    base = float(sim.skin_sag_mm(np.array([x_v]))[0])
     c = sim.volunteer.vein_collapse_mm
     g_lo, _ = sim.vein_geometry(ProbePose(indentation_mm=base + lo * c, lateral_mm=x_v))
     g_hi, _ = sim.vein_geometry(ProbePose(indentation_mm=base + hi * c, lateral_mm=x_v))
@@ -119,10 +119,10 @@ def test_air_gap_is_black_and_has_no_vein():
 
 def test_partial_contact_blackens_one_side():
     sim = sim_for(3)
-    x_v = sim._vein_course(0.0)[0]
+    x_v = sim.vein_course(0.0)[0]
     lateral = x_v + 5.0
-    edge_left = float(sim._sag_mm(np.array([lateral - 7.2]))[0])
-    edge_right = float(sim._sag_mm(np.array([lateral + 7.2]))[0])
+    edge_left = float(sim.skin_sag_mm(np.array([lateral - 7.2]))[0])
+    edge_right = float(sim.skin_sag_mm(np.array([lateral + 7.2]))[0])
     assert edge_right > edge_left
     f = sim.render(ScanState(pose=ProbePose(indentation_mm=0.5 * edge_right, lateral_mm=lateral), gel_mm=0.0))
     assert 0.1 < f.contact_fraction < 1.0
@@ -133,7 +133,7 @@ def test_partial_contact_blackens_one_side():
 def test_artery_is_not_vein():
     sim = sim_for(0, artery=True)
     v = sim.volunteer
-    x_v = sim._vein_course(0.0)[0]
+    x_v = sim.vein_course(0.0)[0]
     lateral = 0.5 * (x_v + v.artery_x_mm)
     f = sim.render(ScanState(pose=ProbePose(indentation_mm=1.0, lateral_mm=lateral)))
     assert f.artery_mask.sum() > 20

@@ -87,7 +87,7 @@ def _coupled(kinematics, positions, uri="sim:?seed=0&volunteer=2&realtime=0"):
 def test_axis2_sets_contact_and_pressure(kinematics):
     pos = {1: 50.0, 2: 20.0, 3: 50.0, 4: 0.0, 5: 10.0, 6: 0.0}
     src = _coupled(kinematics, pos)
-    vein_x = src.simulator._vein_course(0.0)[0]
+    vein_x = src.simulator.vein_course(0.0)[0]
     pos[1] = 50.0 + vein_x
     lifted = src.read()
     assert lifted.meta["indentation_mm"] == pytest.approx(-(CONTACT_Q2_MM - 20.0), abs=1e-6)
@@ -108,7 +108,7 @@ def test_axis2_sets_contact_and_pressure(kinematics):
 def test_axis1_moves_the_cross_section_and_truth_follows_in_base(kinematics):
     pos = {1: 50.0, 2: CONTACT_Q2_MM + 0.8, 3: 50.0, 4: 0.0, 5: 10.0, 6: 0.0}
     src = _coupled(kinematics, pos)
-    pos[1] = 50.0 + src.simulator._vein_course(0.0)[0]
+    pos[1] = 50.0 + src.simulator.vein_course(0.0)[0]
     a = src.read()
     pos[1] += 2.0
     b = src.read()
