@@ -63,7 +63,9 @@ def rig(tmp_path):
     import threading
 
     def leftovers():
-        return [t.name for t in threading.enumerate() if t.name.startswith(("canopen-", "emulated-drives-"))]
+        names = [t.name for t in threading.enumerate()]
+        # Our threads, and python-can notifiers of this file's virtual channels.
+        return [n for n in names if n.startswith(("canopen-", "emulated-drives-")) or "venibot-test-" in n]
 
     assert wait_until(lambda: not leftovers(), 2.0), leftovers()
 
