@@ -497,6 +497,8 @@ class EmulatedDrive:
                 dv = decel * dt
                 self.velocity = math.copysign(max(0.0, abs(self.velocity) - dv), self.velocity)
                 self.position += self.velocity * dt
+                if self.velocity == 0.0 and self._get(0x605A) in (1, 2, 3, 4):
+                    self.state = S.SWITCH_ON_DISABLED  # option codes 1-4: stop, then transition 12
             else:
                 self.velocity = 0.0
             if self.state is S.OPERATION_ENABLED and self.mode_display in (1, 8):

@@ -629,3 +629,19 @@ def test_random_trajectories_leaving_the_travel_are_refused_whole(rig):
     frames = r.recorder.snapshot()
     assert {t for _, t in decode_targets(frames, 5)} <= {0} and {t for _, t in decode_targets(frames, 6)} <= {0}
     assert b.supervisor.allow_setpoints()  # refused up front: nothing had to be stopped
+
+
+def test_quick_stop_option_code_2_drive_ends_switch_on_disabled(rig):
+    """CiA 402 default option code 2: after the ramp the drive disables itself (12)."""
+    r = rig(start=False)
+    for nid in (5, 6):
+        r.bank[nid].node.data_store.setdefault(0x605A, {})[0] = (2).to_bytes(2, "little", signed=True)
+    r.bank.start()
+    b = start_move(r)
+    b.quick_stop("option code 2")
+    assert b.wait(2.0) is MotionOutcome.STOPPED
+    assert wait_until(lambda: r.bank[5].state is r.bank[6].state is Cia402State.SWITCH_ON_DISABLED)
+    b.reset()
+    b.enable()
+    traj = move(b, {6: b.status().positions()[6] + 0.5})
+    assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED, b.status().message
