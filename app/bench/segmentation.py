@@ -144,7 +144,7 @@ def run(quick: bool) -> list[Measurement]:
         for f in frames[:5]:
             fast.segment(f)
             eager.segment(f)
-        t_fast, t_eager, cpu_fast = [], [], []
+        t_fast, t_eager, cpu_fast, cpu_eager = [], [], [], []
         clock = time.perf_counter
         for i in range(reps):
             f = frames[i % len(frames)]
@@ -154,9 +154,11 @@ def run(quick: bool) -> list[Measurement]:
             t_fast.append(clock() - t)
             cpu_fast.append(time.process_time() - c)
             if i % eager_every == 0:
+                c = time.process_time()
                 t = clock()
                 eager.segment(f)
                 t_eager.append(clock() - t)
+                cpu_eager.append(time.process_time() - c)
         p50_fast = float(np.percentile(t_fast, 50) * 1e3)
         p99_fast = float(np.percentile(t_fast, 99) * 1e3)
         p50_eager = float(np.percentile(t_eager, 50) * 1e3)
@@ -188,6 +190,13 @@ def run(quick: bool) -> list[Measurement]:
                 3.0,
                 lower_is_better=False,
                 note=f"{backend} vs plain eager fp32, p50, interleaved",
+            ),
+            Measurement(
+                SUITE,
+                "speedup_vs_eager_fp32_cpu_time",
+                float(np.median(cpu_eager) / np.median(cpu_fast)),
+                "x",
+                note="ratio of per-frame process CPU time (report only; spinning threads count too)",
             ),
             Measurement(
                 SUITE,

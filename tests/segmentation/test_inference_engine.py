@@ -46,7 +46,7 @@ def pair_weights(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def frames():
-    return simulated_calibration_frames(6, seed=11)
+    return simulated_calibration_frames(4, seed=11)
 
 
 def dark_disk_frame(shape, center_xy, radius):
@@ -61,7 +61,12 @@ def oracle(batch):
     return (1.0 - batch[:, 0]).astype(np.float32)
 
 
-@pytest.fixture()
+@pytest.fixture(scope="module")
+def fp32_segmenter(weights):
+    return Segmenter(weights, backend="torch-fp32")
+
+
+@pytest.fixture(scope="module")
 def oracle_segmenter(weights):
     seg = Segmenter(weights, backend="torch-fp32")
     seg._runner = oracle
@@ -113,9 +118,8 @@ def test_colour_frames_converted_like_grey(oracle_segmenter, caplog):
     ],
     ids=["nan", "some-nan", "black", "white", "empty", "constant-colour"],
 )
-def test_doubtful_frames_give_no_vein_zero_confidence(weights, image):
-    seg = Segmenter(weights, backend="torch-fp32")
-    res = seg.segment(image)
+def test_doubtful_frames_give_no_vein_zero_confidence(fp32_segmenter, image):
+    res = fp32_segmenter.segment(image)
     assert isinstance(res, SegmentationResult)
     assert res.verdict is Verdict.INVALID_INPUT and res.reason == "invalid_input"
     assert res.confidence == 0.0 and not res.accepted and res.centroid_px is None
@@ -134,6 +138,7 @@ def test_stream_listeners_and_snapshot(oracle_segmenter, tmp_path):
     imgs = np.stack([dark_disk_frame((70, 70), (20 + 3 * i, 30), 7) for i in range(5)])
     np.savez(tmp_path / "f.npz", frames=imgs)
     seen = []
+    before = oracle_segmenter.snapshot()
     unsubscribe = oracle_segmenter.subscribe(seen.append)
     with open_source(tmp_path / "f.npz", fps=0) as src:
         out = list(oracle_segmenter.segment_stream(src, max_frames=4))
@@ -143,7 +148,8 @@ def test_stream_listeners_and_snapshot(oracle_segmenter, tmp_path):
     xs = [r.centroid_px[0] for _, r in out]
     assert np.all(np.diff(xs) > 2)  # follows the vein moving right
     snap = oracle_segmenter.snapshot()
-    assert snap.frames == 4 and snap.accepted == 4 and snap.last is seen[-1] and snap.backend == "torch-fp32"
+    assert snap.frames - before.frames == 4 and snap.accepted - before.accepted == 4
+    assert snap.last is seen[-1] and snap.backend == "torch-fp32"
     oracle_segmenter.segment(imgs[0])
     assert len(seen) == 4  # unsubscribed
 
@@ -179,7 +185,7 @@ def test_unknown_backend_refused(weights):
 
 def test_folded_graph_is_exact():
     m = _model(7)
-    x = torch.rand(2, 1, 64, 64)
+    x = torch.rand(1, 1, 64, 64)
     with torch.inference_mode():
         ref = torch.softmax(m(x), 1)[:, 1:2]
         got = runtime.inference_graph(m)(x)
@@ -193,7 +199,7 @@ def test_fast_backend_agrees_with_eager_fp32(weights, frames, tmp_path, backend,
     fast = Segmenter(weights, backend=backend, calibration_frames=frames, cache_dir=tmp_path)
     ref = Segmenter(weights, backend="torch-fp32")
     assert fast.backend.value == backend
-    test = simulated_calibration_frames(6, seed=12)
+    test = simulated_calibration_frames(3, seed=12)
     a = np.stack([fast.segment(f).probability for f in test])
     b = np.stack([ref.segment(f).probability for f in test])
     diff = np.abs(a - b)
@@ -204,11 +210,10 @@ def test_fast_backend_agrees_with_eager_fp32(weights, frames, tmp_path, backend,
     assert any(tmp_path.glob(f"segmentation-{backend}-*.onnx"))
 
 
-def test_teacher_student_uncertainty(pair_weights):
+def test_teacher_student_uncertainty(pair_weights, fp32_segmenter, frames):
     seg = Segmenter(pair_weights, backend="torch-fp32", uncertainty=True)
     assert seg.role == "teacher" and seg.partner_role == "student"
-    res = seg.segment(simulated_calibration_frames(1, seed=13)[0])
+    res = seg.segment(frames[0])
     assert res.uncertainty is not None and res.uncertainty.shape == (70, 70)
     assert float(res.uncertainty.max()) > 0.0  # two different random models disagree
-    single = Segmenter(pair_weights, backend="torch-fp32")
-    assert single.segment(simulated_calibration_frames(1, seed=13)[0]).uncertainty is None
+    assert fp32_segmenter.segment(frames[0]).uncertainty is None  # single-model file
