@@ -26,15 +26,15 @@ def drives(tmp_path):
 
 def test_cli_move_on_emulated_drives(drives, capsys):
     bank, opts = drives
-    rc = main(["axes", "move", "5=2", "6=3", *opts, "--real"])
+    rc = main(["axes", "move", "5=10", "6=20", *opts, "--real"])
     out = capsys.readouterr()
     assert rc == 0, out.err
     report = json.loads(out.out)
     assert report["backend"] == "canopen" and report["reached"] is True
-    assert abs(report["positions"]["5"] - 2.0) <= 0.01 and abs(report["positions"]["6"] - 3.0) <= 0.01
+    assert abs(report["positions"]["5"] - 10.0) <= 0.01 and abs(report["positions"]["6"] - 20.0) <= 0.01
     # The CLI closes the backend: drives are left disabled, at the target.
     assert bank[6].state.value == "switch_on_disabled"
-    assert abs(bank[6].position - 3.0 * 1024) <= 10
+    assert abs(bank[6].position - 20.0 * 1024) <= 10
 
 
 def test_cli_status_home_enable_disable_reset(drives, capsys):
