@@ -4,6 +4,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from app.errors import SegmentationError
 from app.segmentation.metrics import Stat, dice, evaluate, mask_centroids, score_frames
@@ -95,3 +97,19 @@ def test_stat_ignores_nan_and_formats():
     assert (s.mean, s.std, s.n) == (2.0, 1.0, 2)
     assert str(s) == "2.0000 ± 1.0000"
     assert Stat.of([]).n == 0
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**31 - 1))
+def test_dice_properties(seed):
+    rng = np.random.default_rng(seed)
+    a = rng.random((12, 12)) < rng.random()
+    b = rng.random((12, 12)) < rng.random()
+    d = dice(a, b)
+    assert 0.0 <= d <= 1.0 and d == pytest.approx(dice(b, a)) and dice(a, a) == 1.0
+    ev = evaluate(a[None].astype(np.uint8), b[None].astype(np.uint8))
+    if b.any():
+        assert ev.overall.dice.mean == pytest.approx(d)
+        assert ev.overall.failure_rate == (0.0 if a.any() else 1.0)
+    else:
+        assert ev.overall.false_positive_rate == (1.0 if a.any() else 0.0)
