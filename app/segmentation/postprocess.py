@@ -71,9 +71,10 @@ class PostprocessConfig:
         Dilation of the kept component, in pixels, before measuring concentration, so the
         soft rim (``mass_floor <= p < threshold``) of the vein counts as the vein's own.
     min_area_fraction, max_area_fraction : float
-        Plausible area of a vein lumen, as a fraction of the image. Simulated and real
-        forearm veins cover ~0.5-25 % of a 70 x 70 frame; outside 0.3-40 % the mask is
-        rejected.
+        Plausible area of a vein lumen, as a fraction of the image. Simulated veins
+        (``data/sim_test_s12.npz``) cover 0.06-4.9 % of the frame, median 0.65 %, 1st
+        percentile 0.12 %; below 0.1 % (~4 px at 64 x 64, what survives the opening) or
+        above 25 % the mask is rejected.
     accept_confidence : float
         Confidence at or above which a plausible mask is accepted.
     max_disagreement : float
@@ -86,8 +87,8 @@ class PostprocessConfig:
     connectivity: int = 8
     mass_floor: float = 0.25
     halo_px: int = 2
-    min_area_fraction: float = 0.003
-    max_area_fraction: float = 0.40
+    min_area_fraction: float = 0.001
+    max_area_fraction: float = 0.25
     accept_confidence: float = 0.5
     max_disagreement: float = 0.5
 
