@@ -1,9 +1,8 @@
 """CANopen axes: SYNC/RPDO streaming jitter at the control rate and E-stop latency.
 
 Runs the real :class:`~app.axes.canopen.CanopenAxes` against six emulated CiA 402 drives
-(``tests/axes/emulated_drive.py``, so it needs a source checkout) on a python-can
-``virtual`` bus, with a second listener on the bus recording every frame and its
-send timestamp. Jitter is ``|interval - period|`` between consecutive SYNC frames (and
+(:mod:`app.axes.canopen.emulator`, shipped in the package) on a python-can ``virtual``
+bus, with a second listener on the bus recording every frame and its send timestamp. Jitter is ``|interval - period|`` between consecutive SYNC frames (and
 between consecutive RPDO1 frames to one drive) while a planned move streams; E-stop
 latency is from the ``quick_stop()`` call to the last of the first quick-stop frames of
 every drive.
@@ -11,8 +10,6 @@ every drive.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
 import time
 import uuid
 
@@ -20,7 +17,6 @@ import numpy as np
 
 from app.bench import Measurement
 from app.errors import ConfigError
-from app.paths import ROOT
 
 SUITE = "canopen"
 
@@ -30,17 +26,9 @@ _QUICK_STOP_FRAME = bytes([0x02, 0x00])  # RPDO1: controlword 0x0002, little end
 
 
 def _emulator():
-    path = ROOT / "tests" / "axes" / "emulated_drive.py"
-    if not path.is_file():
-        raise ConfigError("the canopen bench needs the emulated drives of a source checkout", path)
-    name = "venibot_emulated_drive"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+    from app.axes.canopen import emulator
+
+    return emulator
 
 
 def _deviation_us(stamps: list[float], period_s: float) -> np.ndarray:

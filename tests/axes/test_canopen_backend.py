@@ -11,11 +11,11 @@ import uuid
 
 import numpy as np
 import pytest
-from emulated_drive import DriveBank, FrameRecorder, decode_controlwords, decode_targets, write_canopen_toml
 
 from app.axes.base import BackendState, MotionOutcome
 from app.axes.canopen import CanopenAxes, Cia402State
 from app.axes.canopen.backend import _Stream
+from app.axes.canopen.emulator import DriveBank, FrameRecorder, decode_controlwords, decode_targets, write_canopen_toml
 from app.axes.supervision import TripCause
 from app.errors import AxisConnectionError, AxisError, AxisFaultError, AxisLimitError, AxisTimeoutError, ConfigError
 from app.planning import plan_move

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-from emulated_drive import EmulatedDrive
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -17,6 +16,7 @@ from app.axes.canopen.cia402 import (
     next_transition,
     pdo_map_entry,
 )
+from app.axes.canopen.emulator import EmulatedDrive
 
 S = Cia402State
 

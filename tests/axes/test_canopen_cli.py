@@ -7,8 +7,8 @@ import time
 import uuid
 
 import pytest
-from emulated_drive import DriveBank, write_canopen_toml
 
+from app.axes.canopen.emulator import DriveBank, write_canopen_toml
 from app.cli import main
 
 pytestmark = pytest.mark.timeout(60)

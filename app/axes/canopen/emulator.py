@@ -1,7 +1,8 @@
 """An emulated CiA 402 position drive on ``canopen.LocalNode`` over python-can ``virtual``.
 
-Written for the tests and the bench of ``app.axes.canopen``; it behaves like a small
-EPOS4-like servo as seen from the bus:
+Used by the tests and the bench of ``app.axes.canopen``, and by ``venibot axes emulate``
+to rehearse the real-axes path without hardware. It behaves like a small EPOS4-like servo
+as seen from the bus:
 
 * CiA 301: SDO server (python-canopen ``LocalNode``), NMT slave with heartbeat
   producer (0x1017), EMCY producer, configurable PDO mapping (RPDO1–4 / TPDO1–4 with the
@@ -695,7 +696,7 @@ class FrameRecorder:
 __all__ = ["DriveBank", "EmulatedDrive", "FrameRecorder", "Od", "build_object_dictionary"]
 
 
-# -- test helpers ----------------------------------------------------------------------
+# -- helpers for tests, the bench and rehearsals ---------------------------------------
 def write_canopen_toml(
     path,
     axes: Iterable[int] = (5, 6),
