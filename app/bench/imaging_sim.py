@@ -52,29 +52,50 @@ def _sim_fps(quick: bool) -> list[Measurement]:
     _one_core()
     n = 300 if quick else 2000
     volunteers = 2 if quick else 5
-    rates, rates_needle = [], []
+    rates, rates_needle, cpu_rates = [], [], []
     for vi in range(volunteers):
         sim = ForearmSimulator(Volunteer.sample(0, vi))
         x_v = sim.vein_course(0.0)[0]
         for k in range(5):  # warm-up
             sim.render(ScanState(pose=ProbePose(1.0, x_v), frame_index=k))
         per = n // volunteers
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for k in range(per):
             # Per frame only what changes: pose (pressure, lateral drift), speckle, pulse.
             pose = ProbePose(indentation_mm=0.8 + 0.4 * (k % 10) / 10, lateral_mm=x_v + 0.01 * (k % 50))
             sim.render(ScanState(pose=pose, frame_index=k, time_s=k / 30))
         rates.append(per / (time.perf_counter() - t0))
+        cpu_rates.append(per / max(time.process_time() - c0, 1e-9))
         needle = Needle.crossing(x_v - 0.0, 6.0, advance_mm=3.0)
         t0 = time.perf_counter()
         for k in range(per // 2):
             sim.render(ScanState(pose=ProbePose(1.0, x_v), frame_index=k, needle=needle))
         rates_needle.append((per // 2) / (time.perf_counter() - t0))
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    note = f"{n} frames over {volunteers} volunteers, cv2/torch threads = 1; 1-min load average {load:.1f}"
+    note = (
+        f"wall clock, probe moving every frame; {n} frames over {volunteers} volunteers, cv2/torch threads = 1; "
+        f"1-min load average {load:.1f}"
+    )
     return [
         Measurement(SUITE, "simulator frames/s (one core)", min(rates), "1/s", MIN_SIM_FPS, False, note),
-        Measurement(SUITE, "simulator frames/s with needle (one core)", min(rates_needle), "1/s", None, False, note),
+        Measurement(
+            SUITE,
+            "simulator frames/s per CPU-second (moving probe)",
+            min(cpu_rates),
+            "1/s",
+            None,
+            False,
+            "process CPU time: the rate of a dedicated core, unaffected by other jobs",
+        ),
+        Measurement(
+            SUITE,
+            "simulator frames/s with needle (one core)",
+            min(rates_needle),
+            "1/s",
+            None,
+            False,
+            "wall clock, probe still (pose cache hit), needle crossing the slice",
+        ),
     ]
 
 
