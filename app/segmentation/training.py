@@ -287,20 +287,25 @@ def evaluate_model(
     groups: np.ndarray | None = None,
     device: str | torch.device = "cpu",
     probabilities: np.ndarray | None = None,
+    postprocess_config=None,
 ):
     """Post-process (paper chain) and score a model on labeled frames.
+
+    ``postprocess_config`` (a :class:`~app.segmentation.postprocess.PostprocessConfig`)
+    defaults to the shipped one.
 
     Returns
     -------
     (Evaluation, pred_masks) : app.segmentation.metrics.Evaluation and ``(N, H, W)`` uint8
     """
     from app.segmentation.metrics import evaluate
-    from app.segmentation.postprocess import postprocess
+    from app.segmentation.postprocess import DEFAULT_CONFIG, postprocess
 
+    cfg = DEFAULT_CONFIG if postprocess_config is None else postprocess_config
     prob = predict_probabilities(model, frames, device=device) if probabilities is None else probabilities
     pred = np.zeros(prob.shape, np.uint8)
     for i in range(prob.shape[0]):
-        pred[i] = postprocess(prob[i]).mask
+        pred[i] = postprocess(prob[i], cfg).mask
     return evaluate(pred, masks, groups=groups), pred
 
 
@@ -933,4 +938,55 @@ def config_dict(result: TrainResult) -> dict:
     return {
         "method": result.method.value, "primary": result.primary, "val": result.val, "iterations": result.iterations,
         "wall_s": result.wall_s, "weights_path": result.weights_path, "param_checksums": result.param_checksums,
+    }  # fmt: skip
+
+
+def evaluate_weights(
+    weights: str | Path,
+    dataset: str | Path,
+    *,
+    role: str | None = None,
+    backend: str = "torch-fp32",
+    postprocess_config=None,
+) -> dict:
+    """Score a weights file on a dataset through the inference engine, as ``venibot segment`` runs it.
+
+    Every frame goes through :class:`app.segmentation.inference.Segmenter` (pre-processing,
+    network on ``backend``, post-processing at 64×64, mask mapped to the frame size).
+
+    Returns
+    -------
+    dict
+        DSC (mean, std over vein frames), failure rate, centroid error (paper convention
+        and detected-only), false-positive rate on vein-free frames, acceptance rates of
+        the reject rule, and the counts.
+    """
+    from app.imaging.dataset import load_dataset
+    from app.segmentation.inference import Segmenter
+    from app.segmentation.metrics import evaluate
+    from app.segmentation.postprocess import DEFAULT_CONFIG
+
+    cfg = DEFAULT_CONFIG if postprocess_config is None else postprocess_config
+    ds = load_dataset(dataset)
+    seg = Segmenter(weights, backend=backend, role=role, config=cfg)
+    n = len(ds)
+    pred = np.zeros(ds.masks.shape, np.uint8)
+    cent = np.full((n, 2), np.nan)
+    acc = np.zeros(n, bool)
+    for i in range(n):
+        r = seg.segment(ds.frames[i])
+        pred[i] = r.mask
+        acc[i] = r.accepted
+        if r.centroid_px is not None:
+            cent[i] = r.centroid_px
+    true_c = np.asarray(ds.centroid_px, np.float64)
+    o = evaluate(pred, ds.masks, ds.volunteer, pred_centroids_px=cent, true_centroids_px=true_c, accepted=acc).overall
+    return {
+        "weights": str(weights), "dataset": str(dataset), "role": seg.role, "backend": seg.backend.value,
+        "postprocess": {"open_kernel_px": cfg.open_kernel_px, "close_kernel_px": cfg.close_kernel_px},
+        "dice": o.dice.mean, "dice_std": o.dice.std, "failure_rate": o.failure_rate,
+        "centroid_error_px": o.centroid_error_px.mean, "centroid_error_detected_px": o.centroid_error_detected_px.mean,
+        "false_positive_rate": o.false_positive_rate, "acceptance_rate": o.acceptance_rate,
+        "false_accept_rate": o.false_accept_rate, "centroid_error_accepted_px": o.centroid_error_accepted_px.mean,
+        "n_vein_frames": o.n_vein_frames, "n_vein_free_frames": o.n_vein_free_frames,
     }  # fmt: skip
