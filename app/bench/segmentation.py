@@ -8,7 +8,9 @@ Figures (issue 4, "Must show"):
   threads together: a load-insensitive view of the same work (report only).
 * ``eager_fp32_single_frame_p50_ms`` - the same pipeline with plain eager fp32 PyTorch,
   timed in the same run, interleaved frame by frame with the fast one so both see the same
-  machine load; ``speedup_vs_eager_fp32`` is the ratio of the two p50s (target >= 3).
+  machine load, with torch's default threads and with one thread;
+  ``speedup_vs_eager_fp32`` is the ratio of the faster eager p50 to the fast p50
+  (target >= 3).
 * ``dsc_change_fast_vs_eager`` - |mean DSC (fast) - mean DSC (eager)| on simulated
   frames with ground truth from volunteers never used for training or calibration
   (target <= 0.005).
@@ -144,7 +146,10 @@ def run(quick: bool) -> list[Measurement]:
         for f in frames[:5]:
             fast.segment(f)
             eager.segment(f)
-        t_fast, t_eager, cpu_fast, cpu_eager = [], [], [], []
+        import torch
+
+        threads = torch.get_num_threads()
+        t_fast, t_eager, t_eager1, cpu_fast, cpu_eager = [], [], [], [], []
         clock = time.perf_counter
         for i in range(reps):
             f = frames[i % len(frames)]
@@ -159,9 +164,20 @@ def run(quick: bool) -> list[Measurement]:
                 eager.segment(f)
                 t_eager.append(clock() - t)
                 cpu_eager.append(time.process_time() - c)
+                # Eager with one thread too: on a loaded machine torch's OpenMP threads can
+                # be many times slower than one thread, which would flatter the ratio.
+                torch.set_num_threads(1)
+                try:
+                    t = clock()
+                    eager.segment(f)
+                    t_eager1.append(clock() - t)
+                finally:
+                    torch.set_num_threads(threads)
         p50_fast = float(np.percentile(t_fast, 50) * 1e3)
         p99_fast = float(np.percentile(t_fast, 99) * 1e3)
         p50_eager = float(np.percentile(t_eager, 50) * 1e3)
+        p50_eager1 = float(np.percentile(t_eager1, 50) * 1e3)
+        p50_eager_best = min(p50_eager, p50_eager1)
 
         res_fast = [fast.segment(f) for f in frames]
         res_eager = [eager.segment(f) for f in frames]
@@ -181,15 +197,22 @@ def run(quick: bool) -> list[Measurement]:
                 "ms",
                 note="CPU time of all threads per frame (less sensitive to other processes' load)",
             ),
-            Measurement(SUITE, "eager_fp32_single_frame_p50_ms", p50_eager, "ms", note=f"{len(t_eager)} frames"),
+            Measurement(
+                SUITE,
+                "eager_fp32_single_frame_p50_ms",
+                p50_eager,
+                "ms",
+                note=f"{threads} torch threads, {len(t_eager)} frames",
+            ),
+            Measurement(SUITE, "eager_fp32_1thread_single_frame_p50_ms", p50_eager1, "ms", note="1 torch thread"),
             Measurement(
                 SUITE,
                 "speedup_vs_eager_fp32",
-                p50_eager / p50_fast,
+                p50_eager_best / p50_fast,
                 "x",
                 3.0,
                 lower_is_better=False,
-                note=f"{backend} vs plain eager fp32, p50, interleaved",
+                note=f"{backend} vs the faster of eager fp32 with {threads} threads / 1 thread, p50, interleaved",
             ),
             Measurement(
                 SUITE,
