@@ -285,3 +285,33 @@ def test_any_pose_gives_a_valid_frame(index, indentation, lateral, along, yaw, g
         assert f.mask.sum() == 0 and f.image[12:].mean() < 20
     if f.centroid_px is not None:
         assert 0 <= f.centroid_px[0] <= 69 and 0 <= f.centroid_px[1] <= 69
+
+
+def _below_minus_beside(volunteer_index: int) -> float:
+    """Mean grey under a 3 mm vein minus beside it at the same depth (20 independent speckles)."""
+    v = Volunteer.sample(0, volunteer_index).with_vein(diameter_mm=3.0)
+    sim = ForearmSimulator(v, ProbeGeometry())
+    x = sim.vein_course(0.0)[0]
+    sag = float(sim.skin_sag_mm(np.array([x]))[0])
+    frames = [sim.render(ScanState(pose=ProbePose(sag + 0.1, x), frame_index=k, decorrelation=1.0)) for k in range(20)]
+    mean = np.mean([f.image.astype(float) for f in frames], axis=0)
+    g = frames[0].vein
+    c, r = g.center_px
+    r0, c0, c1 = int(r + g.half_height_px + 3), int(c - 0.6 * g.half_width_px), int(c + 0.6 * g.half_width_px) + 1
+    below = mean[r0 : r0 + 8, c0:c1].mean()
+    beside = np.r_[
+        mean[r0 : r0 + 8, max(c0 - 15, 0) : max(c0 - 8, 0)].ravel(), mean[r0 : r0 + 8, c1 + 8 : c1 + 15].ravel()
+    ]
+    return float(below - beside.mean())
+
+
+def test_posterior_acoustic_enhancement_comes_from_blood(monkeypatch):
+    """Blood attenuates less than tissue, so the band under a vein brightens; with blood
+    given tissue attenuation (the control) most of that brightening goes away."""
+    import app.imaging.simulator as simulator_module
+
+    physical = np.mean([_below_minus_beside(i) for i in range(6)])
+    monkeypatch.setattr(simulator_module, "BLOOD_ATTENUATION_DB_CM_MHZ", 0.85)
+    control = np.mean([_below_minus_beside(i) for i in range(6)])
+    assert physical > 8.0
+    assert physical - control > 4.0, (physical, control)
