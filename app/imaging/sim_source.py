@@ -1,12 +1,14 @@
 """The ``sim:`` frame source: simulated B-mode frames that follow the (simulated) robot.
 
-URI: ``sim:[?seed=S&volunteer=V&fps=F&artery=0|1&realtime=0|1&frames=N]``
+URI: ``sim:[?seed=S&volunteer=V&fps=F&artery=0|1&realtime=0|1&frames=N&vein_mm=D&depth_mm=Z&gel_mm=G]``
 
 * ``seed`` / ``volunteer`` pick the simulated forearm (default 0 / 0);
 * ``fps`` the frame rate (default 30); with ``realtime=1`` (default) :meth:`SimSource.read`
   paces frames at that rate, with ``realtime=0`` it returns them as fast as asked;
 * ``artery`` forces the distractor artery on or off (default: the volunteer's own);
-* ``frames`` ends the source after N frames (default: endless).
+* ``frames`` ends the source after N frames (default: endless);
+* ``vein_mm`` / ``depth_mm`` override the vein's diameter (1-4 mm) and depth (3-12 mm),
+  ``gel_mm`` the coupling gel (default 0.6 mm; 0 = dry probe, contact only when pressing).
 
 Coupling: give the source ``positions`` — a callable returning the current axis
 positions ``{axis: mm or deg}`` or an axes backend (anything with ``status().positions()``,
@@ -39,7 +41,7 @@ from app.imaging.source import Frame, GroundTruth, SourceState, SourceStatus
 log = logging.getLogger(__name__)
 
 #: Query keys a ``sim:`` URI accepts.
-SIM_URI_KEYS = ("seed", "volunteer", "fps", "artery", "realtime", "frames")
+SIM_URI_KEYS = ("seed", "volunteer", "fps", "artery", "realtime", "frames", "vein_mm", "depth_mm", "gel_mm")
 #: Nominal indentation of the free-running source, mm.
 NOMINAL_INDENTATION_MM = 1.0
 
@@ -54,6 +56,9 @@ class SimUri:
     artery: bool | None = None
     realtime: bool = True
     frames: int | None = None
+    vein_mm: float | None = None  # vein diameter override, 1-4 mm
+    depth_mm: float | None = None  # vein centre depth override, 3-12 mm
+    gel_mm: float = 0.6  # largest gap the coupling gel bridges
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.fps) and 0 < self.fps <= 1000):
@@ -62,6 +67,12 @@ class SimUri:
             raise SourceError(f"sim: seed={self.seed} and volunteer={self.volunteer} must be >= 0")
         if self.frames is not None and self.frames < 1:
             raise SourceError(f"sim: frames={self.frames} must be >= 1 (omit it for an endless source)")
+        if self.vein_mm is not None and not (math.isfinite(self.vein_mm) and 1.0 <= self.vein_mm <= 4.0):
+            raise SourceError(f"sim: vein_mm={self.vein_mm} is outside 1-4 mm")
+        if self.depth_mm is not None and not (math.isfinite(self.depth_mm) and 3.0 <= self.depth_mm <= 12.0):
+            raise SourceError(f"sim: depth_mm={self.depth_mm} is outside 3-12 mm")
+        if not (math.isfinite(self.gel_mm) and 0.0 <= self.gel_mm <= 3.0):
+            raise SourceError(f"sim: gel_mm={self.gel_mm} is outside 0-3 mm")
 
 
 def parse_sim_uri(uri: str) -> SimUri:
@@ -84,7 +95,7 @@ def parse_sim_uri(uri: str) -> SimUri:
         try:
             if key in ("seed", "volunteer", "frames"):
                 values[key] = int(raw)
-            elif key == "fps":
+            elif key in ("fps", "vein_mm", "depth_mm", "gel_mm"):
                 values[key] = float(raw)
             else:
                 if raw.lower() not in ("0", "1", "true", "false", "yes", "no"):
@@ -229,6 +240,8 @@ class SimSource:
             volunteer = Volunteer.sample(o.seed, o.volunteer)
             if o.artery is not None and o.artery != volunteer.artery:
                 volunteer = replace(volunteer, artery=o.artery)
+            if o.vein_mm is not None or o.depth_mm is not None:
+                volunteer = volunteer.with_vein(diameter_mm=o.vein_mm, depth_mm=o.depth_mm)
             try:
                 self._sim = ForearmSimulator(volunteer, self._probe)
                 if self._positions_fn is not None and self._kin is None:
@@ -312,7 +325,9 @@ class SimSource:
                 time.sleep(min(wait, timeout_s))
         sim = self.simulator
         pose, needle, base_T_img = self._robot_pose(sim)
-        state = ScanState(pose=pose, frame_index=self._index, time_s=timestamp, needle=needle, decorrelation=0.15)
+        state = ScanState(
+            pose=pose, frame_index=self._index, time_s=timestamp, needle=needle, decorrelation=0.15, gel_mm=o.gel_mm
+        )
         sf = sim.render(state)
         frame = self._to_frame(sf, timestamp, base_T_img, pose, needle)
         now = time.monotonic()

@@ -28,6 +28,11 @@ def test_parse_uri():
     u = parse_sim_uri("sim:?realtime=0&artery=1&frames=4")
     assert (u.realtime, u.artery, u.frames) == (False, True, 4)
     assert parse_sim_uri("sim:") == parse_sim_uri("sim:?")
+    u = parse_sim_uri("sim:?vein_mm=1.2&depth_mm=8&gel_mm=0")
+    assert (u.vein_mm, u.depth_mm, u.gel_mm) == (1.2, 8.0, 0.0)
+    with SimSource("sim:?vein_mm=3.5&depth_mm=9&realtime=0") as big:
+        v = big.simulator.volunteer
+        assert v.vein_half_width_mm == pytest.approx(1.75) and v.vein_depth_mm == pytest.approx(9.0)
     for bad, match in [
         ("sim:?colour=3", "unknown option"),
         ("sim:?fps=fast", "not a valid value"),
@@ -35,6 +40,8 @@ def test_parse_uri():
         ("sim:?artery=maybe", "not a valid value"),
         ("igtl://localhost:18944", "not a sim: URI"),
         ("sim:/some/path", "no path"),
+        ("sim:?vein_mm=9", "vein_mm"),
+        ("sim:?depth_mm=1", "depth_mm"),
     ]:
         with pytest.raises(SourceError, match=match):
             parse_sim_uri(bad)
