@@ -112,13 +112,14 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--output must end in .npz, got {args.output}")
     if args.timeout <= 0:
         raise ConfigError(f"--timeout must be > 0 s, got {args.timeout}")
+    # Create (not open) the source first: a bad URI fails before the model is built.
+    is_file = ":" not in args.source.split("/")[0] or Path(args.source.split("?")[0]).exists()
+    source = make_source(args.source, **({"fps": 0} if is_file else {}))
     segmenter = Segmenter(args.weights, backend=args.backend, uncertainty=args.uncertainty)
     print(
         f"segment: weights {segmenter.weights_path} ({segmenter.role}), back-end {segmenter.backend.value}",
         file=sys.stderr,
     )
-    is_file = ":" not in args.source.split("/")[0] or Path(args.source.split("?")[0]).exists()
-    source = make_source(args.source, **({"fps": 0} if is_file else {}))
     rows: list = []  # (frame index, mask, centroid, timestamp_s, SegmentationResult)
     error: BaseException | None = None
     with source:
