@@ -367,8 +367,11 @@ class SimSource:
         from app.errors import KinematicsError
 
         kin = self._kin
+        missing = [a for a in range(1, 7) if a not in positions]
+        if missing:
+            raise SourceError(f"{self.uri}: axis positions lack axes {missing}; need all of 1-6 for the probe pose")
         try:
-            full = {a: float(positions.get(a, 0.0)) for a in range(1, 7)}
+            full = {a: float(positions[a]) for a in range(1, 7)}
             fk = kin.fk(full)
         except (KinematicsError, VenibotError) as exc:
             raise SourceError(f"{self.uri}: forward kinematics failed for {positions}: {exc}") from exc
@@ -418,7 +421,11 @@ class SimSource:
                 indentation_mm=NOMINAL_INDENTATION_MM, lateral_mm=sim.vein_course(0.0)[0], along_mm=0.0, yaw_deg=0.0
             )
             return pose, None, None
-        pose, needle, img = self.probe_pose(self._read_positions())
+        try:
+            pose, needle, img = self.probe_pose(self._read_positions())
+        except SourceError as exc:
+            self._state, self._message = SourceState.ERROR, str(exc)
+            raise
         return pose, needle, img
 
     def _to_frame(self, sf: SimFrame, timestamp: float, base_T_img, pose: ProbePose, needle) -> Frame:

@@ -186,6 +186,10 @@ def test_bad_positions_give_an_error_not_a_frame(kinematics):
         dead.read()
     with pytest.raises(SourceError, match="callable"):
         SimSource("sim:", positions=42)
+    partial = SimSource("sim:?realtime=0", positions=lambda: {1: 50.0, 2: 40.0}, kinematics=kinematics)
+    partial.open()
+    with pytest.raises(SourceError, match=r"lack axes \[3, 4, 5, 6\]"):
+        partial.read()
 
 
 def test_source_factory_builds_the_sim_source():
