@@ -138,3 +138,22 @@ class AxesBackend(Protocol):
 
     def subscribe(self, listener: StatusListener) -> Callable[[], None]:
         """Call ``listener`` on every state change; returns an unsubscribe function."""
+
+    # -- supervision (app.axes.supervision.Supervisor in every backend) -------------------
+    def arm_segmentation_watchdog(self, timeout_s: float) -> None:
+        """Require :meth:`feed_segmentation` at least every ``timeout_s`` s (insertion).
+
+        A stale segmentation while armed quick-stops every axis, latches a FAULT naming
+        the cause and refuses motion until :meth:`reset`. Stays armed across a reset
+        until :meth:`disarm_segmentation_watchdog`.
+        """
+
+    def feed_segmentation(self) -> None:
+        """A fresh segmentation arrived; call once per segmented frame. Any thread."""
+
+    def disarm_segmentation_watchdog(self) -> None:
+        """Stop requiring fresh segmentations (insertion over)."""
+
+    def raise_if_faulted(self) -> None:
+        """Raise the typed :class:`~app.errors.AxisError` (axis and cause) of the latched
+        fault, quick stop or timeout of the last command, if any; return otherwise."""

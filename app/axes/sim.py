@@ -16,6 +16,14 @@ Three ways to run it:
 
 Views observe it through :meth:`SimulatedAxes.subscribe` (state changes immediately, and
 positions every ``notify_period_s`` of simulated time during motion).
+
+Supervision is the same :class:`~app.axes.supervision.Supervisor` as the CANopen backend's
+(:attr:`SimulatedAxes.supervisor`): the segmentation watchdog armed for an insertion
+(:meth:`SimulatedAxes.arm_segmentation_watchdog`, fed by
+:meth:`SimulatedAxes.feed_segmentation`) is polled every simulation step, in simulated time
+when the simulation is stepped by the caller and in wall-clock time while the real-time
+thread runs; a stale segmentation quick-stops every axis and latches a FAULT until
+:meth:`SimulatedAxes.reset`.
 """
 
 from __future__ import annotations
@@ -36,12 +44,14 @@ from pathlib import Path
 import numpy as np
 
 from app.axes.base import AxesStatus, AxisState, BackendState, MotionOutcome, StatusListener
+from app.axes.supervision import Supervisor, Trip
 from app.config import AxesConfig, load_axes_config
 from app.errors import (
     AxisConnectionError,
     AxisError,
     AxisFaultError,
     AxisLimitError,
+    AxisTimeoutError,
     PlanningError,
 )
 from app.planning.move import compute_move
@@ -262,6 +272,22 @@ class SimulatedAxes:
         self._scheduled: list[tuple[float, int, SimFault]] = []
         self._next_notify_s = 0.0
         self._loaded = False
+        # Supervision shared with the CANopen backend. Its clock is simulated time while the
+        # caller steps the simulation and wall-clock time while the real-time thread runs;
+        # the bases keep it continuous when the mode changes, so an armed watchdog neither
+        # jumps nor forgets how long ago the last segmentation came.
+        self._wall_clock = False
+        self._clock_base_s = 0.0
+        self._watchdog_armed = False
+        self._polling = False
+        #: The generic safety supervisor (app.axes.supervision); trips quick-stop every axis.
+        self.supervisor = Supervisor(
+            limits={a: (float(self._min[i]), float(self._max[i])) for i, a in enumerate(self.axis_ids)},
+            following_error_limit={a: float(self._fe_limit[i]) for i, a in enumerate(self.axis_ids)},
+            heartbeat_timeout_s=None,  # the simulated link has no heartbeat
+            clock=self._supervision_clock,
+        )
+        self.supervisor.add_trip_listener(self._on_trip)
 
     # ------------------------------------------------------------------ helpers
     def _axis_index(self, axis: int) -> int:
@@ -283,7 +309,7 @@ class SimulatedAxes:
         return f" ({self._message})" if self._message else ""
 
     def _require_no_fault(self, what: str) -> None:
-        if self._state in (BackendState.FAULT, BackendState.QUICK_STOP):
+        if not self.supervisor.allow_setpoints() or self._state in (BackendState.FAULT, BackendState.QUICK_STOP):
             raise AxisFaultError(
                 f"cannot {what}: axes are in {self._state.value}{self._cause()}; reset first",
                 self._first_fault_axis(),
@@ -554,6 +580,8 @@ class SimulatedAxes:
             self._enabled[:] = False
             self._sp[:] = self._x
             self._sv[:] = 0.0
+            # The operator's acknowledgement; an armed watchdog restarts its clock now.
+            self.supervisor.reset()
             self._set_state(BackendState.DISABLED, message="")
         self._notify()
 
@@ -567,6 +595,91 @@ class SimulatedAxes:
                 self._listeners.remove(listener)
 
         return unsubscribe
+
+    # ------------------------------------------------------------ supervision
+    def _supervision_clock(self) -> float:
+        if self._wall_clock:
+            return time.monotonic() - self._clock_base_s
+        return self._time_s + self._clock_base_s
+
+    def _switch_clock(self, wall: bool) -> None:
+        """Change the supervision clock between simulated and wall time, continuously."""
+        with self._lock:
+            if wall == self._wall_clock:
+                return
+            now = self._supervision_clock()
+            self._wall_clock = wall
+            self._clock_base_s = time.monotonic() - now if wall else now - self._time_s
+
+    def _on_trip(self, trip: Trip) -> None:
+        """Supervisor trip: quick stop of every axis and a latched FAULT (any thread)."""
+        try:
+            with self._lock:
+                if self._state is BackendState.DISCONNECTED:
+                    self._message = str(trip.error())
+                    return
+                if self._state is BackendState.FAULT:
+                    # An earlier fault already stopped the axes; it stays the reported cause.
+                    return
+                outcome = MotionOutcome.FAULTED if self._outcome is MotionOutcome.RUNNING else None
+                self._begin_quick_stop(str(trip.error()), BackendState.FAULT, outcome)
+                if trip.axis is not None and trip.axis in self._index:
+                    self._faults[self._index[trip.axis]] = trip.cause.value
+        except Exception:  # a trip must always leave the axes stopping; never raise into the caller
+            log.exception("simulated axes: handling the supervision trip failed")
+        log.error("supervision trip: %s", trip.message)
+        if not self._polling:  # tripped from outside a step (another thread, a direct call)
+            self._notify()
+
+    def arm_segmentation_watchdog(self, timeout_s: float) -> None:
+        """Quick-stop every axis if :meth:`feed_segmentation` is not called for ``timeout_s`` s.
+
+        The watchdog runs on the simulated clock while the caller steps the simulation
+        (:meth:`step`, :meth:`wait`) and on the wall clock while the real-time thread runs.
+
+        Raises
+        ------
+        AxisError
+            If ``timeout_s`` is not a positive finite number.
+        """
+        try:
+            self.supervisor.arm_segmentation_watchdog(float(timeout_s))
+        except (TypeError, ValueError) as exc:
+            raise AxisError(f"{exc}; give the longest allowed gap between segmentations in s") from None
+        with self._lock:
+            self._watchdog_armed = True
+
+    def feed_segmentation(self) -> None:
+        """A fresh segmentation arrived (insertion watchdog); any thread."""
+        self.supervisor.feed_segmentation()
+
+    def disarm_segmentation_watchdog(self) -> None:
+        """Stop requiring fresh segmentations."""
+        with self._lock:
+            self._watchdog_armed = False
+            self.supervisor.disarm_segmentation_watchdog()
+
+    def raise_if_faulted(self) -> None:
+        """Raise the typed error of a latched fault, quick stop or timed-out command, if any.
+
+        Raises
+        ------
+        AxisFaultError, AxisLimitError, AxisConnectionError
+            The supervisor's trip (cause and axis), a simulated drive fault or following
+            error, or a quick stop, until :meth:`reset`.
+        AxisTimeoutError
+            If the last command timed out.
+        """
+        self.supervisor.raise_if_tripped()
+        with self._lock:
+            state, outcome, message = self._state, self._outcome, self._message
+            axis = self._first_fault_axis()
+        if state is BackendState.FAULT:
+            raise AxisFaultError(f"simulated axes faulted: {message or 'fault'}; reset after checking", axis)
+        if state is BackendState.QUICK_STOP:
+            raise AxisFaultError(f"simulated axes quick-stopped: {message or 'quick stop'}; reset to move again", axis)
+        if outcome is MotionOutcome.TIMED_OUT:
+            raise AxisTimeoutError(f"the last command timed out: {message or 'timeout'}", axis)
 
     # ------------------------------------------------------------ fault injection
     def inject_fault(self, axis: int, fault: SimFault | str, after_s: float = 0.0) -> None:
@@ -729,6 +842,14 @@ class SimulatedAxes:
         if self._state is BackendState.DISCONNECTED and not self._ramping:
             self._time_s += h
             return
+        if self._watchdog_armed and self._state is not BackendState.FAULT:
+            # A trip calls _on_trip, which starts the quick-stop ramp in this very step;
+            # step() / wait() notify the listeners of the new state afterwards.
+            self._polling = True
+            try:
+                self.supervisor.poll()
+            finally:
+                self._polling = False
         c = self._coeffs.get(h)
         if c is None:
             if len(self._coeffs) > 16:
@@ -830,6 +951,7 @@ class SimulatedAxes:
             if self._thread is not None and self._thread.is_alive():
                 return
             self._stop_thread.clear()
+            self._switch_clock(wall=True)
             self._thread = threading.Thread(target=self._realtime_loop, name="sim-axes", daemon=True)
             self._thread.start()
 
@@ -841,6 +963,7 @@ class SimulatedAxes:
         self._stop_thread.set()
         thread.join(timeout=timeout_s)
         self._thread = None
+        self._switch_clock(wall=False)
 
     def _realtime_loop(self) -> None:
         period = self.servo.step_s

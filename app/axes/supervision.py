@@ -252,6 +252,11 @@ class Supervisor:
         with self._lock:
             self._segmentation_timeout_s = None
 
+    @property
+    def segmentation_watchdog_timeout_s(self) -> float | None:
+        """Timeout of the armed segmentation watchdog in s; ``None`` while disarmed."""
+        return self._segmentation_timeout_s
+
     # -- periodic ------------------------------------------------------------------
     def poll(self, now_s: float | None = None) -> Trip | None:
         """Run the time-based checks; call once per control period. Returns the trip."""
