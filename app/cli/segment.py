@@ -115,6 +115,8 @@ def run(args: argparse.Namespace) -> int:
     # Create (not open) the source first: a bad URI fails before the model is built.
     is_file = ":" not in args.source.split("/")[0] or Path(args.source.split("?")[0]).exists()
     source = make_source(args.source, **({"fps": 0} if is_file else {}))
+    if not is_file and args.frames is None:
+        raise ConfigError(f"{args.source} is a live source with no end: give --frames N")
     segmenter = Segmenter(args.weights, backend=args.backend, uncertainty=args.uncertainty)
     print(
         f"segment: weights {segmenter.weights_path} ({segmenter.role}), back-end {segmenter.backend.value}",

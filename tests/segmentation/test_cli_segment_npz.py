@@ -75,3 +75,14 @@ def test_frames_limit_and_bad_arguments(weights, tmp_path, capsys):
         )
         == 2
     )
+
+
+def test_segment_live_sim_source_needs_and_honours_frames(weights, tmp_path, capsys):
+    out = tmp_path / "sim.npz"
+    base = ["segment", "--source", "sim:", "--output", str(out), "--weights", str(weights), "--backend", "torch-fp32"]
+    assert main(base) == 2
+    assert "--frames" in capsys.readouterr().err
+    assert main([*base, "--frames", "3"]) == 0
+    d = np.load(out)
+    assert d["masks"].shape == (3, 70, 70) and d["centroids"].shape == (3, 2)
+    assert d["indices"].tolist() == [0, 1, 2]
