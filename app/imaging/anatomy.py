@@ -61,6 +61,7 @@ class Volunteer:
     lumen_echo: float  # blood "smoke"; ~0 = anechoic
     septa_spacing_mm: float
     muscle_angle_deg: float
+    fascicle_mm: float  # size of the fascicle bundles seen in cross-section
     attenuation_db_cm_mhz: float  # soft tissue, two-way applied by the simulator
     tgc_attenuation_db_cm_mhz: float  # what the TGC assumes (mostly, not exactly, right)
     gain_db: float
@@ -147,6 +148,7 @@ class Volunteer:
                 float(rng.uniform(0.0, 0.06)),
                 float(rng.uniform(0, 2 * np.pi)),
             ),
+            fascicle_mm=rng.uniform(1.2, 2.5),  # drawn last: earlier draws stay as they were
         )
 
     def with_vein(self, diameter_mm: float | None = None, depth_mm: float | None = None) -> Volunteer:
@@ -258,16 +260,26 @@ def tissue_maps(volunteer: Volunteer, grid: TissueGrid) -> TissueMaps:
     echo[fz, fx] = fat_echo
     tissue[fz[septum], fx[septum]] = SEPTUM
 
-    # Muscle: fascicles as oriented, anisotropic texture with thin bright perimysium.
+    # Muscle in transverse section: fascicle bundles cut across (polygonal cells, each a
+    # little brighter or darker) bounded by bright perimysium, over an oriented texture
+    # (pennation) with a few brighter fibro-adipose streaks.
     muscle = tissue == MUSCLE
-    tex = _smooth_noise(rng, shape, (0.25 * px_per_mm[0], 1.6 * px_per_mm[1]))
+    tex = _smooth_noise(rng, shape, (0.3 * px_per_mm[0], 1.0 * px_per_mm[1]))
     angle = v.muscle_angle_deg
     centre = (grid.n_x / 2.0, grid.n_z / 2.0)
     rot = cv2.getRotationMatrix2D(centre, angle, 1.0)
     tex = cv2.warpAffine(tex, rot, (grid.n_x, grid.n_z), borderMode=cv2.BORDER_REFLECT)
-    mus = v.muscle_echo * np.exp(0.45 * tex)
-    mus = np.where(tex > 1.3, mus * 1.8, mus)
-    echo[muscle] = mus[muscle]
+    mus = v.muscle_echo * np.exp(0.3 * tex)
+    mus = np.where(tex > 1.5, mus * 1.6, mus)
+    mz, mx = np.nonzero(muscle)
+    z_top = float(z[mz].min()) if mz.size else 0.0
+    area = np.ptp(x) * (z[-1] - z_top)
+    n_cells = int(area / (v.fascicle_mm * v.fascicle_mm)) + 8
+    cells = np.column_stack([rng.uniform(x[0], x[-1], n_cells), rng.uniform(z_top, z[-1], n_cells) * 1.3])
+    mdist, midx = cKDTree(cells).query(np.column_stack([x[mx], z[mz] * 1.3]), k=2)
+    bundle_gain = rng.uniform(0.7, 1.25, n_cells)[midx[:, 0]]
+    perimysium = (mdist[:, 1] - mdist[:, 0]) * 0.5 < 0.06
+    echo[mz, mx] = mus[mz, mx] * np.where(perimysium, 2.0, bundle_gain)
 
     # Specular (coherent) interfaces. A slowly varying phase keeps them continuous but
     # not perfectly uniform, as real interfaces look.
