@@ -256,20 +256,26 @@ class Segmenter:
     ) -> None:
         import torch
 
+        from app.errors import WeightsError
         from app.segmentation import runtime
         from app.segmentation.augment import resize_frames
-        from app.segmentation.weights import DEFAULT_WEIGHTS, load_models, read_weights
+        from app.segmentation.model import SemiResNeXtUnet
+        from app.segmentation.weights import DEFAULT_WEIGHTS, read_weights
 
         if threads is not None:
             torch.set_num_threads(int(threads))
         path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
-        _, info = read_weights(path)  # verifies hashes and architecture; raises WeightsError
-        models = load_models(path)
+        state_dicts, info = read_weights(path)  # verifies hashes and architecture; raises WeightsError
         role = role or info.primary
-        if role not in models:
-            from app.errors import WeightsError
-
+        if role not in state_dicts:
             raise WeightsError(f"{path}: no role {role!r}; the file holds {list(info.roles)}")
+        wanted = {role} | ({"teacher", "student"} & set(state_dicts) if uncertainty else set())
+        models = {}
+        for name in wanted:
+            model = SemiResNeXtUnet()
+            model.load_state_dict(state_dicts[name], strict=True)
+            models[name] = model.eval()
+        del state_dicts
         self.weights_path = str(path)
         self.weights_info = info
         self.role = role
