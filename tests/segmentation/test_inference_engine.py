@@ -217,3 +217,31 @@ def test_teacher_student_uncertainty(pair_weights, fp32_segmenter, frames):
     assert res.uncertainty is not None and res.uncertainty.shape == (70, 70)
     assert float(res.uncertainty.max()) > 0.0  # two different random models disagree
     assert fp32_segmenter.segment(frames[0]).uncertainty is None  # single-model file
+
+
+def test_auto_falls_back_when_onnxruntime_is_missing(monkeypatch):
+    m = _model(8)
+    probe = np.random.default_rng(0).random((2, 1, 64, 64), dtype=np.float32)
+
+    def no_ort(*args, **kwargs):
+        raise ImportError("No module named 'onnxruntime'")
+
+    monkeypatch.setattr(runtime, "onnx_runner", no_ort)
+    runner, used = runtime.make_runner(m, "auto", calibration=probe)
+    expected = runtime.Backend.TORCH_BF16 if torch.backends.mkldnn.is_available() else runtime.Backend.TORCH_FP32
+    assert used is expected
+    assert runner(probe).shape == (2, 64, 64)
+    with pytest.raises(SegmentationError, match="onnx-int8 cannot run here"):
+        runtime.make_runner(m, "onnx-int8", calibration=probe)
+
+
+def test_probe_rejects_a_backend_that_disagrees(monkeypatch):
+    m = _model(9)
+    probe = np.random.default_rng(1).random((2, 1, 64, 64), dtype=np.float32)
+    monkeypatch.setattr(
+        runtime,
+        "bf16_runner",
+        lambda model: lambda batch: np.zeros(batch.shape[:1] + batch.shape[2:], np.float32) + 0.5,
+    )
+    with pytest.raises(SegmentationError, match="disagrees with eager fp32"):
+        runtime.make_runner(m, "torch-bf16", probe=probe)
