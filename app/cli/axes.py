@@ -5,6 +5,11 @@ Verbs: ``status``, ``home [AXIS ...]``, ``move AXIS=POS ...``, ``enable [AXIS ..
 backend state and each axis's position; a fault, a limit error or a move that does not
 reach its target exits with code 2 and a line naming the axis and the cause.
 
+``emulate [AXIS ...]`` runs emulated CiA 402 drives (:mod:`app.axes.canopen.emulator`)
+for the nodes of ``canopen.toml`` on a python-can bus until Ctrl-C or ``--seconds``;
+``--emulate`` on the other verbs runs them inside the same command, on a private
+in-process ``virtual`` bus, so the real-axes path can be rehearsed without hardware.
+
 The simulator keeps its state between calls in ``$VENIBOT_STATE_DIR/sim_axes.json``
 (default ``~/.local/state/venibot/sim_axes.json``) so that ``home``, ``move`` and
 ``status`` behave like one machine. The CANopen backend drives real motors and is
@@ -14,6 +19,7 @@ refused unless ``--real`` (or ``VENIBOT_ALLOW_REAL_AXES=1``) is given.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -27,7 +33,7 @@ ALLOW_REAL_ENV = "VENIBOT_ALLOW_REAL_AXES"
 STATE_DIR_ENV = "VENIBOT_STATE_DIR"
 STATE_FILE_NAME = "sim_axes.json"
 
-VERBS = ("status", "home", "move", "enable", "disable", "reset", "estop")
+VERBS = ("status", "home", "move", "enable", "disable", "reset", "estop", "emulate")
 
 
 def default_state_path() -> Path:
@@ -99,7 +105,28 @@ def _common_options() -> argparse.ArgumentParser:
         action="store_true",
         help=f"confirm that real motors may move (or set {ALLOW_REAL_ENV}=1); required for --axes canopen",
     )
+    can.add_argument(
+        "--emulate",
+        action="store_true",
+        help="run emulated CiA 402 drives for the canopen.toml nodes inside this command (implies --axes canopen; "
+        "a private in-process virtual bus unless --can-interface is given, which then still needs --real)",
+    )
     return common
+
+
+def _can_options() -> argparse.ArgumentParser:
+    can = argparse.ArgumentParser(add_help=False)
+    g = can.add_argument_group("bus")
+    g.add_argument(
+        "--can-interface", metavar="NAME", help="python-can interface (virtual, udp_multicast, socketcan...)"
+    )
+    g.add_argument("--can-channel", metavar="CH", help="python-can channel (e.g. a virtual channel name, vcan0)")
+    g.add_argument("--can-bitrate", type=int, metavar="BIT_S", help="CAN bit rate in bit/s")
+    g.add_argument("--can-config", metavar="PATH", help="python-can config file")
+    g.add_argument(
+        "--canopen-config", metavar="PATH", help="canopen.toml whose node ids are emulated (default: shipped)"
+    )
+    return can
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -125,6 +152,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     d.add_argument("axes_list", nargs="*", type=_axis, metavar="AXIS")
     verbs.add_parser("reset", parents=[common], help="clear faults and quick stop")
     verbs.add_parser("estop", parents=[common], help="quick-stop every axis")
+    em = verbs.add_parser(
+        "emulate",
+        parents=[_can_options()],
+        help="run emulated CiA 402 drives on a CAN bus until Ctrl-C or --seconds (no hardware)",
+        description="Emulated EPOS4-like CiA 402 drives for the nodes of canopen.toml. python-can's `virtual` "
+        "interface reaches only buses in the same process: to drive them from another shell use an interface "
+        "that crosses processes (udp_multicast, socketcan on a vcan channel), or use --emulate on the other verbs.",
+    )
+    em.add_argument("axes_list", nargs="*", type=_axis, metavar="AXIS", help="axes to emulate (default: all)")
+    em.add_argument("--seconds", type=_positive, metavar="S", help="stop after S seconds (default: at Ctrl-C)")
     p.set_defaults(func=run)
 
 
@@ -145,6 +182,104 @@ def _backend_options(args: argparse.Namespace, config) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.verb == "emulate":
+        return _emulate_verb(args)
+    with contextlib.ExitStack() as stack:
+        if args.emulate:
+            stack.enter_context(_emulated_drives(args))
+        return _run_backend(args)
+
+
+def _emulation_nodes(canopen_config: str | None, axes: list[int] | None) -> dict[int, int]:
+    """Axis -> node id of the drives to emulate (all of canopen.toml by default)."""
+    from app.axes.canopen.config import load_canopen_config
+    from app.errors import AxisError
+
+    cfg = load_canopen_config(canopen_config)
+    if axes:
+        missing = [a for a in axes if a not in cfg.drives]
+        if missing:
+            raise AxisError(
+                f"axes {missing} have no drive in {cfg.path or 'canopen.toml'}; it has {sorted(cfg.drives)}"
+            )
+    return {a: d.node_id for a, d in sorted(cfg.drives.items()) if not axes or a in axes}
+
+
+def _bus_settings(args: argparse.Namespace):
+    from app.axes.canopen.bus import BusSettings
+
+    return BusSettings(
+        interface=args.can_interface, channel=args.can_channel, bitrate=args.can_bitrate, config_path=args.can_config
+    )
+
+
+def _emulate_verb(args: argparse.Namespace) -> int:
+    import sys
+
+    from app.axes.canopen.bus import resolve_bus_config
+    from app.axes.canopen.emulator import serve
+
+    nodes = _emulation_nodes(args.canopen_config, args.axes_list or None)
+    settings = _bus_settings(args)
+    cfg = resolve_bus_config(settings)  # AxisConnectionError if no interface is configured anywhere
+    where = f"{cfg.get('interface')} channel {cfg.get('channel')!r}"
+    if cfg.get("interface") == "virtual":
+        print(
+            "note: python-can's virtual bus reaches only this process; from another shell use udp_multicast or "
+            "socketcan (vcan), or add --emulate to the axes command",
+            file=sys.stderr,
+        )
+
+    def ready(bank) -> None:
+        until = f"for {args.seconds:g} s" if args.seconds else "until Ctrl-C"
+        print(f"emulating nodes {sorted(nodes.values())} on {where} {until}", file=sys.stderr, flush=True)
+
+    report = serve(nodes.values(), settings, duration_s=args.seconds, on_ready=ready)
+    by_node = {n: a for a, n in nodes.items()}
+    out = {
+        "command": "emulate",
+        "interface": cfg.get("interface"),
+        "channel": cfg.get("channel"),
+        "interrupted": report.interrupted,
+        "duration_s": round(report.duration_s, 3),
+        "drives": {str(by_node[n]): {"node_id": n, **info} for n, info in report.drives.items()},
+    }
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+@contextlib.contextmanager
+def _emulated_drives(args: argparse.Namespace):
+    """Emulated drives for ``--emulate``, for the lifetime of one command."""
+    import uuid
+
+    from app.axes.canopen.emulator import DriveBank, occupied_nodes
+    from app.errors import AxisError
+
+    args.axes = "canopen"
+    if args.can_interface in (None, "virtual"):
+        # A private in-process bus: nothing outside this command is on it, no motor can move.
+        args.can_interface = "virtual"
+        args.can_channel = args.can_channel or f"venibot-emulate-{uuid.uuid4().hex[:8]}"
+        args.real = True
+    elif not (args.real or os.environ.get(ALLOW_REAL_ENV) == "1"):
+        raise AxisError(
+            f"refusing --emulate on {args.can_interface}: that bus may carry real drives; add --real (or set "
+            f"{ALLOW_REAL_ENV}=1) once you are sure it does not"
+        )
+    nodes = _emulation_nodes(args.canopen_config, None)
+    settings = _bus_settings(args)
+    taken = occupied_nodes(settings, nodes.values())
+    if taken:
+        raise AxisError(f"--emulate: node ids {taken} already answer on the bus; nothing was started")
+    bank = DriveBank(str(args.can_channel or ""), nodes.values(), bus_settings=settings).start()
+    try:
+        yield bank
+    finally:
+        bank.close()
+
+
+def _run_backend(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from app.axes import create_backend

@@ -1,4 +1,4 @@
-"""An emulated CiA 402 position drive on ``canopen.LocalNode`` over python-can ``virtual``.
+"""An emulated CiA 402 position drive on ``canopen.LocalNode`` over python-can (``virtual`` by default).
 
 Used by the tests and the bench of ``app.axes.canopen``, and by ``venibot axes emulate``
 to rehearse the real-axes path without hardware. It behaves like a small EPOS4-like servo
@@ -28,6 +28,7 @@ import struct
 import threading
 import time
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 
 import can
 import canopen
@@ -569,10 +570,15 @@ class DriveBank:
     Parameters
     ----------
     channel : str
-        python-can ``virtual`` channel name shared with the backend under test.
+        python-can ``virtual`` channel name shared with the backend under test (or the
+        channel of ``bus_settings``).
     node_ids : iterable of int
     period_s : float
         Physics update period (s) between SYNCs.
+    bus_settings : app.axes.canopen.bus.BusSettings, optional
+        Open another python-can bus instead (``udp_multicast``, ``socketcan`` on a
+        ``vcan`` channel, ...; python-can's config file and ``CAN_*`` variables apply, as
+        for the backend). ``None``: the in-process ``virtual`` bus named ``channel``.
     **options
         Passed to every :class:`EmulatedDrive`; ``per_node`` maps node id to
         overrides.
@@ -584,9 +590,11 @@ class DriveBank:
         node_ids: Iterable[int],
         period_s: float = 0.005,
         per_node: Mapping[int, Mapping] | None = None,
+        bus_settings=None,
         **options,
     ) -> None:
         self.channel = channel
+        self.bus_settings = bus_settings
         self.period_s = period_s
         self.drives: dict[int, EmulatedDrive] = {}
         per_node = per_node or {}
@@ -602,9 +610,21 @@ class DriveBank:
 
     def start(self) -> DriveBank:
         """Connect to the bus, boot every drive (boot-up message) and start physics."""
-        network = canopen.Network()
-        network.NOTIFIER_CYCLE = 0.05
-        network.connect(interface="virtual", channel=self.channel, receive_own_messages=False)
+        if self.bus_settings is None:
+            network = canopen.Network()
+            network.NOTIFIER_CYCLE = 0.05
+            network.connect(interface="virtual", channel=self.channel, receive_own_messages=False)
+        else:
+            from app.axes.canopen.bus import open_bus
+
+            bus = open_bus(self.bus_settings)  # AxisConnectionError naming interface and channel
+            network = canopen.Network(bus)
+            network.NOTIFIER_CYCLE = 0.05
+            try:
+                network.connect()
+            except Exception:
+                bus.shutdown()
+                raise
         self.network = network
         for drive in self.drives.values():
             drive.node = canopen.LocalNode(drive.node_id, drive.od) if drive.node.has_network() else drive.node
@@ -654,6 +674,17 @@ class DriveBank:
             drive.node.add_read_callback(drive._on_read)
             drive.node.add_write_callback(drive._on_write)
 
+    def summary(self) -> dict[int, dict]:
+        """Per node: CiA 402 state, actual position (counts) and RPDOs received."""
+        return {
+            node_id: {
+                "state": drive.state.value,
+                "position_counts": int(round(drive.position)),
+                "received_rpdo": drive.received_rpdo,
+            }
+            for node_id, drive in self.drives.items()
+        }
+
     def __enter__(self) -> DriveBank:
         return self.start()
 
@@ -693,7 +724,145 @@ class FrameRecorder:
         self.close()
 
 
-__all__ = ["DriveBank", "EmulatedDrive", "FrameRecorder", "Od", "build_object_dictionary"]
+__all__ = [
+    "DriveBank",
+    "EmulatedDrive",
+    "EmulationReport",
+    "FrameRecorder",
+    "Od",
+    "build_object_dictionary",
+    "occupied_nodes",
+    "serve",
+]
+
+
+def occupied_nodes(bus_settings, node_ids: Iterable[int], timeout_s: float = 0.3) -> list[int]:
+    """Node ids that already answer on the bus (an SDO upload of 0x1000, or a heartbeat).
+
+    Emulating a node id that a real drive (or another emulator) already uses would put
+    two answers on every request; :func:`serve` refuses such ids.
+
+    Raises
+    ------
+    AxisConnectionError
+        If the bus cannot be opened.
+    """
+    from app.axes.canopen.bus import open_bus
+
+    ids = sorted({int(n) for n in node_ids})
+    bus = open_bus(bus_settings)
+    found: set[int] = set()
+    try:
+        for nid in ids:
+            # Expedited SDO upload request of 0x1000:00 (device type), CiA 301.
+            bus.send(
+                can.Message(arbitration_id=0x600 + nid, data=[0x40, 0x00, 0x10, 0, 0, 0, 0, 0], is_extended_id=False)
+            )
+        deadline = time.monotonic() + timeout_s
+        while len(found) < len(ids):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            msg = bus.recv(timeout=remaining)
+            if msg is None:
+                break
+            for base in (0x580, 0x700):  # SDO response, heartbeat / boot-up
+                nid = msg.arbitration_id - base
+                if nid in ids:
+                    found.add(nid)
+    finally:
+        bus.shutdown()
+    return sorted(found)
+
+
+@dataclass(frozen=True, slots=True)
+class EmulationReport:
+    """What :func:`serve` ran.
+
+    Attributes
+    ----------
+    drives : dict[int, dict]
+        :meth:`DriveBank.summary` at the end, by node id.
+    interrupted : bool
+        Ended by Ctrl-C (``KeyboardInterrupt``) rather than by ``stop`` or the duration.
+    duration_s : float
+        Wall-clock time the drives were on the bus, s.
+    """
+
+    drives: dict
+    interrupted: bool
+    duration_s: float
+
+
+def serve(
+    node_ids: Iterable[int],
+    bus_settings,
+    duration_s: float | None = None,
+    stop: threading.Event | None = None,
+    on_ready=None,
+    **drive_options,
+) -> EmulationReport:
+    """Run emulated drives for ``node_ids`` until ``stop`` is set or ``duration_s`` passes.
+
+    Parameters
+    ----------
+    node_ids : iterable of int
+        CANopen node ids to emulate (1-127).
+    bus_settings : app.axes.canopen.bus.BusSettings
+        The bus to join (any python-can interface; ``virtual`` reaches this process only).
+    duration_s : float, optional
+        Run at most this long (s); ``None``: until ``stop`` (or Ctrl-C in the caller).
+    stop : threading.Event, optional
+    on_ready : callable, optional
+        ``on_ready(bank)`` once every drive has booted.
+
+    Returns
+    -------
+    EmulationReport
+        The drives' states at the end; Ctrl-C ends the emulation normally (``interrupted``).
+
+    Raises
+    ------
+    AxisError
+        If a node id is outside 1-127 or already answers on the bus (nothing is started).
+    AxisConnectionError
+        If the bus cannot be opened.
+    """
+    from app.errors import AxisError
+
+    ids = sorted({int(n) for n in node_ids})
+    bad = [n for n in ids if not 1 <= n <= 127]
+    if not ids or bad:
+        raise AxisError(f"node ids {bad or ids} are not CANopen node ids 1-127; give at least one")
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        raise AxisError(f"emulation duration {duration_s!r} s must be a positive number")
+    taken = occupied_nodes(bus_settings, ids)
+    if taken:
+        raise AxisError(
+            f"node ids {taken} already answer on {bus_settings.interface or 'the configured interface'} "
+            f"channel {bus_settings.channel!r}: real drives or another emulator use them; emulating them too would "
+            "put two answers on the bus. Use a free channel or other node ids; nothing was started"
+        )
+    stop = stop if stop is not None else threading.Event()
+    bank = DriveBank(str(bus_settings.channel or ""), ids, bus_settings=bus_settings, **drive_options)
+    bank.start()
+    started = time.monotonic()
+    interrupted = False
+    try:
+        if on_ready is not None:
+            on_ready(bank)
+        end = math.inf if duration_s is None else started + duration_s
+        while not stop.is_set():
+            remaining = end - time.monotonic()
+            if remaining <= 0:
+                break
+            stop.wait(min(remaining, 0.5))  # short waits: Ctrl-C is seen at once
+    except KeyboardInterrupt:  # the normal end of an open-ended emulation
+        interrupted = True
+    finally:
+        drives = bank.summary()
+        bank.close()
+    return EmulationReport(drives=drives, interrupted=interrupted, duration_s=time.monotonic() - started)
 
 
 # -- helpers for tests, the bench and rehearsals ---------------------------------------
