@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from app.axes.base import AxesStatus, AxisState, BackendState, MotionOutcome, StatusListener
-from app.axes.supervision import Supervisor, Trip
+from app.axes.supervision import Supervisor, Trip, TripCause
 from app.config import AxesConfig, load_axes_config
 from app.errors import (
     AxisConnectionError,
@@ -379,6 +379,9 @@ class SimulatedAxes:
         with self._lock:
             if self._state is not BackendState.DISCONNECTED:
                 return
+            # A new session: supervision starts clean (an armed watchdog restarts its clock),
+            # as in the CANopen backend; a fault kept in the state file still needs reset().
+            self.supervisor.reset()
             if self.state_path is not None and not self._loaded:
                 self._load_state(self.state_path)
             else:
@@ -621,8 +624,12 @@ class SimulatedAxes:
                 if self._state is BackendState.FAULT:
                     # An earlier fault already stopped the axes; it stays the reported cause.
                     return
-                outcome = MotionOutcome.FAULTED if self._outcome is MotionOutcome.RUNNING else None
-                self._begin_quick_stop(str(trip.error()), BackendState.FAULT, outcome)
+                running = self._outcome is MotionOutcome.RUNNING
+                if trip.cause is TripCause.E_STOP:  # an operator stop, as in the CANopen backend
+                    state, outcome = BackendState.QUICK_STOP, MotionOutcome.STOPPED if running else None
+                else:
+                    state, outcome = BackendState.FAULT, MotionOutcome.FAULTED if running else None
+                self._begin_quick_stop(str(trip.error()), state, outcome)
                 if trip.axis is not None and trip.axis in self._index:
                     self._faults[self._index[trip.axis]] = trip.cause.value
         except Exception:  # a trip must always leave the axes stopping; never raise into the caller

@@ -185,6 +185,31 @@ def test_a_trip_from_outside_a_step_stops_the_axes_and_notifies_views():
     sim.close()
 
 
+def test_an_e_stop_trip_is_a_quick_stop_and_reconnecting_restarts_the_watchdog_clock():
+    sim = SimulatedAxes(AXES)
+    sim.connect()
+    sim.enable()
+    sim.move_to({6: 30.0})
+    sim.step(0.3)
+    sim.supervisor.trip(TripCause.E_STOP, None, "E-stop: operator")
+    status = sim.status()
+    assert status.state is BackendState.QUICK_STOP and status.outcome is MotionOutcome.STOPPED
+    sim.step(1.0)
+    sim.reset()
+    sim.enable()
+    sim.arm_segmentation_watchdog(WATCHDOG_S)
+    sim.feed_segmentation()
+    sim.close()
+    sim.step(1.0)  # time passes while disconnected: nothing is polled
+    sim.connect()
+    sim.enable()
+    sim.step(0.5 * WATCHDOG_S)
+    assert sim.status().state is BackendState.IDLE  # the clock restarted at connect
+    sim.step(WATCHDOG_S)
+    assert sim.status().state is BackendState.FAULT
+    sim.close()
+
+
 @settings(max_examples=12, deadline=None)
 @given(st.floats(min_value=0.0, max_value=1.0))
 def test_any_stale_gap_during_insertion_trips_within_one_step_of_the_limit(fraction):
