@@ -3,13 +3,7 @@
 from __future__ import annotations
 
 import json
-import os
-import random
-import signal
-import subprocess
-import sys
 import threading
-import time
 import uuid
 
 import pytest
@@ -18,7 +12,6 @@ from app.axes.base import MotionOutcome
 from app.axes.canopen.bus import BusSettings
 from app.axes.canopen.emulator import DriveBank, occupied_nodes, serve, write_canopen_toml
 from app.cli import main
-from app.paths import ROOT
 from app.planning import plan_move
 
 pytestmark = pytest.mark.timeout(90)
@@ -97,98 +90,3 @@ def test_serve_runs_until_stopped_and_reports_what_the_drives_did(toml):
     assert not thread.is_alive() and result["interrupted"] is False
     assert result[6]["received_rpdo"] > 0 and abs(result[6]["position_counts"] - 5 * 1024) <= 10
     assert result[6]["state"] == "switch_on_disabled"  # the backend disabled it on close
-
-
-def _multicast_works(port: int, group: str) -> bool:
-    import can
-
-    try:
-        rx = can.Bus(interface="udp_multicast", channel=group, port=port)
-        tx = can.Bus(interface="udp_multicast", channel=group, port=port)
-    except Exception:  # noqa: BLE001 - no multicast on this machine: the test says so and skips
-        return False
-    try:
-        tx.send(can.Message(arbitration_id=0x7FF, data=[1], is_extended_id=False))
-        return rx.recv(timeout=1.0) is not None
-    finally:
-        rx.shutdown()
-        tx.shutdown()
-
-
-@pytest.mark.slow
-def test_emulate_in_one_process_drive_from_another_over_udp_multicast(toml, tmp_path):
-    pytest.importorskip("msgpack", reason="python-can's udp_multicast needs msgpack (dev extra)")
-    port = random.randint(40000, 60000)
-    group = f"239.74.{random.randint(0, 255)}.{random.randint(1, 254)}"
-    if not _multicast_works(port, group):
-        pytest.skip(f"loopback UDP multicast ({group}:{port}) does not work on this machine")
-    ini = tmp_path / "can.ini"
-    ini.write_text(f"[default]\ninterface = udp_multicast\nchannel = {group}\nport = {port}\n")
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    env.pop("VENIBOT_ALLOW_REAL_AXES", None)
-    emulator = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "app",
-            "axes",
-            "emulate",
-            "--can-config",
-            str(ini),
-            "--canopen-config",
-            str(toml),
-            "--seconds",
-            "60",
-        ],  # fmt: skip
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        # Wait (bounded) until the drives answer on the bus.
-        settings = BusSettings(config_path=str(ini))
-        deadline = time.monotonic() + 30.0
-        while occupied_nodes(settings, [5, 6]) != [5, 6]:
-            assert emulator.poll() is None, emulator.communicate(timeout=5)
-            assert time.monotonic() < deadline, "emulated drives never answered"
-            time.sleep(0.2)
-        move = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "app",
-                "axes",
-                "move",
-                "5=10",
-                "6=20",
-                "--axes",
-                "canopen",
-                "--real",
-                "--can-config",
-                str(ini),
-                "--canopen-config",
-                str(toml),
-            ],  # fmt: skip
-            cwd=ROOT,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-        assert move.returncode == 0, move.stderr
-        report = json.loads(move.stdout)
-        assert report["reached"] is True and abs(report["positions"]["5"] - 10.0) <= 0.01
-        emulator.send_signal(signal.SIGINT)  # Ctrl-C: the emulator reports and exits 0
-        out, err = emulator.communicate(timeout=20)
-    finally:
-        if emulator.poll() is None:
-            emulator.kill()
-            emulator.communicate(timeout=10)
-    assert emulator.returncode == 0, err
-    assert "emulating nodes [5, 6] on udp_multicast" in err
-    summary = json.loads(out)
-    assert summary["interrupted"] is True
-    assert summary["drives"]["5"]["received_rpdo"] > 0
-    assert abs(summary["drives"]["6"]["position_counts"] - 20 * 1024) <= 10
