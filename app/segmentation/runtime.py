@@ -56,7 +56,7 @@ from app.segmentation.model import INPUT_SIZE_PX, SemiResNeXtUnet
 log = logging.getLogger(__name__)
 
 #: Version of the graph rewrite and quantisation recipe; part of the cache key.
-RECIPE_VERSION = "3"
+RECIPE_VERSION = "6"
 
 
 class Backend(enum.Enum):
@@ -434,11 +434,17 @@ def build_onnx_model(
                 str(pre),
                 str(out),
                 _Calibration(np.ascontiguousarray(calibration, np.float32), "image"),
+                # QDQ, not QOperator: QOperator ran ~3.5 % faster (one core) but flipped 0.40 %
+                # of binarised pixels against eager fp32 where QDQ flipped 0.28 %.
                 quant_format=QuantFormat.QDQ,
                 per_channel=True,
                 activation_type=QuantType.QUInt8,
                 weight_type=QuantType.QInt8,
                 nodes_to_exclude=_fp32_node_names(pre),
+                # Moving average of the per-frame activation ranges (frames are fed one
+                # by one): on simulated validation frames it flipped 0.10 % of binarised
+                # pixels against eager fp32, plain min/max 0.34 %, 99.99th percentile 0.23 %.
+                extra_options={"CalibMovingAverage": True},
             )
         data = out.read_bytes()
     try:
