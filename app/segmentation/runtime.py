@@ -23,7 +23,7 @@ quantised:
 2. :data:`Backend.ONNX_INT8` exports that graph to ONNX and quantises it statically with
    ONNX Runtime (QDQ, per-channel symmetric int8 weights, uint8 activations calibrated on
    ultrasound frames), which uses the AVX-512 VNNI int8 kernels of this CPU. The first
-   convolution (raw image) and the final sigmoid stay fp32.
+   convolution (raw image), the one-channel head and the sigmoid stay fp32.
    The quantised model is cached on disk, keyed by the weights' content, the calibration
    frames and the ONNX Runtime version.
 
@@ -56,7 +56,7 @@ from app.segmentation.model import INPUT_SIZE_PX, SemiResNeXtUnet
 log = logging.getLogger(__name__)
 
 #: Version of the graph rewrite and quantisation recipe; part of the cache key.
-RECIPE_VERSION = "6"
+RECIPE_VERSION = "7"
 
 
 class Backend(enum.Enum):
@@ -378,17 +378,18 @@ class _Calibration:
 
 
 def _fp32_node_names(onnx_path: Path) -> list[str]:
-    """Nodes kept in fp32: the first convolution (raw image) and the final sigmoid.
+    """Nodes kept in fp32: the first convolution (raw image), the head and its sigmoid.
 
-    The sigmoid stays fp32 so the probability is not cut to 1/255 steps. The one-channel
-    head convolution is quantised: in fp32 it took ~0.75 ms, quantised ~0.4 ms (one core).
+    The head's logits stay fp32 so the probability keeps its full range: quantised, the
+    calibrated logit range clipped high probabilities and lowered every confidence (the
+    binarised mask was unchanged). This costs ~0.35 ms of one core.
     """
     import onnx
 
     graph = onnx.load(str(onnx_path), load_external_data=False).graph
     convs = [n.name for n in graph.node if n.op_type == "Conv"]
     sigmoids = [n.name for n in graph.node if n.op_type == "Sigmoid"]
-    return convs[:1] + sigmoids
+    return (convs[:1] + convs[-1:] if convs else []) + sigmoids
 
 
 def build_onnx_model(
