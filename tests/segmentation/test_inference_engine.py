@@ -200,13 +200,14 @@ def test_fast_backend_agrees_with_eager_fp32(weights, frames, tmp_path, backend,
     ref = Segmenter(weights, backend="torch-fp32")
     assert fast.backend.value == backend
     test = simulated_calibration_frames(3, seed=12)
-    a = np.stack([fast.segment(f).probability for f in test])
-    b = np.stack([ref.segment(f).probability for f in test])
-    diff = np.abs(a - b)
+    ra, rb = [fast.segment(f) for f in test], [ref.segment(f) for f in test]
+    diff = np.abs(np.stack([r.probability for r in ra]) - np.stack([r.probability for r in rb]))
     assert diff.mean() < mean_tol and diff.max() < max_tol, (
         f"{backend}: mean |Δp| {diff.mean():.4g}, max {diff.max():.4g}"
     )
-    # Second build comes from the on-disk cache.
+    dconf = max(abs(x.confidence - y.confidence) for x, y in zip(ra, rb, strict=True))
+    assert dconf < 0.05, f"{backend}: confidence differs from eager fp32 by up to {dconf:.4f}"
+    # The quantised model went to the on-disk cache.
     assert any(tmp_path.glob(f"segmentation-{backend}-*.onnx"))
 
 
