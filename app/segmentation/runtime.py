@@ -41,6 +41,7 @@ import hashlib
 import logging
 import os
 import tempfile
+import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -458,6 +459,54 @@ def build_onnx_model(
     return data
 
 
+class AdaptiveThreads:
+    """Run each frame on whichever of several ONNX Runtime sessions is currently fastest.
+
+    The sessions differ only in their thread count. On an idle two-core machine two
+    threads are fastest; when other processes load the cores, worker threads wait on each
+    other and one thread wins (measured at load ~5: p50 11.9 ms with one thread, 14.8 ms
+    with two non-spinning, 18.3 ms with two spinning). Every ``explore_every``-th frame
+    runs on another session, so the choice follows the load; outputs do not depend on
+    the thread count beyond float rounding in the fp32 layers.
+    """
+
+    def __init__(self, sessions: dict[int, object], explore_every: int = 16, window: int = 8):
+        if not sessions:
+            raise SegmentationError("AdaptiveThreads needs at least one session")
+        self.sessions = dict(sessions)
+        self.threads = max(self.sessions)  # start with the most threads
+        self.explore_every = explore_every
+        self._times: dict[int, list[float]] = {k: [] for k in self.sessions}
+        self._window = window
+        self._count = 0
+        self._name = next(iter(self.sessions.values())).get_inputs()[0].name
+
+    def _median(self, k: int) -> float:
+        t = self._times[k]
+        return float(np.median(t)) if t else float("inf")
+
+    def __call__(self, batch: np.ndarray) -> np.ndarray:
+        # The exported graph has a fixed batch of 1: run frame by frame (the live path is
+        # one frame at a time anyway).
+        out = np.empty((batch.shape[0], batch.shape[2], batch.shape[3]), np.float32)
+        keys = sorted(self.sessions)
+        for i in range(batch.shape[0]):
+            self._count += 1
+            use = self.threads
+            if len(keys) > 1 and self._count % self.explore_every == 0:
+                use = keys[(keys.index(self.threads) + 1) % len(keys)]
+            t0 = time.perf_counter()
+            out[i] = self.sessions[use].run(None, {self._name: batch[i : i + 1]})[0][0, 0]
+            times = self._times[use]
+            times.append(time.perf_counter() - t0)
+            del times[: -self._window]
+            best = min(keys, key=self._median)
+            if best != self.threads and self._median(best) < 0.9 * self._median(self.threads):
+                log.debug("segmentation: switching ONNX Runtime to %d thread(s)", best)
+                self.threads = best
+        return out
+
+
 def onnx_runner(
     model: SemiResNeXtUnet,
     quantize: bool,
@@ -465,27 +514,24 @@ def onnx_runner(
     cache_dir: Path | None = None,
     threads: int | None = None,
 ) -> Runner:
-    """ONNX Runtime on the folded graph (int8 when ``quantize``)."""
+    """ONNX Runtime on the folded graph (int8 when ``quantize``).
+
+    With ``threads`` unset, sessions with torch's thread count and with one thread are
+    both built and :class:`AdaptiveThreads` picks per frame; ``threads=N`` fixes it.
+    """
     import onnxruntime as ort
 
     data = build_onnx_model(model, quantize, calibration, cache_dir)
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads or torch.get_num_threads()
-    opts.inter_op_num_threads = 1
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    opts.log_severity_level = 3
-    session = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
-    name = session.get_inputs()[0].name
-
-    def run(batch: np.ndarray) -> np.ndarray:
-        # The exported graph has a fixed batch of 1: run frame by frame (the live path is
-        # one frame at a time anyway).
-        out = np.empty((batch.shape[0], batch.shape[2], batch.shape[3]), np.float32)
-        for i in range(batch.shape[0]):
-            out[i] = session.run(None, {name: batch[i : i + 1]})[0][0, 0]
-        return out
-
-    return run
+    counts = {threads} if threads else {torch.get_num_threads(), 1}
+    sessions = {}
+    for n in sorted(counts):
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = n
+        opts.inter_op_num_threads = 1
+        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        opts.log_severity_level = 3
+        sessions[n] = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+    return AdaptiveThreads(sessions)
 
 
 def make_runner(

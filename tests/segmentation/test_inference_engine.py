@@ -246,3 +246,29 @@ def test_probe_rejects_a_backend_that_disagrees(monkeypatch):
     )
     with pytest.raises(SegmentationError, match="disagrees with eager fp32"):
         runtime.make_runner(m, "torch-bf16", probe=probe)
+
+
+class _FakeSession:
+    def __init__(self, delay_s, value):
+        self.delay_s, self.value, self.calls = delay_s, value, 0
+
+    def get_inputs(self):
+        return [type("I", (), {"name": "image"})()]
+
+    def run(self, _outputs, feeds):
+        import time
+
+        self.calls += 1
+        time.sleep(self.delay_s)
+        return [np.full((1, 1) + feeds["image"].shape[2:], self.value, np.float32)]
+
+
+def test_adaptive_threads_moves_to_the_faster_session():
+    slow, fast = _FakeSession(0.004, 0.25), _FakeSession(0.0005, 0.75)
+    runner = runtime.AdaptiveThreads({2: slow, 1: fast}, explore_every=4, window=4)
+    assert runner.threads == 2
+    out = runner(np.zeros((24, 1, 8, 8), np.float32))
+    assert out.shape == (24, 8, 8)
+    assert runner.threads == 1  # explored the one-thread session and kept it
+    assert fast.calls > slow.calls
+    assert set(np.unique(out)) <= {0.25, 0.75}
