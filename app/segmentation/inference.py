@@ -39,7 +39,7 @@ import cv2
 import numpy as np
 
 from app.errors import SegmentationError, SourceError
-from app.segmentation.postprocess import DEFAULT_CONFIG, PostprocessConfig, Verdict, postprocess
+from app.segmentation.postprocess import DEFAULT_CONFIG, PostprocessConfig, Verdict, contact_fraction, postprocess
 
 log = logging.getLogger(__name__)
 
@@ -418,7 +418,8 @@ class Segmenter:
         if self._partner is not None:
             disagreement = np.abs(prob64 - self._partner(batch)[0])
         t2 = time.perf_counter()
-        pp = postprocess(prob64, self.config, disagreement=disagreement)
+        contact = contact_fraction(grey, self.config.dark_column_grey)
+        pp = postprocess(prob64, self.config, disagreement=disagreement, contact=contact)
         mask = _mask_to_input_size(pp.mask, shape)
         centroid = None if pp.centroid_px is None else _map_centroid(pp.centroid_px, shape)
         prob = np.clip(_to_input_size(prob64, shape), 0.0, 1.0)

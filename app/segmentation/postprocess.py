@@ -21,8 +21,10 @@ product of three scores, each in [0, 1]:
     Only when a teacher/student pair is at hand: ``1 - mean |p_T - p_S|`` inside the kept
     component, scaled so a mean disagreement of ``max_disagreement`` gives 0.
 
-The mask is accepted when the confidence reaches ``accept_confidence`` **and** the kept
-area lies within ``[min_area_fraction, max_area_fraction]`` of the image. A map with
+The mask is accepted when the confidence reaches ``accept_confidence``, the kept area
+lies within ``[min_area_fraction, max_area_fraction]`` of the image **and**, when the
+caller passes the frame's :func:`contact_fraction`, at least ``min_contact_fraction`` of
+the image columns show tissue (no air under part of the probe). A map with
 NaN/inf, an empty map and an all-background map give ``no vein`` with confidence 0.
 """
 
@@ -45,6 +47,7 @@ class Verdict(enum.Enum):
     ACCEPTED = "accepted"
     NO_VEIN = "no_vein"  # nothing above threshold survives the morphology
     INVALID_INPUT = "invalid_input"  # NaN/inf/constant image or probability map
+    POOR_CONTACT = "poor_contact"  # part of the probe face images air (black columns)
     AREA_TOO_SMALL = "area_too_small"
     AREA_TOO_LARGE = "area_too_large"
     LOW_CONFIDENCE = "low_confidence"  # margin x concentration x agreement too low
@@ -76,7 +79,18 @@ class PostprocessConfig:
         percentile 0.12 %; below 0.1 % (~4 px at 64 x 64, what survives the opening) or
         above 25 % the mask is rejected.
     accept_confidence : float
-        Confidence at or above which a plausible mask is accepted.
+        Confidence at or above which a plausible mask is accepted. Chosen on the
+        simulated validation set ``data/sim_val_s11.npz`` with the shipped mean-teacher
+        weights of 09:19 (teacher, int8): detections within 1.5 px of the truth had
+        confidence 0.34-0.51 (5th-95th percentile; focal loss makes the network
+        under-confident); 0.3 accepted 82 % of them, 0.5 only 2 %.
+    min_contact_fraction : float
+        Share of image columns that must show tissue (column mean above
+        ``dark_column_grey``) for any mask to be accepted: where the flat probe misses the
+        curved arm the beam images air and the frame is doubtful. 0 disables the check
+        (for scanners whose frames carry black margins).
+    dark_column_grey : float
+        Column mean grey level (0-255) below which a column counts as air.
     max_disagreement : float
         Mean teacher/student disagreement inside the mask at which ``agreement`` is 0.
     """
@@ -89,10 +103,18 @@ class PostprocessConfig:
     halo_px: int = 2
     min_area_fraction: float = 0.001
     max_area_fraction: float = 0.25
-    accept_confidence: float = 0.5
+    accept_confidence: float = 0.3
     max_disagreement: float = 0.5
+    min_contact_fraction: float = 0.85
+    dark_column_grey: float = 12.0
 
     def __post_init__(self) -> None:
+        if not (0.0 <= self.min_contact_fraction <= 1.0):
+            raise ValueError(
+                f"PostprocessConfig.min_contact_fraction must lie in [0, 1], got {self.min_contact_fraction!r}"
+            )
+        if not (math.isfinite(self.dark_column_grey) and 0.0 <= self.dark_column_grey < 255.0):
+            raise ValueError(f"PostprocessConfig.dark_column_grey must lie in [0, 255), got {self.dark_column_grey!r}")
         for name in ("threshold", "mass_floor", "accept_confidence", "max_disagreement"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and 0.0 < value < 1.0):
@@ -260,10 +282,23 @@ def _empty(shape: tuple[int, int], verdict: Verdict, scores: dict | None = None)
     )
 
 
+def contact_fraction(image: np.ndarray, dark_column_grey: float = DEFAULT_CONFIG.dark_column_grey) -> float:
+    """Share of image columns that show tissue: column mean grey above ``dark_column_grey``.
+
+    Parameters
+    ----------
+    image : ndarray, shape (H, W)
+        Grey frame on the 0-255 scale.
+    """
+    image = _check_map(image, "image")
+    return float((image.astype(np.float32).mean(axis=0) > dark_column_grey).mean())
+
+
 def postprocess(
     prob: np.ndarray,
     config: PostprocessConfig = DEFAULT_CONFIG,
     disagreement: np.ndarray | None = None,
+    contact: float | None = None,
 ) -> PostprocessResult:
     """Turn a vein probability map into a kept mask, its centroid and a verdict.
 
@@ -277,6 +312,9 @@ def postprocess(
     disagreement : ndarray, shape (H, W), optional
         Per-pixel ``|p_teacher - p_student|``; lowers the confidence where the two models
         disagree inside the mask.
+    contact : float, optional
+        :func:`contact_fraction` of the input frame; below ``config.min_contact_fraction``
+        the mask is kept but not accepted (``POOR_CONTACT``).
 
     Returns
     -------
@@ -332,7 +370,11 @@ def postprocess(
         "agreement": agreement,
         "area_fraction": area_fraction,
     }
-    if area_fraction < config.min_area_fraction:
+    if contact is not None:
+        scores["contact"] = float(contact)
+    if contact is not None and contact < config.min_contact_fraction:
+        verdict = Verdict.POOR_CONTACT
+    elif area_fraction < config.min_area_fraction:
         verdict = Verdict.AREA_TOO_SMALL
     elif area_fraction > config.max_area_fraction:
         verdict = Verdict.AREA_TOO_LARGE

@@ -272,3 +272,15 @@ def test_adaptive_threads_moves_to_the_faster_session():
     assert runner.threads == 1  # explored the one-thread session and kept it
     assert fast.calls > slow.calls
     assert set(np.unique(out)) <= {0.25, 0.75}
+
+
+def test_air_under_part_of_the_probe_is_not_accepted(oracle_segmenter):
+    from app.segmentation.postprocess import contact_fraction
+
+    img = dark_disk_frame((70, 70), (25, 30), 7)
+    assert contact_fraction(img) == 1.0
+    img[:, 49:] = 3  # the right 30 % images air
+    assert contact_fraction(img) == pytest.approx(49 / 70)
+    res = oracle_segmenter.segment(img)
+    assert res.verdict is Verdict.POOR_CONTACT and not res.accepted
+    assert res.centroid_px is not None  # the mask is still shown, the robot just may not act on it
