@@ -284,3 +284,26 @@ def test_air_under_part_of_the_probe_is_not_accepted(oracle_segmenter):
     res = oracle_segmenter.segment(img)
     assert res.verdict is Verdict.POOR_CONTACT and not res.accepted
     assert res.centroid_px is not None  # the mask is still shown, the robot just may not act on it
+
+
+@pytest.mark.slow
+def test_shipped_weights_load_by_default_and_fast_path_matches_eager(tmp_path):
+    from app.segmentation.weights import DEFAULT_WEIGHTS
+
+    if not DEFAULT_WEIGHTS.is_file():
+        pytest.skip(f"no shipped weights at {DEFAULT_WEIGHTS}")
+    fast = Segmenter(cache_dir=tmp_path)  # defaults: shipped weights, backend auto
+    ref = Segmenter(backend="torch-fp32")
+    assert fast.weights_path == str(DEFAULT_WEIGHTS) and fast.backend is not runtime.Backend.TORCH_FP32
+    frames = simulated_calibration_frames(6, seed=31)
+    ra, rb = [fast.segment(f) for f in frames], [ref.segment(f) for f in frames]
+    diff = np.abs(np.stack([r.probability for r in ra]) - np.stack([r.probability for r in rb]))
+    assert diff.mean() < 0.01, (
+        f"mean |Δp| {diff.mean():.4g} (max {diff.max():.4g}) between {fast.backend.value} and eager fp32"
+    )
+    for x, y in zip(ra, rb, strict=True):
+        assert (x.centroid_px is None) == (y.centroid_px is None)
+        if x.centroid_px is not None:
+            # One boundary pixel flipping on a small vein moves the centroid ~0.5 px.
+            shift = float(np.hypot(x.centroid_px[0] - y.centroid_px[0], x.centroid_px[1] - y.centroid_px[1]))
+            assert shift < 1.0, f"centroid {x.centroid_px} vs eager {y.centroid_px}: {shift:.3f} px"
