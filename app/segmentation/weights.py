@@ -195,6 +195,7 @@ def save_weights(
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     save_file(tensors, str(tmp), metadata=metadata)
+    tmp.chmod(0o644)  # a shipped file must be readable by every user, whatever the umask of the temp file
     tmp.replace(path)
     return path
 
