@@ -11,6 +11,8 @@ Output arrays (one row per frame read; frames a source drops as doubtful are abs
 ``timestamps_s``  (N,) float64, source clock
 ``total_ms``      (N,) float64, per-frame segmentation time
 ``backend``, ``weights``  0-d str arrays
+``uncertainty``   (N, 70, 70) float16 ``|p_teacher - p_student|`` at the delivered frame
+                  size, only with ``--uncertainty`` and a teacher/student weights file
 
 The file is written atomically; if the source fails or the command is interrupted
 midway, the frames done so far are still written before the error is reported.
@@ -89,6 +91,9 @@ def _save(path: Path, rows: list, backend: str, weights: str) -> None:
         "backend": np.array(backend),
         "weights": np.array(weights),
     }
+    if res and all(x.uncertainty is not None for x in res) and len({x.uncertainty.shape for x in res}) == 1:
+        # Teacher/student disagreement at the delivered frame size, float16 to keep files small.
+        arrays["uncertainty"] = np.stack([x.uncertainty for x in res]).astype(np.float16)
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp.npz")
     try:

@@ -86,3 +86,20 @@ def test_segment_live_sim_source_needs_and_honours_frames(weights, tmp_path, cap
     d = np.load(out)
     assert d["masks"].shape == (3, 70, 70) and d["centroids"].shape == (3, 2)
     assert d["indices"].tolist() == [0, 1, 2]
+
+
+def test_uncertainty_maps_are_written(tmp_path):
+    torch.manual_seed(1)
+    pair = save_weights(
+        tmp_path / "mt.safetensors",
+        {"teacher": build_model().eval(), "student": build_model().eval()},
+        primary="teacher",
+    )
+    src = tmp_path / "in.npz"
+    np.savez(src, frames=simulated_calibration_frames(2, seed=23))
+    out = tmp_path / "o.npz"
+    args = ["segment", "--source", str(src), "--output", str(out), "--weights", str(pair), "--backend", "torch-fp32"]
+    assert main([*args, "--uncertainty"]) == 0
+    d = np.load(out)
+    assert d["uncertainty"].shape == (2, 70, 70) and d["uncertainty"].dtype == np.float16
+    assert float(d["uncertainty"].max()) > 0
