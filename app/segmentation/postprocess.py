@@ -5,6 +5,16 @@ The chain follows the paper (Sec. III-C): binarize, **opening** to remove outlie
 and take the **centroid as the mean pixel** of the kept mask, ``x = mean column``,
 ``y = mean row``.
 
+The paper does not size its opening. At the network's 64 x 64 resolution a flattened
+(compressed) vein is 1-2 px high, and an opening with even the smallest 3 x 3 element
+erases it: on the simulated validation set ``data/sim_val_s11.npz`` (shipped weights of
+09:19, int8) the failure rate was 41.6 % with that opening against 18.1 % without, DSC
+0.50 against 0.62. The default opening is therefore an **area opening** (an opening in
+the morphological sense: it removes 8-connected specks under ``min_component_px``
+pixels, whatever their shape, and keeps thin veins): failure 21.7 %, DSC 0.62,
+false-positive rate 15.2 % (cross 3 x 3: 7.6 %, none: 16.5 %). The structuring-element
+opening stays available as ``PostprocessConfig(opening="structural")``.
+
 On top of the paper, every mask gets a scalar **confidence** in [0, 1] and an
 ``accepted`` flag: the robot only moves on an accepted mask. The confidence is the
 product of three scores, each in [0, 1]:
@@ -61,11 +71,15 @@ class PostprocessConfig:
     ----------
     threshold : float
         Vein probability above which a pixel is foreground (``p >= threshold``), in (0, 1).
+    opening : str
+        ``"area"`` (default): remove 8-connected components under ``min_component_px``
+        pixels; ``"structural"``: opening with the ``open_kernel_px`` element.
+    min_component_px : int
+        Smallest component the area opening keeps, in pixels of the probability map.
     open_kernel_px, close_kernel_px : int
-        Side of the elliptical structuring element of the opening / closing, in pixels of
-        the probability map; odd, >= 1 (1 disables the operation). At the network's
-        64 x 64 resolution a 3 x 3 element removes specks of 1-2 px and bridges 1-2 px
-        gaps without eroding the smallest veins (radius ~3 px).
+        Side of the elliptical structuring element of the structural opening / the
+        closing, in pixels of the probability map; odd, >= 1 (1 disables the operation).
+        A 3 x 3 closing bridges 1-2 px gaps.
     connectivity : int
         4 or 8, for the connected components.
     mass_floor : float
@@ -96,6 +110,8 @@ class PostprocessConfig:
     """
 
     threshold: float = 0.5
+    opening: str = "area"
+    min_component_px: int = 3
     open_kernel_px: int = 3
     close_kernel_px: int = 3
     connectivity: int = 8
@@ -123,6 +139,12 @@ class PostprocessConfig:
             value = getattr(self, name)
             if not (isinstance(value, int) and value >= 1 and value % 2 == 1):
                 raise ValueError(f"PostprocessConfig.{name} must be an odd integer >= 1, got {value!r}")
+        if self.opening not in ("area", "structural"):
+            raise ValueError(f"PostprocessConfig.opening must be 'area' or 'structural', got {self.opening!r}")
+        if not (isinstance(self.min_component_px, int) and self.min_component_px >= 1):
+            raise ValueError(
+                f"PostprocessConfig.min_component_px must be an integer >= 1, got {self.min_component_px!r}"
+            )
         if self.connectivity not in (4, 8):
             raise ValueError(f"PostprocessConfig.connectivity must be 4 or 8, got {self.connectivity!r}")
         if not (isinstance(self.halo_px, int) and self.halo_px >= 0):
@@ -239,6 +261,20 @@ def open_close(mask: np.ndarray, open_kernel_px: int = 3, close_kernel_px: int =
     return out
 
 
+def area_open(mask: np.ndarray, min_component_px: int = 3, connectivity: int = 8) -> np.ndarray:
+    """Area opening: remove connected components smaller than ``min_component_px`` pixels.
+
+    Returns
+    -------
+    ndarray, shape (H, W), uint8 in {0, 1}
+    """
+    binary = (_check_map(mask, "mask") > 0).astype(np.uint8)
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(binary, connectivity=connectivity)
+    keep = np.zeros(count, np.uint8)
+    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= min_component_px
+    return keep[labels]
+
+
 def largest_component(mask: np.ndarray, connectivity: int = 8) -> np.ndarray:
     """Keep only the largest connected foreground component.
 
@@ -338,10 +374,12 @@ def postprocess(
         return _empty(shape, Verdict.INVALID_INPUT)
     prob = np.clip(prob, 0.0, 1.0)
 
-    mask = largest_component(
-        open_close(binarize(prob, config.threshold), config.open_kernel_px, config.close_kernel_px),
-        config.connectivity,
-    )
+    binary = binarize(prob, config.threshold)
+    if config.opening == "area":
+        opened = open_close(area_open(binary, config.min_component_px, config.connectivity), 1, config.close_kernel_px)
+    else:
+        opened = open_close(binary, config.open_kernel_px, config.close_kernel_px)
+    mask = largest_component(opened, config.connectivity)
     area_px = int(mask.sum())
     if area_px == 0:
         return _empty(shape, Verdict.NO_VEIN)

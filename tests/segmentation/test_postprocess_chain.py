@@ -156,3 +156,22 @@ def test_random_maps_never_crash_and_stay_in_range(seed):
     assert set(np.unique(res.mask)) <= {0, 1}
     assert (res.centroid_px is None) == (res.area_px == 0)
     assert res.accepted <= (res.confidence >= DEFAULT_CONFIG.accept_confidence)
+
+
+def test_area_opening_removes_specks_but_keeps_a_flattened_vein():
+    from app.segmentation.postprocess import area_open
+
+    mask = np.zeros((64, 64), np.uint8)
+    mask[30:32, 10:30] = 1  # a compressed vein, 2 px high
+    mask[5, 5] = 1  # 1-px speck
+    mask[50, 50:52] = 1  # 2-px speck
+    out = area_open(mask, 3)
+    assert out[5, 5] == 0 and out[50, 50:52].sum() == 0
+    assert out[30:32, 10:30].all()
+    assert open_close(mask, 3, 1)[30:32, 10:30].sum() == 0  # a 3x3 opening erases it
+    flat = postprocess(0.95 * mask.astype(np.float64))
+    assert flat.centroid_px == pytest.approx((19.5, 30.5))
+    structural = postprocess(0.95 * mask.astype(np.float64), PostprocessConfig(opening="structural"))
+    assert structural.verdict is Verdict.NO_VEIN
+    with pytest.raises(ValueError, match="opening"):
+        PostprocessConfig(opening="tophat")
