@@ -1,0 +1,63 @@
+"""The shipped default weights: they load, hold both mean-teacher roles, and give the golden output.
+
+Regenerate the golden file only when the shipped weights are retrained::
+
+    .venv/bin/python tests/segmentation/test_weights_shipped.py --write
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from app.segmentation import augment as aug
+from app.segmentation.model import vein_probability
+from app.segmentation.weights import DEFAULT_WEIGHTS, load_model, read_weights
+
+GOLDEN = Path(__file__).with_name("test_weights_shipped_golden.json")
+#: Max allowed difference of the pooled vein probabilities (float32 CPU kernels differ slightly).
+TOLERANCE = 2e-3
+
+
+def probe_frames() -> np.ndarray:
+    """Four fixed 70×70 frames: dark ellipses of several sizes on speckle."""
+    rng = np.random.default_rng(1234)
+    yy, xx = np.mgrid[:70, :70]
+    out = np.zeros((4, 70, 70), np.uint8)
+    for i, (cx, cy, r) in enumerate([(35, 30, 6), (20, 45, 4), (50, 25, 9), (35, 35, 0)]):
+        img = rng.normal(110, 25, (70, 70))
+        if r:
+            img[((xx - cx) / r) ** 2 + ((yy - cy) / (0.7 * r)) ** 2 < 1] = 15
+        out[i] = np.clip(img, 0, 255)
+    return out
+
+
+def pooled_probabilities(role: str | None = None) -> np.ndarray:
+    model = load_model(DEFAULT_WEIGHTS, role=role)
+    with torch.no_grad():
+        p = vein_probability(model(aug.resize_frames(probe_frames())))
+    return torch.nn.functional.avg_pool2d(p.unsqueeze(1), 8)[:, 0].numpy().astype(np.float64)
+
+
+def test_shipped_weights_load_with_both_roles():
+    states, info = read_weights(DEFAULT_WEIGHTS)
+    assert set(info.roles) == {"teacher", "student"}
+    assert info.primary in info.roles
+    assert info.info.get("method") == "mean_teacher"
+    assert DEFAULT_WEIGHTS.stat().st_size < 25 * 1024 * 1024
+
+
+def test_shipped_weights_golden_output():
+    golden = json.loads(GOLDEN.read_text())
+    for role, expected in golden.items():
+        got = pooled_probabilities(role)
+        diff = float(np.abs(got - np.asarray(expected)).max())
+        assert diff <= TOLERANCE, f"role {role}: pooled probabilities differ from golden by max {diff:.2e}"
+
+
+if __name__ == "__main__" and "--write" in sys.argv:
+    _, info = read_weights(DEFAULT_WEIGHTS)
+    GOLDEN.write_text(json.dumps({r: pooled_probabilities(r).round(6).tolist() for r in info.roles}))
+    print(f"wrote {GOLDEN}")
