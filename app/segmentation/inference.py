@@ -47,8 +47,10 @@ log = logging.getLogger(__name__)
 NET_SIZE_PX = 64
 #: Size of the scanner's frames (rows, cols); they are resized without a note.
 FRAME_SHAPE = (70, 70)
-#: Frames (N) simulated for int8 calibration and for the back-end agreement probe.
-CALIBRATION_FRAMES = 48
+#: Frames (N) simulated for int8 calibration and for the back-end agreement probe. With
+#: the 09:43 shipped weights, 96 frames moved the validation DSC by -0.0026 against eager
+#: fp32, 48 frames by -0.0058 (data/sim_val_s11.npz, 300 frames).
+CALIBRATION_FRAMES = 96
 #: Seed of the simulated calibration volunteers (kept apart from training / test seeds).
 CALIBRATION_SEED = 918_273
 
