@@ -530,6 +530,9 @@ def onnx_runner(
         opts.inter_op_num_threads = 1
         opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         opts.log_severity_level = 3
+        # No busy-waiting between frames: spinning workers steal the core from the rest of
+        # the process (GUI, torch) and, on a loaded machine, were slower (18.3 vs 14.8 ms).
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         sessions[n] = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
     return AdaptiveThreads(sessions)
 
