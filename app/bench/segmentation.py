@@ -138,7 +138,7 @@ def run(quick: bool) -> list[Measurement]:
         fast = Segmenter(weights, backend="auto", cache_dir=cache.name)
         build_s = time.perf_counter() - t0
         eager = Segmenter(weights, backend="torch-fp32")
-        frames, masks = _eval_set(4 if quick else 10, 6 if quick else 10)
+        frames, _ = _eval_set(4 if quick else 10, 6 if quick else 10)
 
         # Interleave fast and eager, frame by frame, so both see the same machine load.
         reps = 30 if quick else 200
@@ -179,10 +179,15 @@ def run(quick: bool) -> list[Measurement]:
         p50_eager1 = float(np.percentile(t_eager1, 50) * 1e3)
         p50_eager_best = min(p50_eager, p50_eager1)
 
-        res_fast = [fast.segment(f) for f in frames]
-        res_eager = [eager.segment(f) for f in frames]
-        ev_fast = evaluate(np.stack([r.mask for r in res_fast]), masks)
-        ev_eager = evaluate(np.stack([r.mask for r in res_eager]), masks)
+        dsc_frames, dsc_masks = _eval_set(6 if quick else 20, 10 if quick else 15)
+        res_fast = [fast.segment(f) for f in dsc_frames]
+        torch.set_num_threads(1)  # same results, and eager runs far faster on a loaded machine
+        try:
+            res_eager = [eager.segment(f) for f in dsc_frames]
+        finally:
+            torch.set_num_threads(threads)
+        ev_fast = evaluate(np.stack([r.mask for r in res_fast]), dsc_masks)
+        ev_eager = evaluate(np.stack([r.mask for r in res_eager]), dsc_masks)
         dsc_fast, dsc_eager = ev_fast.overall.dice.mean, ev_eager.overall.dice.mean
         dsc_change = abs(dsc_fast - dsc_eager) if np.isfinite(dsc_fast) and np.isfinite(dsc_eager) else float("nan")
         backend = fast.backend.value
@@ -227,7 +232,7 @@ def run(quick: bool) -> list[Measurement]:
                 dsc_change,
                 "DSC",
                 0.005,
-                note=f"DSC fast {dsc_fast:.4f} vs eager {dsc_eager:.4f} on {len(frames)} simulated frames; {weights_note}",
+                note=f"DSC fast {dsc_fast:.4f} vs eager {dsc_eager:.4f} on {len(dsc_frames)} simulated frames; {weights_note}",
             ),
             Measurement(
                 SUITE, "backend_build_s", build_s, "s", note="calibration + export + quantisation (cold cache)"
