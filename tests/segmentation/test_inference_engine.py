@@ -292,11 +292,16 @@ def test_shipped_weights_load_by_default_and_fast_path_matches_eager(tmp_path):
 
     if not DEFAULT_WEIGHTS.is_file():
         pytest.skip(f"no shipped weights at {DEFAULT_WEIGHTS}")
-    fast = Segmenter(cache_dir=tmp_path)  # defaults: shipped weights, backend auto
-    ref = Segmenter(backend="torch-fp32")
+    calib = simulated_calibration_frames(24, seed=30)  # fewer than the default 96, to keep the test short
+    fast = Segmenter(cache_dir=tmp_path, calibration_frames=calib)  # shipped weights, backend auto
+    threads = torch.get_num_threads()
+    ref = Segmenter(backend="torch-fp32", threads=1)  # eager with 2 threads stalls on a loaded machine
     assert fast.weights_path == str(DEFAULT_WEIGHTS) and fast.backend is not runtime.Backend.TORCH_FP32
     frames = simulated_calibration_frames(6, seed=31)
-    ra, rb = [fast.segment(f) for f in frames], [ref.segment(f) for f in frames]
+    try:
+        ra, rb = [fast.segment(f) for f in frames], [ref.segment(f) for f in frames]
+    finally:
+        torch.set_num_threads(threads)
     diff = np.abs(np.stack([r.probability for r in ra]) - np.stack([r.probability for r in rb]))
     assert diff.mean() < 0.01, (
         f"mean |Δp| {diff.mean():.4g} (max {diff.max():.4g}) between {fast.backend.value} and eager fp32"
