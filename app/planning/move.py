@@ -175,6 +175,28 @@ def _ruckig(dofs: int, rate_hz: float) -> ruckig.Ruckig:
     return otg
 
 
+def _state_and_target(
+    axis: int, unit: str, current: Mapping[int, float | MotionState], targets: Mapping[int, float]
+) -> tuple[float, float, float, float]:
+    """Current position, velocity, acceleration and the finite target of ``axis``.
+
+    Raises
+    ------
+    PlanningError
+        If the axis has no current state, or its target is not a finite number.
+    """
+    if axis not in current:
+        raise PlanningError(f"axis {axis}: no current state given; read the axes before planning")
+    p, v, a = _as_state(axis, current[axis])
+    try:
+        target = float(targets[axis])
+    except (TypeError, ValueError):
+        raise PlanningError(f"axis {axis}: target {targets[axis]!r} is not a number") from None
+    if not math.isfinite(target):
+        raise PlanningError(f"axis {axis}: target {target!r} {unit} is not a finite number")
+    return p, v, a, target
+
+
 def _as_state(axis: int, value: float | MotionState) -> tuple[float, float, float]:
     if isinstance(value, MotionState):
         p, v, a = value.position, value.velocity, value.acceleration
@@ -251,15 +273,7 @@ def compute_move(
         cfg = config.axes.get(axis)
         if cfg is None:
             raise PlanningError(f"axis {axis} is not configured; axes are {sorted(config.axes)} ({config.path})")
-        if axis not in current:
-            raise PlanningError(f"axis {axis}: no current state given; read the axes before planning")
-        p0[i], v0[i], a0[i] = _as_state(axis, current[axis])
-        try:
-            target = float(targets[axis])
-        except (TypeError, ValueError):
-            raise PlanningError(f"axis {axis}: target {targets[axis]!r} is not a number") from None
-        if not math.isfinite(target):
-            raise PlanningError(f"axis {axis}: target {target!r} {cfg.unit} is not a finite number")
+        p0[i], v0[i], a0[i], target = _state_and_target(axis, cfg.unit, current, targets)
         lim = limits.get(axis) if limits is not None else None
         if lim is None:
             lim = _default_limits(config, axis) if velocity_scale == 1.0 else axis_limits(config, axis, velocity_scale)

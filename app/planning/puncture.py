@@ -32,9 +32,9 @@ from app.planning.move import (
     AxisLimits,
     MotionState,
     PlannedMove,
-    _as_state,
     _check_rate,
     _default_limits,
+    _state_and_target,
     axis_limits,
     kinematic_lists,
     solve,
@@ -356,15 +356,7 @@ def plan_puncture(
         cfg = axes_config.axes.get(axis)
         if cfg is None:
             raise PlanningError(f"axis {axis} is not configured ({axes_config.path})")
-        if axis not in current:
-            raise PlanningError(f"axis {axis}: no current state given; read the axes before planning")
-        start[i], v0[i], a0[i] = _as_state(axis, current[axis])
-        try:
-            target = float(targets[axis])
-        except (TypeError, ValueError):
-            raise PlanningError(f"axis {axis}: target {targets[axis]!r} is not a number") from None
-        if not math.isfinite(target):
-            raise PlanningError(f"axis {axis}: target {target!r} {cfg.unit} is not a finite number")
+        start[i], v0[i], a0[i], target = _state_and_target(axis, cfg.unit, current, targets)
         if not cfg.contains(target):
             raise PlanningError(
                 f"axis {axis} target {target:.4g} {cfg.unit} is outside travel "
