@@ -54,6 +54,7 @@ from app.errors import (
     AxisTimeoutError,
     PlanningError,
 )
+from app.observe import Listeners
 from app.planning.move import compute_move
 from app.planning.trajectory import SampledTrajectory
 
@@ -226,8 +227,7 @@ class SimulatedAxes:
 
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
-        self._listeners: list[StatusListener] = []
-        self._failed_listeners: set[int] = set()
+        self._listeners: Listeners[AxesStatus] = Listeners("axes")
         self._thread: threading.Thread | None = None
         self._stop_thread = threading.Event()
 
@@ -357,17 +357,8 @@ class SimulatedAxes:
         )
 
     def _notify(self) -> None:
-        listeners = list(self._listeners)
-        if not listeners:
-            return
-        snap = self.status()
-        for listener in listeners:
-            try:
-                listener(snap)
-            except Exception:  # a broken view must never stop the axes
-                if id(listener) not in self._failed_listeners:
-                    self._failed_listeners.add(id(listener))
-                    log.exception("axes listener %r failed (reported once)", listener)
+        if self._listeners:
+            self._listeners.notify(self.status())
 
     # --------------------------------------------------------------- protocol
     def connect(self) -> None:
@@ -590,14 +581,7 @@ class SimulatedAxes:
 
     def subscribe(self, listener: StatusListener) -> Callable[[], None]:
         """Call ``listener(status)`` on every state change and periodically during motion."""
-        with self._lock:
-            self._listeners.append(listener)
-
-        def unsubscribe() -> None:
-            with self._lock, contextlib.suppress(ValueError):
-                self._listeners.remove(listener)
-
-        return unsubscribe
+        return self._listeners.add(listener)
 
     # ------------------------------------------------------------ supervision
     def _supervision_clock(self) -> float:

@@ -37,6 +37,7 @@ from app.errors import SourceError, VenibotError
 from app.imaging.anatomy import Volunteer
 from app.imaging.simulator import ForearmSimulator, Needle, ProbeGeometry, ProbePose, ScanState, SimFrame
 from app.imaging.source import Frame, GroundTruth, SourceState, SourceStatus
+from app.observe import Listeners
 
 log = logging.getLogger(__name__)
 
@@ -184,7 +185,7 @@ class SimSource:
         self._last_read = 0.0
         self._fps_est = 0.0
         self._lock = threading.Lock()
-        self._listeners: list[Callable[[Frame], None]] = []
+        self._listeners: Listeners[Frame] = Listeners("sim: frame")
         self.last_frame: Frame | None = None
 
     @classmethod
@@ -284,13 +285,7 @@ class SimSource:
 
     def subscribe(self, listener: Callable[[Frame], None]) -> Callable[[], None]:
         """Call ``listener(frame)`` after every frame read; returns an unsubscribe function."""
-        self._listeners.append(listener)
-
-        def unsubscribe() -> None:
-            if listener in self._listeners:
-                self._listeners.remove(listener)
-
-        return unsubscribe
+        return self._listeners.add(listener)
 
     @property
     def simulator(self) -> ForearmSimulator:
@@ -338,8 +333,7 @@ class SimSource:
         self._last_read = now
         self._index += 1
         self.last_frame = frame
-        for listener in list(self._listeners):
-            listener(frame)
+        self._listeners.notify(frame)
         return frame
 
     def _read_positions(self) -> dict[int, float]:

@@ -42,6 +42,7 @@ import numpy as np
 
 from app.errors import SourceError, SourceTimeoutError
 from app.imaging.source import FRAME_SHAPE, Frame, FrameSource, GroundTruth, SourceState, SourceStatus
+from app.observe import Listeners
 
 log = logging.getLogger(__name__)
 
@@ -324,7 +325,7 @@ class BaseSource:
         self._dropped_nonfinite = 0
         self._dropped_damaged = 0
         self._rate = _RateMeter()
-        self._listeners: list[StatusListener] = []
+        self._listeners: Listeners[SourceStatus] = Listeners("source")
 
     # -- subclass hooks ------------------------------------------------------------------
     def _open(self) -> None:
@@ -350,25 +351,14 @@ class BaseSource:
     def _notify(self) -> None:
         if not self._listeners:
             return
-        snapshot = self.status()
-        for listener in list(self._listeners):
-            try:
-                listener(snapshot)
-            except Exception:  # a broken view must not stop the stream
-                log.exception("%s: status listener %r failed", self.uri, listener)
+        self._listeners.notify(self.status())
 
     def subscribe(self, listener: StatusListener) -> Callable[[], None]:
         """Call ``listener(status)`` on every state change (from the source's threads).
 
         Returns a function that unsubscribes it.
         """
-        self._listeners.append(listener)
-
-        def unsubscribe() -> None:
-            if listener in self._listeners:
-                self._listeners.remove(listener)
-
-        return unsubscribe
+        return self._listeners.add(listener)
 
     def _status_message(self) -> str:
         parts = [self._message] if self._message else []

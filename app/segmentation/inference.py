@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 
 from app.errors import SegmentationError, SourceError
+from app.observe import Listeners
 from app.segmentation.postprocess import DEFAULT_CONFIG, PostprocessConfig, Verdict, contact_fraction, postprocess
 
 log = logging.getLogger(__name__)
@@ -284,7 +285,7 @@ class Segmenter:
         self.config = config
         self._resize = resize_frames
         self._lock = threading.Lock()
-        self._listeners: list[Callable[[SegmentationResult], None]] = []
+        self._listeners: Listeners[SegmentationResult] = Listeners("segmentation")
         self._notes_logged: set[str] = set()
         self._frames = 0
         self._accepted = 0
@@ -321,15 +322,7 @@ class Segmenter:
 
     def subscribe(self, listener: Callable[[SegmentationResult], None]) -> Callable[[], None]:
         """Call ``listener(result)`` after every segmented frame; returns an unsubscribe function."""
-        with self._lock:
-            self._listeners.append(listener)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if listener in self._listeners:
-                    self._listeners.remove(listener)
-
-        return unsubscribe
+        return self._listeners.add(listener)
 
     def snapshot(self) -> SegmenterStatus:
         """Current counters and the last result; never raises."""
@@ -356,12 +349,7 @@ class Segmenter:
             self._accepted += int(result.accepted)
             self._total_ms += result.timings_ms.get("total", 0.0)
             self._last = result
-            listeners = list(self._listeners)
-        for listener in listeners:
-            try:
-                listener(result)
-            except Exception:  # noqa: BLE001 - a faulty view must not stop segmentation
-                log.exception("segmentation listener %r failed", listener)
+        self._listeners.notify(result)
 
     # -- segmentation ----------------------------------------------------------------
 

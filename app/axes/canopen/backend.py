@@ -62,6 +62,7 @@ from app.errors import (
     AxisTimeoutError,
     ConfigError,
 )
+from app.observe import Listeners
 from app.planning.trajectory import SampledTrajectory
 
 logger = logging.getLogger(__name__)
@@ -214,7 +215,7 @@ class CanopenAxes:
         self._outcome = MotionOutcome.NONE
         self._message = ""
         self._error: AxisError | None = None
-        self._listeners: list[StatusListener] = []
+        self._listeners: Listeners[AxesStatus] = Listeners("axes")
         self._network = None
         self._bus_name = ""
         self._control: threading.Thread | None = None
@@ -1343,15 +1344,7 @@ class CanopenAxes:
         return {a: "pdo" if ax.pdo else "sdo" for a, ax in self._axes.items()}
 
     def subscribe(self, listener: StatusListener) -> Callable[[], None]:
-        with self._lock:
-            self._listeners.append(listener)
-
-        def unsubscribe() -> None:
-            with self._lock:
-                if listener in self._listeners:
-                    self._listeners.remove(listener)
-
-        return unsubscribe
+        return self._listeners.add(listener)
 
     def _notify(self, force: bool = False) -> None:
         """Listeners get every state change, and positions at most 25 Hz while moving."""
@@ -1362,12 +1355,7 @@ class CanopenAxes:
                                                                                    BackendState.HOMING)):  # fmt: skip
             return
         self._last_notify_s = now
-        snapshot = self.status()
-        for listener in list(self._listeners):
-            try:
-                listener(snapshot)
-            except Exception:  # noqa: BLE001 - a broken view must not stop the axes
-                logger.exception("status listener")
+        self._listeners.notify(self.status())
 
     def __enter__(self) -> CanopenAxes:
         self.connect()
