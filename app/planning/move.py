@@ -28,7 +28,7 @@ import ruckig
 
 from app.config import AxesConfig, load_axes_config
 from app.errors import PlanningError
-from app.planning.sampling import sample_ruckig
+from app.planning.sampling import end_exactly_at, sample_ruckig
 from app.planning.trajectory import SampledTrajectory
 
 #: Rates the drives accept for cyclic synchronous position streaming, in Hz.
@@ -128,12 +128,7 @@ class PlannedMove:
         """
         rate = self.rate_hz if rate_hz is None else _check_rate(rate_hz)
         time_s, pos, vel, acc, jerk = sample_ruckig(self.trajectory, self.duration_s, rate, len(self.axes))
-        # Ruckig lands on the target to ~1e-14; make the end state exact so followers and
-        # "reached" checks compare against the very number the caller asked for.
-        pos[-1] = self.target
-        vel[-1] = 0.0
-        acc[-1] = 0.0
-        jerk[-1] = 0.0
+        end_exactly_at(self.target, pos, vel, acc, jerk)
         return SampledTrajectory(
             axes=self.axes,
             time_s=time_s,

@@ -39,7 +39,7 @@ from app.planning.move import (
     kinematic_lists,
     solve,
 )
-from app.planning.sampling import sample_sequence
+from app.planning.sampling import end_exactly_at, sample_sequence
 from app.planning.trajectory import SampledTrajectory
 
 #: Depth axis (motor 5) and needle axis (motor 6).
@@ -249,11 +249,7 @@ class PuncturePlan:
         rate = self.rate_hz if rate_hz is None else _check_rate(rate_hz)
         parts = [(p.trajectory, p.duration_s) for p in self.phases]
         time_s, pos, vel, acc, jerk = sample_sequence(parts, rate, len(self.axes))
-        last = self.phases[-1]
-        pos[-1] = last.target
-        vel[-1] = 0.0
-        acc[-1] = 0.0
-        jerk[-1] = 0.0
+        end_exactly_at(self.phases[-1].target, pos, vel, acc, jerk)
         return SampledTrajectory(
             axes=self.axes,
             time_s=time_s,

@@ -164,3 +164,15 @@ def _sample_with_at_time(parts, offsets, times, dof: int, out: np.ndarray) -> No
         p, v, a = traj.at_time(float(t - offsets[k]))
         out[0, dof, i], out[1, dof, i], out[2, dof, i] = p[dof], v[dof], a[dof]
     out[3, dof] = np.gradient(out[2, dof], times) if times.shape[0] > 1 else 0.0
+
+
+def end_exactly_at(target, pos, vel, acc, jerk) -> None:
+    """Make the last sample the exact end state: at ``target``, at rest.
+
+    Ruckig lands on the target to ~1e-14; followers and "reached" checks must compare
+    against the very number the caller asked for.
+    """
+    pos[-1] = target
+    vel[-1] = 0.0
+    acc[-1] = 0.0
+    jerk[-1] = 0.0

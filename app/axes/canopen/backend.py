@@ -502,13 +502,17 @@ class CanopenAxes:
             self._state = BackendState.DISCONNECTED
         self._notify(force=True)
 
-    def _teardown(self) -> None:
+    def _cancel_worker(self) -> None:
+        """Cancel the running long command (home, follow) and wait for its thread."""
         self._cancel.set()
         worker = self._worker
         if worker is not None and worker is not threading.current_thread():
             worker.join(timeout=2.0)
         self._worker = None
         self._cancel.clear()
+
+    def _teardown(self) -> None:
+        self._cancel_worker()
         self._stop.set()
         for thread in (self._control, self._poller):
             if thread is not None and thread is not threading.current_thread():
@@ -1050,12 +1054,7 @@ class CanopenAxes:
             If a drive does not leave fault / quick stop (its fault persists).
         """
         self._require_connected()
-        self._cancel.set()
-        worker = self._worker
-        if worker is not None and worker is not threading.current_thread():
-            worker.join(timeout=2.0)
-        self._worker = None
-        self._cancel.clear()
+        self._cancel_worker()
         self._stream = None
         for ax in self._axes.values():
             ax.target_counts = ax.position_counts
