@@ -38,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--backend",
         default="auto",
-        choices=["auto", "onnx-int8", "onnx-fp32", "torch-bf16", "torch-fp32"],
+        choices=["auto", "openvino-int8", "onnx-int8", "onnx-fp32", "torch-bf16", "torch-fp32"],
         help="inference back-end (default: fastest that agrees with eager fp32)",
     )
     p.add_argument(

@@ -349,6 +349,9 @@ class SimFrame:
 COLLAPSED_HALF_HEIGHT_MM = 0.12
 #: Width over which the coupling goes from none to full as the gel gap closes, mm.
 COUPLING_RAMP_MM = 0.15
+#: The lumen is labeled where the coupling (amplitude factor) reaches this: at 0.2 (-14 dB)
+#: the tissue around it is still far above the noise floor and the lumen plainly visible.
+LABEL_MIN_COUPLING = 0.2
 #: Elevational decorrelation length of the speckle when moving along the arm, mm.
 ELEVATION_DECORRELATION_MM = 1.5
 #: Sigma of the elevation (slice thickness) beam profile, mm (~1.4 mm FWHM).
@@ -621,7 +624,7 @@ class ForearmSimulator:
         # Ground truth at pixel resolution: the lumen where the probe couples (> half).
         bridge_px = (pose.indentation_mm - self.skin_sag_mm(pose.lateral_mm + self._xp * cos_yaw)) + state.gel_mm
         coupled_px = bridge_px > 0.0  # any signal at all
-        contact_px = bridge_px >= 0.5 * COUPLING_RAMP_MM  # coupled well enough to delineate the vein
+        contact_px = bridge_px >= LABEL_MIN_COUPLING * COUPLING_RAMP_MM  # coupled well enough to delineate the vein
         mask = self._ellipse_mask(vein) & contact_px[None, :] if vein is not None else np.zeros((p.rows, p.cols), bool)
         amask = self._ellipse_mask(artery) & contact_px[None, :] if artery is not None else np.zeros_like(mask)
         mask &= ~amask

@@ -31,6 +31,7 @@ are written here.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -203,6 +204,36 @@ def resize_frames(frames: np.ndarray | torch.Tensor, size_px: int = INPUT_SIZE_P
     if t.shape[-2:] != (size_px, size_px):
         t = F.interpolate(t, size=(size_px, size_px), mode="bilinear", align_corners=False, antialias=True)
     return t.clamp(0.0, 1.0).contiguous()
+
+
+#: Largest frame side resampled by matrix products (its identity image is side² floats).
+_MAX_MATRIX_SIDE_PX = 2048
+
+
+@functools.lru_cache(maxsize=16)
+def _resize_matrix(n_in: int, n_out: int) -> np.ndarray:
+    # The (n_out, n_in) matrix R with resize(X) = R_h X R_w^T: F.interpolate of an identity
+    # image along its rows only gives R itself.
+    eye = torch.eye(n_in, dtype=torch.float64)[None, None]
+    out = F.interpolate(eye, size=(n_out, n_in), mode="bilinear", align_corners=False, antialias=True)
+    return np.ascontiguousarray(out[0, 0].numpy(), dtype=np.float32)
+
+
+def resize_frame(grey: np.ndarray, size_px: int = INPUT_SIZE_PX) -> np.ndarray:
+    """One finite grey frame ``(H, W)`` (0-255) to a ``(1, 1, size, size)`` float32 batch in [0, 1].
+
+    The same map as :func:`resize_frames` (anti-aliased bilinear is separable and linear,
+    so it is two small matrix products), without torch's thread pool on the live path.
+    """
+    g = np.asarray(grey, np.float32)
+    if g.ndim != 2:
+        raise SegmentationError(f"frame must be an (H, W) grey image, got shape {g.shape}")
+    h, w = g.shape
+    if max(h, w) > _MAX_MATRIX_SIDE_PX:  # the identity image would be large: resample in torch
+        return resize_frames(g[None], size_px).numpy()
+    if (h, w) != (size_px, size_px):
+        g = _resize_matrix(h, size_px) @ g @ _resize_matrix(w, size_px).T
+    return np.clip(g * np.float32(1.0 / 255.0), 0.0, 1.0, dtype=np.float32)[None, None]
 
 
 def resize_masks(masks: np.ndarray | torch.Tensor, size_px: int = INPUT_SIZE_PX, soft: bool = True) -> torch.Tensor:

@@ -6,7 +6,8 @@ a :class:`SegmentationResult`:
 
 1. **preprocess** - colour -> grey (one note per Segmenter), then exactly the training
    transform (:func:`app.segmentation.augment.resize_frames`: /255, bilinear anti-aliased
-   resize to 64 x 64);
+   resize to 64 x 64; per frame the same linear map as two matrix products,
+   :func:`~app.segmentation.augment.resize_frame`);
 2. **network** -> vein probability at 64 x 64;
 3. **post-process** at 64 x 64 (:func:`app.segmentation.postprocess.postprocess`: binarize,
    opening, closing, largest component, mean-pixel centroid, confidence/reject);
@@ -261,7 +262,7 @@ class Segmenter:
 
         from app.errors import WeightsError
         from app.segmentation import runtime
-        from app.segmentation.augment import resize_frames
+        from app.segmentation.augment import resize_frame, resize_frames
         from app.segmentation.model import SemiResNeXtUnet
         from app.segmentation.weights import DEFAULT_WEIGHTS, read_weights
 
@@ -283,7 +284,8 @@ class Segmenter:
         self.weights_info = info
         self.role = role
         self.config = config
-        self._resize = resize_frames
+        self._resize = resize_frames  # batches (calibration)
+        self._resize_one = resize_frame  # the live path: the same map, no torch thread pool
         self._lock = threading.Lock()
         self._listeners: Listeners[SegmentationResult] = Listeners("segmentation")
         self._notes_logged: set[str] = set()
@@ -293,7 +295,7 @@ class Segmenter:
         self._last: SegmentationResult | None = None
 
         calib = None
-        if backend in ("auto", runtime.Backend.ONNX_INT8.value, runtime.Backend.ONNX_INT8):
+        if runtime.needs_calibration(backend):
             raw = calibration_frames if calibration_frames is not None else simulated_calibration_frames()
             calib = self._resize(np.asarray(raw, np.float32)).numpy()
         cache = Path(cache_dir) if cache_dir is not None else None
@@ -401,7 +403,7 @@ class Segmenter:
             resized = f"frame of {shape[0]}x{shape[1]} px resized to {NET_SIZE_PX}x{NET_SIZE_PX}, mask mapped back"
             notes.append(resized)
             self._note("resize", resized)
-        batch = self._resize(grey[None]).numpy()
+        batch = self._resize_one(grey)
         t1 = time.perf_counter()
         prob64 = self._runner(batch)[0]
         disagreement = None

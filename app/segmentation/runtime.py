@@ -2,17 +2,16 @@
 
 The network (~1.5 GMAC per 64 x 64 frame) runs in plain eager fp32 PyTorch in ~20 ms on
 two cores, three times over the live budget. The back-ends here run the **same network
-with the same weights**, re-expressed for inference by exact algebra, then optionally
-quantised:
+with the same weights**, re-expressed for inference by exact algebra, then quantised:
 
 1. :func:`inference_graph` rewrites the trained :class:`~app.segmentation.model.SemiResNeXtUnet`
    without changing its function (max |Δlogit| ~1e-6 in fp32):
 
-   * every batch norm is folded into the convolution before it;
-   * each 3 x 3 stride-2 transposed convolution (``padding=1, output_padding=1``) becomes
-     four small convolutions, one per output phase (1 x 1, 1 x 2, 2 x 1, 2 x 2 taps), and a
-     pixel shuffle: quantised runtimes have no fast transposed convolution, they have fast
-     convolutions;
+   * every batch norm is folded into the convolution (or transposed convolution) before it;
+   * for ONNX Runtime, each 3 x 3 stride-2 transposed convolution (``padding=1,
+     output_padding=1``) becomes four small convolutions, one per output phase (1 x 1,
+     1 x 2, 2 x 1, 2 x 2 taps), and a pixel shuffle: ONNX Runtime has no fast int8
+     transposed convolution. OpenVINO has one, and there the transposed convolutions stay;
    * the 32-group ResNeXt 3 x 3 convolutions (4-8 channels per group) are merged into 4
      groups with block-diagonal weights: more MACs, but a few large GEMMs beat 32 tiny ones;
    * each convolution on a skip concatenation ``conv(cat([u, s]))`` becomes
@@ -20,17 +19,21 @@ quantised:
    * the two-class softmax head becomes ``sigmoid(l_vein - l_background)``, one output
      channel (identical maths), so the runtime returns the vein probability directly.
 
-2. :data:`Backend.ONNX_INT8` exports that graph to ONNX and quantises it statically with
-   ONNX Runtime (QDQ, per-channel symmetric int8 weights, uint8 activations calibrated on
-   ultrasound frames), which uses the AVX-512 VNNI int8 kernels of this CPU. The first
-   convolution (raw image), the one-channel head and the sigmoid stay fp32.
+2. The graph is exported to ONNX and quantised statically with ONNX Runtime's tools (QDQ,
+   per-channel symmetric int8 weights, uint8 activations calibrated on ultrasound frames).
+   The first convolution (raw image), the one-channel head and the sigmoid stay in float.
    The quantised model is cached on disk, keyed by the weights' content, the calibration
-   frames and the ONNX Runtime version.
+   frames, the graph variant and the ONNX Runtime version. It runs on
 
-Choice (measured by ``venibot bench --suite segmentation``): ONNX int8 first, then
-ONNX fp32, then bf16 autocast (oneDNN, AVX-512 BF16) of the folded graph, then plain
-eager fp32. ``backend="auto"`` walks :data:`FALLBACK_CHAIN` and takes the first one that
-builds and agrees with the eager fp32 reference on a probe batch.
+   * :data:`Backend.OPENVINO_INT8`: OpenVINO's CPU plugin (oneDNN brgemm int8 kernels on
+     AVX-512 VNNI, float layers in bf16 where the CPU has AVX-512 BF16), or
+   * :data:`Backend.ONNX_INT8`: ONNX Runtime's VNNI int8 kernels.
+
+Choice (measured by ``venibot bench --suite segmentation``; network alone, idle two-core
+AVX-512 machine, p50): OpenVINO int8 4.7 ms on two threads (8.8 ms on one), ONNX Runtime
+int8 7.5 ms on two threads (10.8 on one), eager fp32 ~22 ms. ``backend="auto"`` walks
+:data:`FALLBACK_CHAIN` and takes the first one that builds and agrees with the eager fp32
+reference on a probe batch.
 """
 
 from __future__ import annotations
@@ -57,12 +60,13 @@ from app.segmentation.model import INPUT_SIZE_PX, SemiResNeXtUnet
 log = logging.getLogger(__name__)
 
 #: Version of the graph rewrite and quantisation recipe; part of the cache key.
-RECIPE_VERSION = "7"
+RECIPE_VERSION = "8"
 
 
 class Backend(enum.Enum):
     """Ways to run the network on the CPU."""
 
+    OPENVINO_INT8 = "openvino-int8"  # OpenVINO, the same static int8 model (VNNI, bf16)
     ONNX_INT8 = "onnx-int8"  # ONNX Runtime, static int8 (VNNI)
     ONNX_FP32 = "onnx-fp32"  # ONNX Runtime, fp32, folded graph
     TORCH_BF16 = "torch-bf16"  # folded graph, bf16 autocast, channels_last (oneDNN)
@@ -70,12 +74,15 @@ class Backend(enum.Enum):
 
 
 #: Order tried by ``backend="auto"``.
-FALLBACK_CHAIN = (Backend.ONNX_INT8, Backend.ONNX_FP32, Backend.TORCH_BF16, Backend.TORCH_FP32)
+FALLBACK_CHAIN = (Backend.OPENVINO_INT8, Backend.ONNX_INT8, Backend.ONNX_FP32, Backend.TORCH_BF16, Backend.TORCH_FP32)
+#: Back-ends that run the statically quantised model (they need calibration frames).
+INT8_BACKENDS = (Backend.OPENVINO_INT8, Backend.ONNX_INT8)
 #: Frames of the probe batch a candidate back-end is checked on.
 PROBE_FRAMES = 8
 #: Mean |Δp| (vein probability, over all probe pixels) tolerated against eager fp32 when a
 #: back-end is validated; a broken export or calibration is far above these.
 MAX_PROBE_DIFF = {
+    Backend.OPENVINO_INT8: 0.02,
     Backend.ONNX_INT8: 0.02,
     Backend.ONNX_FP32: 1e-4,
     Backend.TORCH_BF16: 0.01,
@@ -205,6 +212,31 @@ class SubPixelDeconv(nn.Module):
         return F.pixel_shuffle(torch.stack(ys, dim=2).reshape(n, 4 * c, h, w), 2)
 
 
+class FoldedDeconv(nn.Module):
+    """``ConvTranspose2d`` + BN + ReLU with the batch norm folded into the transposed convolution."""
+
+    def __init__(self, deconv: nn.ConvTranspose2d, bn: nn.BatchNorm2d):
+        super().__init__()
+        scale, shift = _bn_scale_shift(bn)
+        self.deconv = nn.ConvTranspose2d(
+            deconv.in_channels,
+            deconv.out_channels,
+            deconv.kernel_size,
+            stride=deconv.stride,
+            padding=deconv.padding,
+            output_padding=deconv.output_padding,
+            groups=deconv.groups,
+            bias=True,
+        )
+        bias = deconv.bias.detach() if deconv.bias is not None else torch.zeros(deconv.out_channels)
+        # ConvTranspose2d weights are (C_in, C_out / groups, kH, kW): scale along dim 1.
+        self.deconv.weight.data = deconv.weight.detach() * scale[None, :, None, None]
+        self.deconv.bias.data = bias * scale + shift
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.deconv(x))
+
+
 class SplitConcatConv(nn.Module):
     """``relu(conv(cat([u, s], 1)))`` as ``relu(conv_u(u) + conv_s(s))`` (exact, linear).
 
@@ -246,11 +278,14 @@ class InferenceNet(nn.Module):
 
     ``forward(x)``: ``(B, 1, 64, 64)`` float images in [0, 1] -> ``(B, 1, 64, 64)``
     vein probability, equal to ``softmax(model(x), 1)[:, 1:2]`` up to float rounding.
+    ``transposed_deconv`` keeps the transposed convolutions (BN folded) instead of the
+    phase convolutions, for runtimes with a fast int8 transposed convolution.
     """
 
-    def __init__(self, model: SemiResNeXtUnet):
+    def __init__(self, model: SemiResNeXtUnet, transposed_deconv: bool = False):
         super().__init__()
         m = model.eval()
+        up = FoldedDeconv if transposed_deconv else SubPixelDeconv
 
         def cbr(seq: nn.Sequential) -> ConvReLU:
             return ConvReLU(_fold_conv_bn(seq[0], seq[1]))
@@ -259,13 +294,13 @@ class InferenceNet(nn.Module):
         self.pool = copy.deepcopy(m.pool)
         self.conv2 = nn.Sequential(*[_Bottleneck(b) for b in m.conv2])
         self.conv3 = nn.Sequential(*[_Bottleneck(b) for b in m.conv3])
-        self.deconv4 = SubPixelDeconv(m.deconv4[0], m.deconv4[1])
+        self.deconv4 = up(m.deconv4[0], m.deconv4[1])
         self.conv5 = SplitConcatConv(_fold_conv_bn(m.conv5[0], m.conv5[1]), m.deconv4[0].out_channels)
         self.conv6 = cbr(m.conv6)
-        self.deconv7 = SubPixelDeconv(m.deconv7[0], m.deconv7[1])
+        self.deconv7 = up(m.deconv7[0], m.deconv7[1])
         self.conv8 = SplitConcatConv(_fold_conv_bn(m.conv8[0], m.conv8[1]), m.deconv7[0].out_channels)
         self.conv9 = cbr(m.conv9)
-        self.deconv10 = SubPixelDeconv(m.deconv10[0], m.deconv10[1])
+        self.deconv10 = up(m.deconv10[0], m.deconv10[1])
         self.conv11 = SplitConcatConv(_fold_conv_bn(m.conv11[0], m.conv11[1]), m.deconv10[0].out_channels)
         self.conv12 = cbr(m.conv12)
         head = m.conv13
@@ -283,10 +318,10 @@ class InferenceNet(nn.Module):
         return torch.sigmoid(self.head(c12))
 
 
-def inference_graph(model: SemiResNeXtUnet) -> InferenceNet:
+def inference_graph(model: SemiResNeXtUnet, transposed_deconv: bool = False) -> InferenceNet:
     """Exact inference rewrite of ``model`` (see the module docstring); eval mode, no grad."""
     with torch.no_grad():
-        net = InferenceNet(model).eval()
+        net = InferenceNet(model, transposed_deconv).eval()
     for p in net.parameters():
         p.requires_grad_(False)
     return net
@@ -327,11 +362,11 @@ def bf16_runner(model: SemiResNeXtUnet) -> Runner:
     return run
 
 
-def _content_key(model: nn.Module, calibration: np.ndarray | None, backend: Backend) -> str:
+def _content_key(model: nn.Module, calibration: np.ndarray | None, variant: str) -> str:
     import onnxruntime
 
     h = hashlib.sha256()
-    h.update(f"{RECIPE_VERSION}|{backend.value}|{onnxruntime.__version__}|{torch.__version__}".encode())
+    h.update(f"{RECIPE_VERSION}|{variant}|{onnxruntime.__version__}|{torch.__version__}".encode())
     for key, t in sorted(model.state_dict().items()):
         h.update(key.encode())
         h.update(t.detach().cpu().contiguous().float().numpy().tobytes())
@@ -398,6 +433,7 @@ def build_onnx_model(
     quantize: bool,
     calibration: np.ndarray | None = None,
     cache_dir: Path | None = None,
+    transposed_deconv: bool = False,
 ) -> bytes:
     """ONNX bytes of the folded graph, int8-quantised when ``quantize`` (cached on disk).
 
@@ -408,19 +444,21 @@ def build_onnx_model(
     cache_dir : Path, optional
         Where quantised models are kept; default :func:`default_cache_dir`. An unwritable
         cache is skipped with a log line.
+    transposed_deconv : bool
+        Keep the transposed convolutions (for OpenVINO) instead of phase convolutions.
     """
-    backend = Backend.ONNX_INT8 if quantize else Backend.ONNX_FP32
     if quantize and (calibration is None or calibration.ndim != 4 or calibration.shape[0] < 1):
         raise SegmentationError("int8 quantisation needs calibration frames of shape (N, 1, 64, 64), N >= 1")
-    key = _content_key(model, calibration if quantize else None, backend)
+    variant = ("int8" if quantize else "fp32") + ("-tdeconv" if transposed_deconv else "")
+    key = _content_key(model, calibration if quantize else None, variant)
     cache_dir = default_cache_dir() if cache_dir is None else Path(cache_dir)
-    cached = cache_dir / f"segmentation-{backend.value}-{key}.onnx"
+    cached = cache_dir / f"segmentation-onnx-{variant}-{key}.onnx"
     if cached.is_file():
         try:
             return cached.read_bytes()
         except OSError as exc:
             log.info("cannot read cached %s (%s); rebuilding", cached, exc)
-    net = inference_graph(model)
+    net = inference_graph(model, transposed_deconv)
     with tempfile.TemporaryDirectory(prefix="venibot-onnx-") as tmp:
         fp32 = Path(tmp) / "fp32.onnx"
         export_onnx(net, fp32)
@@ -459,27 +497,35 @@ def build_onnx_model(
     return data
 
 
-class AdaptiveThreads:
-    """Run each frame on whichever of several ONNX Runtime sessions is currently fastest.
+FrameRunner = Callable[[np.ndarray], np.ndarray]
+"""One frame: ``(1, 1, 64, 64)`` float32 -> ``(64, 64)`` float32 vein probability."""
 
-    The sessions differ only in their thread count. On an idle two-core machine two
+
+class AdaptiveThreads:
+    """Run each frame on whichever of several compiled models is currently fastest.
+
+    The models differ only in their thread count. On an idle two-core machine two
     threads are fastest; when other processes load the cores, worker threads wait on each
-    other and one thread wins (measured at load ~5: p50 11.9 ms with one thread, 14.8 ms
-    with two non-spinning, 18.3 ms with two spinning). Every ``explore_every``-th frame
-    runs on another session, so the choice follows the load; outputs do not depend on
-    the thread count beyond float rounding in the fp32 layers.
+    other and one thread wins (measured with ONNX Runtime at load ~5: p50 11.9 ms with one
+    thread, 14.8 ms with two non-spinning, 18.3 ms with two spinning). Every
+    ``explore_every``-th frame runs on another model, so the choice follows the load;
+    outputs do not depend on the thread count beyond float rounding in the float layers.
+
+    Parameters
+    ----------
+    runners : dict of int to FrameRunner
+        Thread count -> a one-frame runner.
     """
 
-    def __init__(self, sessions: dict[int, object], explore_every: int = 16, window: int = 8):
-        if not sessions:
-            raise SegmentationError("AdaptiveThreads needs at least one session")
-        self.sessions = dict(sessions)
-        self.threads = max(self.sessions)  # start with the most threads
+    def __init__(self, runners: dict[int, FrameRunner], explore_every: int = 16, window: int = 8):
+        if not runners:
+            raise SegmentationError("AdaptiveThreads needs at least one runner")
+        self.runners = dict(runners)
+        self.threads = max(self.runners)  # start with the most threads
         self.explore_every = explore_every
-        self._times: dict[int, list[float]] = {k: [] for k in self.sessions}
+        self._times: dict[int, list[float]] = {k: [] for k in self.runners}
         self._window = window
         self._count = 0
-        self._name = next(iter(self.sessions.values())).get_inputs()[0].name
 
     def _median(self, k: int) -> float:
         t = self._times[k]
@@ -489,22 +535,26 @@ class AdaptiveThreads:
         # The exported graph has a fixed batch of 1: run frame by frame (the live path is
         # one frame at a time anyway).
         out = np.empty((batch.shape[0], batch.shape[2], batch.shape[3]), np.float32)
-        keys = sorted(self.sessions)
+        keys = sorted(self.runners)
         for i in range(batch.shape[0]):
             self._count += 1
             use = self.threads
             if len(keys) > 1 and self._count % self.explore_every == 0:
                 use = keys[(keys.index(self.threads) + 1) % len(keys)]
             t0 = time.perf_counter()
-            out[i] = self.sessions[use].run(None, {self._name: batch[i : i + 1]})[0][0, 0]
+            out[i] = self.runners[use](batch[i : i + 1])
             times = self._times[use]
             times.append(time.perf_counter() - t0)
             del times[: -self._window]
             best = min(keys, key=self._median)
             if best != self.threads and self._median(best) < 0.9 * self._median(self.threads):
-                log.debug("segmentation: switching ONNX Runtime to %d thread(s)", best)
+                log.debug("segmentation: switching to %d thread(s)", best)
                 self.threads = best
         return out
+
+
+def _thread_counts(threads: int | None) -> set[int]:
+    return {threads} if threads else {torch.get_num_threads(), 1}
 
 
 def onnx_runner(
@@ -522,9 +572,8 @@ def onnx_runner(
     import onnxruntime as ort
 
     data = build_onnx_model(model, quantize, calibration, cache_dir)
-    counts = {threads} if threads else {torch.get_num_threads(), 1}
-    sessions = {}
-    for n in sorted(counts):
+    runners: dict[int, FrameRunner] = {}
+    for n in sorted(_thread_counts(threads)):
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = n
         opts.inter_op_num_threads = 1
@@ -533,8 +582,59 @@ def onnx_runner(
         # No busy-waiting between frames: spinning workers steal the core from the rest of
         # the process (GUI, torch) and, on a loaded machine, were slower (18.3 vs 14.8 ms).
         opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        sessions[n] = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
-    return AdaptiveThreads(sessions)
+        session = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
+        name = session.get_inputs()[0].name
+        runners[n] = lambda x, s=session, k=name: s.run(None, {k: x})[0][0, 0]
+    return AdaptiveThreads(runners)
+
+
+def openvino_runner(
+    model: SemiResNeXtUnet,
+    calibration: np.ndarray,
+    cache_dir: Path | None = None,
+    threads: int | None = None,
+) -> Runner:
+    """OpenVINO on the int8 QDQ model with transposed convolutions kept.
+
+    Float layers run in bf16 where the CPU has AVX-512 BF16 (``INFERENCE_PRECISION_HINT``),
+    else fp32. Threads as in :func:`onnx_runner`. Measured (idle, one frame, p50): 4.7 ms
+    on two threads against 5.8 ms for the phase-convolution graph.
+    """
+    import openvino as ov
+
+    data = build_onnx_model(model, True, calibration, cache_dir, transposed_deconv=True)
+    core = ov.Core()
+    bf16 = "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+    ov_model = core.read_model(data)
+    runners: dict[int, FrameRunner] = {}
+    for n in sorted(_thread_counts(threads)):
+        config = {
+            "INFERENCE_NUM_THREADS": n,
+            "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32",
+            "PERFORMANCE_HINT": "LATENCY",
+            "NUM_STREAMS": 1,
+        }
+        runners[n] = _openvino_frame_runner(core.compile_model(ov_model, "CPU", config).create_infer_request())
+    return AdaptiveThreads(runners)
+
+
+def _openvino_frame_runner(request) -> FrameRunner:
+    # Write into the request's own input tensor: no per-call dispatch or copies of dicts.
+    image = request.get_input_tensor().data
+
+    def run(x: np.ndarray) -> np.ndarray:
+        image[...] = x
+        request.infer()
+        return request.get_output_tensor().data[0, 0].copy()
+
+    return run
+
+
+def needs_calibration(backend: Backend | str) -> bool:
+    """Whether ``backend`` (a :class:`Backend`, its value or ``"auto"``) may quantise to int8."""
+    if backend == "auto":
+        return True
+    return any(backend is b or backend == b.value for b in INT8_BACKENDS)
 
 
 def make_runner(
@@ -551,7 +651,7 @@ def make_runner(
     backend : Backend or str
         A :class:`Backend` (or its value), or ``"auto"``.
     calibration : ndarray, shape (N, 1, 64, 64), optional
-        Frames for int8 calibration; without them ``ONNX_INT8`` is skipped.
+        Frames for int8 calibration; without them the int8 back-ends are skipped.
     probe : ndarray, shape (N, 1, 64, 64), optional
         Frames on which each candidate is checked against eager fp32 (mean |Δp| within
         :data:`MAX_PROBE_DIFF`); default: the calibration frames, else none.
@@ -583,11 +683,13 @@ def make_runner(
         try:
             if candidate is Backend.TORCH_FP32:
                 return reference, candidate
-            if candidate is Backend.ONNX_INT8 and calibration is None:
+            if candidate in INT8_BACKENDS and calibration is None:
                 raise SegmentationError("no calibration frames given")
             if candidate is Backend.TORCH_BF16 and not torch.backends.mkldnn.is_available():
                 raise SegmentationError("oneDNN is not available in this torch build")
-            if candidate in (Backend.ONNX_INT8, Backend.ONNX_FP32):
+            if candidate is Backend.OPENVINO_INT8:
+                runner = openvino_runner(model, calibration, cache_dir)
+            elif candidate in (Backend.ONNX_INT8, Backend.ONNX_FP32):
                 runner = onnx_runner(model, candidate is Backend.ONNX_INT8, calibration, cache_dir)
             else:
                 runner = bf16_runner(model)

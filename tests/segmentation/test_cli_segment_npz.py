@@ -103,3 +103,16 @@ def test_uncertainty_maps_are_written(tmp_path):
     d = np.load(out)
     assert d["uncertainty"].shape == (2, 70, 70) and d["uncertainty"].dtype == np.float16
     assert float(d["uncertainty"].max()) > 0
+
+
+def test_backend_choices_are_the_runtime_back_ends():
+    import argparse
+
+    from app.cli import segment as cli_segment
+    from app.segmentation.runtime import Backend
+
+    parser = argparse.ArgumentParser()
+    cli_segment.register(parser.add_subparsers())
+    sub = parser._subparsers._group_actions[0].choices["segment"]
+    (action,) = [a for a in sub._actions if a.dest == "backend"]
+    assert action.choices == ["auto", *(b.value for b in Backend)]

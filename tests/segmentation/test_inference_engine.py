@@ -183,19 +183,27 @@ def test_unknown_backend_refused(weights):
         Segmenter(weights, backend="tpu")
 
 
-def test_folded_graph_is_exact():
+@pytest.mark.parametrize("transposed_deconv", [False, True])
+def test_folded_graph_is_exact(transposed_deconv):
     m = _model(7)
     x = torch.rand(1, 1, 64, 64)
     with torch.inference_mode():
         ref = torch.softmax(m(x), 1)[:, 1:2]
-        got = runtime.inference_graph(m)(x)
+        got = runtime.inference_graph(m, transposed_deconv)(x)
     diff = float((got - ref).abs().max())
     assert diff < 1e-5, f"folded graph max |Δp| {diff:.3g}"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("backend", "mean_tol", "max_tol"), [("onnx-fp32", 1e-5, 1e-3), ("onnx-int8", 0.02, 0.5)])
-def test_fast_backend_agrees_with_eager_fp32(weights, frames, tmp_path, backend, mean_tol, max_tol):
+@pytest.mark.parametrize(
+    ("backend", "mean_tol", "max_tol", "cached"),
+    [
+        ("onnx-fp32", 1e-5, 1e-3, "onnx-fp32"),
+        ("onnx-int8", 0.02, 0.5, "onnx-int8"),
+        ("openvino-int8", 0.02, 0.5, "onnx-int8-tdeconv"),
+    ],
+)
+def test_fast_backend_agrees_with_eager_fp32(weights, frames, tmp_path, backend, mean_tol, max_tol, cached):
     fast = Segmenter(weights, backend=backend, calibration_frames=frames, cache_dir=tmp_path)
     ref = Segmenter(weights, backend="torch-fp32")
     assert fast.backend.value == backend
@@ -208,7 +216,7 @@ def test_fast_backend_agrees_with_eager_fp32(weights, frames, tmp_path, backend,
     dconf = max(abs(x.confidence - y.confidence) for x, y in zip(ra, rb, strict=True))
     assert dconf < 0.05, f"{backend}: confidence differs from eager fp32 by up to {dconf:.4f}"
     # The quantised model went to the on-disk cache.
-    assert any(tmp_path.glob(f"segmentation-{backend}-*.onnx"))
+    assert any(tmp_path.glob(f"segmentation-{cached}-*.onnx"))
 
 
 def test_teacher_student_uncertainty(pair_weights, fp32_segmenter, frames):
@@ -220,6 +228,20 @@ def test_teacher_student_uncertainty(pair_weights, fp32_segmenter, frames):
     assert fp32_segmenter.segment(frames[0]).uncertainty is None  # single-model file
 
 
+def test_auto_falls_back_to_onnxruntime_when_openvino_is_missing(monkeypatch):
+    m = _model(8)
+    probe = np.random.default_rng(0).random((2, 1, 64, 64), dtype=np.float32)
+
+    def no_ov(*args, **kwargs):
+        raise ImportError("No module named 'openvino'")
+
+    monkeypatch.setattr(runtime, "openvino_runner", no_ov)
+    _, used = runtime.make_runner(m, "auto", calibration=probe)
+    assert used is runtime.Backend.ONNX_INT8
+    with pytest.raises(SegmentationError, match="openvino-int8 cannot run here"):
+        runtime.make_runner(m, "openvino-int8", calibration=probe)
+
+
 def test_auto_falls_back_when_onnxruntime_is_missing(monkeypatch):
     m = _model(8)
     probe = np.random.default_rng(0).random((2, 1, 64, 64), dtype=np.float32)
@@ -227,7 +249,9 @@ def test_auto_falls_back_when_onnxruntime_is_missing(monkeypatch):
     def no_ort(*args, **kwargs):
         raise ImportError("No module named 'onnxruntime'")
 
+    # The OpenVINO path quantises with ONNX Runtime's tools: it goes too.
     monkeypatch.setattr(runtime, "onnx_runner", no_ort)
+    monkeypatch.setattr(runtime, "openvino_runner", no_ort)
     runner, used = runtime.make_runner(m, "auto", calibration=probe)
     expected = runtime.Backend.TORCH_BF16 if torch.backends.mkldnn.is_available() else runtime.Backend.TORCH_FP32
     assert used is expected
@@ -248,23 +272,22 @@ def test_probe_rejects_a_backend_that_disagrees(monkeypatch):
         runtime.make_runner(m, "torch-bf16", probe=probe)
 
 
-class _FakeSession:
+class _FakeRunner:
+    """A one-frame runner that takes ``delay_s`` and returns a constant map."""
+
     def __init__(self, delay_s, value):
         self.delay_s, self.value, self.calls = delay_s, value, 0
 
-    def get_inputs(self):
-        return [type("I", (), {"name": "image"})()]
-
-    def run(self, _outputs, feeds):
+    def __call__(self, frame):
         import time
 
         self.calls += 1
         time.sleep(self.delay_s)
-        return [np.full((1, 1) + feeds["image"].shape[2:], self.value, np.float32)]
+        return np.full(frame.shape[2:], self.value, np.float32)
 
 
 def test_adaptive_threads_moves_to_the_faster_session():
-    slow, fast = _FakeSession(0.004, 0.25), _FakeSession(0.0005, 0.75)
+    slow, fast = _FakeRunner(0.004, 0.25), _FakeRunner(0.0005, 0.75)
     runner = runtime.AdaptiveThreads({2: slow, 1: fast}, explore_every=4, window=4)
     assert runner.threads == 2
     out = runner(np.zeros((24, 1, 8, 8), np.float32))
