@@ -101,21 +101,20 @@ def _bn_scale_shift(bn: nn.BatchNorm2d) -> tuple[torch.Tensor, torch.Tensor]:
     return scale, shift
 
 
-def _fold_conv_bn(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
+def _fold_bn(layer: nn.Conv2d | nn.ConvTranspose2d, bn: nn.BatchNorm2d, out_dim: int) -> nn.Module:
+    """A copy of ``layer`` with ``bn`` folded in; ``out_dim`` is the weight's output-channel axis."""
     scale, shift = _bn_scale_shift(bn)
-    out = nn.Conv2d(
-        conv.in_channels,
-        conv.out_channels,
-        conv.kernel_size,
-        stride=conv.stride,
-        padding=conv.padding,
-        groups=conv.groups,
-        bias=True,
-    )
-    bias = conv.bias.detach() if conv.bias is not None else torch.zeros(conv.out_channels)
-    out.weight.data = conv.weight.detach() * scale[:, None, None, None]
-    out.bias.data = bias * scale + shift
-    return _densify(out)
+    out = copy.deepcopy(layer)
+    shape = [1] * layer.weight.ndim
+    shape[out_dim] = -1
+    bias = layer.bias.detach() if layer.bias is not None else torch.zeros_like(scale)
+    out.weight = nn.Parameter(layer.weight.detach() * scale.reshape(shape))
+    out.bias = nn.Parameter(bias * scale + shift)
+    return out
+
+
+def _fold_conv_bn(conv: nn.Conv2d, bn: nn.BatchNorm2d) -> nn.Conv2d:
+    return _densify(_fold_bn(conv, bn, 0))
 
 
 #: Groups the 32-group ResNeXt convolutions are merged into (block-diagonal weights).
@@ -217,21 +216,12 @@ class FoldedDeconv(nn.Module):
 
     def __init__(self, deconv: nn.ConvTranspose2d, bn: nn.BatchNorm2d):
         super().__init__()
-        scale, shift = _bn_scale_shift(bn)
-        self.deconv = nn.ConvTranspose2d(
-            deconv.in_channels,
-            deconv.out_channels,
-            deconv.kernel_size,
-            stride=deconv.stride,
-            padding=deconv.padding,
-            output_padding=deconv.output_padding,
-            groups=deconv.groups,
-            bias=True,
-        )
-        bias = deconv.bias.detach() if deconv.bias is not None else torch.zeros(deconv.out_channels)
-        # ConvTranspose2d weights are (C_in, C_out / groups, kH, kW): scale along dim 1.
-        self.deconv.weight.data = deconv.weight.detach() * scale[None, :, None, None]
-        self.deconv.bias.data = bias * scale + shift
+        if deconv.groups != 1:
+            raise SegmentationError(
+                f"FoldedDeconv supports ungrouped transposed convolutions, got {deconv.groups} groups"
+            )
+        # ConvTranspose2d weights are (C_in, C_out, kH, kW): the output channels are axis 1.
+        self.deconv = _fold_bn(deconv, bn, 1)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return F.relu(self.deconv(x))

@@ -228,36 +228,32 @@ def test_teacher_student_uncertainty(pair_weights, fp32_segmenter, frames):
     assert fp32_segmenter.segment(frames[0]).uncertainty is None  # single-model file
 
 
-def test_auto_falls_back_to_onnxruntime_when_openvino_is_missing(monkeypatch):
+_TORCH_FALLBACK = "torch-bf16" if torch.backends.mkldnn.is_available() else "torch-fp32"
+
+
+@pytest.mark.parametrize(
+    ("missing", "broken", "expected"),
+    [
+        ("openvino", ("openvino_runner",), "onnx-int8"),
+        # The OpenVINO path quantises with ONNX Runtime's tools: it goes too.
+        ("onnxruntime", ("openvino_runner", "onnx_runner"), _TORCH_FALLBACK),
+    ],
+)
+def test_auto_falls_back_when_a_runtime_is_missing(monkeypatch, missing, broken, expected):
     m = _model(8)
     probe = np.random.default_rng(0).random((2, 1, 64, 64), dtype=np.float32)
 
-    def no_ov(*args, **kwargs):
-        raise ImportError("No module named 'openvino'")
+    def unavailable(*args, **kwargs):
+        raise ImportError(f"No module named {missing!r}")
 
-    monkeypatch.setattr(runtime, "openvino_runner", no_ov)
-    _, used = runtime.make_runner(m, "auto", calibration=probe)
-    assert used is runtime.Backend.ONNX_INT8
-    with pytest.raises(SegmentationError, match="openvino-int8 cannot run here"):
-        runtime.make_runner(m, "openvino-int8", calibration=probe)
-
-
-def test_auto_falls_back_when_onnxruntime_is_missing(monkeypatch):
-    m = _model(8)
-    probe = np.random.default_rng(0).random((2, 1, 64, 64), dtype=np.float32)
-
-    def no_ort(*args, **kwargs):
-        raise ImportError("No module named 'onnxruntime'")
-
-    # The OpenVINO path quantises with ONNX Runtime's tools: it goes too.
-    monkeypatch.setattr(runtime, "onnx_runner", no_ort)
-    monkeypatch.setattr(runtime, "openvino_runner", no_ort)
+    for name in broken:
+        monkeypatch.setattr(runtime, name, unavailable)
     runner, used = runtime.make_runner(m, "auto", calibration=probe)
-    expected = runtime.Backend.TORCH_BF16 if torch.backends.mkldnn.is_available() else runtime.Backend.TORCH_FP32
-    assert used is expected
+    assert used.value == expected
     assert runner(probe).shape == (2, 64, 64)
-    with pytest.raises(SegmentationError, match="onnx-int8 cannot run here"):
-        runtime.make_runner(m, "onnx-int8", calibration=probe)
+    named = "openvino-int8" if missing == "openvino" else "onnx-int8"
+    with pytest.raises(SegmentationError, match=f"{named} cannot run here"):
+        runtime.make_runner(m, named, calibration=probe)
 
 
 def test_probe_rejects_a_backend_that_disagrees(monkeypatch):
