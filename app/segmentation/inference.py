@@ -161,6 +161,11 @@ def to_grey(image: np.ndarray) -> tuple[np.ndarray, str | None]:
     )
 
 
+#: Frames up to this side are post-processed again at their own size (see ``segment``);
+#: larger ones keep the 64 x 64 mask, resampled (the chain's kernels are sized for ~64 px).
+DELINEATE_MAX_SIDE_PX = 2 * NET_SIZE_PX
+
+
 def _map_centroid(c64: tuple[float, float], shape_hw: tuple[int, int]) -> tuple[float, float]:
     h, w = shape_hw
     return ((c64[0] + 0.5) * w / NET_SIZE_PX - 0.5, (c64[1] + 0.5) * h / NET_SIZE_PX - 0.5)
@@ -416,6 +421,13 @@ class Segmenter:
         centroid = None if pp.centroid_px is None else _map_centroid(pp.centroid_px, shape)
         prob = np.clip(_to_input_size(prob64, shape), 0.0, 1.0)
         unc = None if disagreement is None else np.clip(_to_input_size(disagreement, shape), 0.0, 1.0)
+        if shape != (NET_SIZE_PX, NET_SIZE_PX) and max(shape) <= DELINEATE_MAX_SIDE_PX:
+            # Detect at 64 x 64, delineate at the frame's own size: the same chain on the
+            # upsampled probabilities draws the boundary between the network's pixels
+            # instead of resampling a 64 x 64 mask. Kept when it still finds the vein.
+            fine = postprocess(prob, self.config, disagreement=unc, contact=contact)
+            if fine.centroid_px is not None or pp.centroid_px is None:
+                pp, mask, centroid = fine, fine.mask, fine.centroid_px
         t3 = time.perf_counter()
         result = SegmentationResult(
             mask=mask,

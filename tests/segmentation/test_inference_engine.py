@@ -325,9 +325,11 @@ def test_shipped_weights_load_by_default_and_fast_path_matches_eager(tmp_path):
     assert diff.mean() < 0.01, (
         f"mean |Δp| {diff.mean():.4g} (max {diff.max():.4g}) between {fast.backend.value} and eager fp32"
     )
+    assert any(x.accepted for x in ra), "no accepted frame: the comparison below would be empty"
     for x, y in zip(ra, rb, strict=True):
-        assert (x.centroid_px is None) == (y.centroid_px is None)
-        if x.centroid_px is not None:
+        # What the robot may act on must agree; a rejected speck of a few pixels may differ.
+        assert x.accepted == y.accepted, f"{fast.backend.value} {x.verdict} vs eager {y.verdict}"
+        if x.accepted:
             # One boundary pixel flipping on a small vein moves the centroid ~0.5 px.
             shift = float(np.hypot(x.centroid_px[0] - y.centroid_px[0], x.centroid_px[1] - y.centroid_px[1]))
             assert shift < 1.0, f"centroid {x.centroid_px} vs eager {y.centroid_px}: {shift:.3f} px"
