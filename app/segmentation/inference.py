@@ -161,8 +161,8 @@ def to_grey(image: np.ndarray) -> tuple[np.ndarray, str | None]:
     )
 
 
-#: Frames up to this side are post-processed again at their own size (see ``segment``);
-#: larger ones keep the 64 x 64 mask, resampled (the chain's kernels are sized for ~64 px).
+#: Frames up to this side are post-processed at their own size (see ``segment``); larger
+#: ones at 64 x 64, the mask resampled (the chain's kernels are sized for ~64 px frames).
 DELINEATE_MAX_SIDE_PX = 2 * NET_SIZE_PX
 
 
@@ -416,18 +416,21 @@ class Segmenter:
             disagreement = np.abs(prob64 - self._partner(batch)[0])
         t2 = time.perf_counter()
         contact = contact_fraction(grey, self.config.dark_column_grey)
-        pp = postprocess(prob64, self.config, disagreement=disagreement, contact=contact)
-        mask = _mask_to_input_size(pp.mask, shape)
-        centroid = None if pp.centroid_px is None else _map_centroid(pp.centroid_px, shape)
         prob = np.clip(_to_input_size(prob64, shape), 0.0, 1.0)
         unc = None if disagreement is None else np.clip(_to_input_size(disagreement, shape), 0.0, 1.0)
+        pp = None
         if shape != (NET_SIZE_PX, NET_SIZE_PX) and max(shape) <= DELINEATE_MAX_SIDE_PX:
-            # Detect at 64 x 64, delineate at the frame's own size: the same chain on the
-            # upsampled probabilities draws the boundary between the network's pixels
-            # instead of resampling a 64 x 64 mask. Kept when it still finds the vein.
-            fine = postprocess(prob, self.config, disagreement=unc, contact=contact)
-            if fine.centroid_px is not None or pp.centroid_px is None:
-                pp, mask, centroid = fine, fine.mask, fine.centroid_px
+            # Delineate at the frame's own size: the chain on the upsampled probabilities
+            # draws the boundary between the network's pixels instead of resampling a
+            # 64 x 64 mask. Where it finds nothing, a vein found at 64 x 64 still counts.
+            pp = postprocess(prob, self.config, disagreement=unc, contact=contact)
+            mask, centroid = pp.mask, pp.centroid_px
+        if pp is None or pp.centroid_px is None:
+            coarse = postprocess(prob64, self.config, disagreement=disagreement, contact=contact)
+            if pp is None or coarse.centroid_px is not None:
+                pp = coarse
+                mask = _mask_to_input_size(coarse.mask, shape)
+                centroid = None if coarse.centroid_px is None else _map_centroid(coarse.centroid_px, shape)
         t3 = time.perf_counter()
         result = SegmentationResult(
             mask=mask,
