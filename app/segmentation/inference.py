@@ -9,10 +9,11 @@ a :class:`SegmentationResult`:
    resize to 64 x 64; per frame the same linear map as two matrix products,
    :func:`~app.segmentation.augment.resize_frame`);
 2. **network** -> vein probability at 64 x 64;
-3. **post-process** at 64 x 64 (:func:`app.segmentation.postprocess.postprocess`: binarize,
-   opening, closing, largest component, mean-pixel centroid, confidence/reject);
-4. **map back**: the mask is resampled to the input frame size, the centroid is mapped to
-   input pixels through pixel centres, ``x_in = (x_64 + 0.5) * W / 64 - 0.5``.
+3. **post-process** (:func:`app.segmentation.postprocess.postprocess`: binarize, opening,
+   closing, largest component, mean-pixel centroid, confidence/reject) on the
+   probabilities upsampled to the frame's own size, for frames up to 128 px a side; where
+   that finds no vein, and for larger frames, at 64 x 64, with the mask resampled to the
+   frame and the centroid mapped through pixel centres, ``x_in = (x_64 + 0.5) * W / 64 - 0.5``.
 
 A frame with NaN/inf pixels, a constant frame (all black, all white, a frozen link) or an
 empty array never reaches the network: the result is "no vein", confidence 0,
