@@ -44,6 +44,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--switch-dsc", type=float, default=None, help="supervised: or once validation DSC reaches this")
     p.add_argument("--eval-every", type=int, default=100, help="validate every N iterations (default 100)")
     p.add_argument("--checkpoint-every", type=int, default=50, help="checkpoint every N iterations (default 50)")
+    p.add_argument(
+        "--lr-focal",
+        type=float,
+        default=5e-4,
+        help="Adam lr of the focal phase and of the semi-supervised methods (default 5e-4, the issue's)",
+    )
     p.add_argument("--ema-alpha", type=float, default=0.99, help="mean teacher EMA alpha (default 0.99)")
     p.add_argument("--lambda1", type=float, default=1.0, help="weight of the supervised loss")
     p.add_argument("--lambda2", type=float, default=1.0, help="weight of the semi-supervised loss")
@@ -123,6 +129,7 @@ def run(args: argparse.Namespace) -> int:
         "eval_every": args.eval_every,
         "checkpoint_every": args.checkpoint_every,
         "ema_alpha": args.ema_alpha,
+        "lr_focal": args.lr_focal,
         "lambda1": args.lambda1,
         "lambda2": args.lambda2,
         "seed": args.seed,

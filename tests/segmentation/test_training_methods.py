@@ -272,3 +272,20 @@ def test_mean_teacher_student_and_teacher_see_the_same_geometry(data, tmp_path, 
     assert torch.equal(unl_before, teacher_inputs[0])
     student_batch = [x for is_t, x in calls if not is_t][0]
     assert torch.equal(student_batch[2:], unl_after)
+
+
+def test_cli_lr_focal_sets_the_learning_rate(tmp_path):
+    import csv
+
+    from app.cli import main as cli_main
+
+    data_path = tmp_path / "tiny.npz"
+    assert cli_main(["dataset", "simulate", "--out", str(data_path), "--volunteers", "2", "--frames", "4",
+                     "--labeled", "2", "--seed", "3", "--no-progress"]) in (0, None)  # fmt: skip
+    out = tmp_path / "run"
+    rc = cli_main(["train", "--data", str(data_path), "--method", "supervised", "--budget", "2", "--switch-iter", "0",
+                   "--eval-every", "0", "--lr-focal", "2e-4", "--out", str(out), "--threads", "1", "--no-progress"])  # fmt: skip
+    assert rc in (0, None)
+    with (out / "train_log.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [float(r["lr"]) for r in rows] == [2e-4, 2e-4]
