@@ -89,6 +89,18 @@ def test_mask_and_centroid_come_back_at_input_size(oracle_segmenter, shape):
     assert bool(res.notes) == (shape not in ((70, 70), (64, 64)))
 
 
+def test_small_frames_are_delineated_at_their_own_size(oracle_segmenter):
+    from app.segmentation.postprocess import postprocess
+
+    # A disk off the 64 x 64 grid: the mask must be the chain on the frame-size probabilities.
+    img = dark_disk_frame((70, 70), (31.4, 22.7), 5.3)
+    res = oracle_segmenter.segment(img)
+    again = postprocess(res.probability, oracle_segmenter.config)
+    assert np.array_equal(res.mask, again.mask)
+    assert res.centroid_px == pytest.approx(again.centroid_px)
+    assert abs(res.centroid_px[0] - 31.4) < 0.3 and abs(res.centroid_px[1] - 22.7) < 0.3
+
+
 def test_centroid_mapping_is_through_pixel_centres():
     assert _map_centroid((31.5, 31.5), (70, 70)) == pytest.approx((34.5, 34.5))  # image centre to image centre
     assert _map_centroid((0.0, 0.0), (128, 128)) == pytest.approx((0.5, 0.5))
