@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 
 from app.errors import AxisConnectionError, AxisError, AxisFaultError, AxisLimitError
+from app.observe import Listeners
 
 
 class TripCause(enum.Enum):
@@ -108,7 +109,7 @@ class Supervisor:
         self._clock = clock
         self._lock = threading.Lock()
         self._trip: Trip | None = None
-        self._listeners: list[TripListener] = []
+        self._listeners: Listeners[Trip] = Listeners("trip")
         self._last_heartbeat: dict[int, float] = {}
         self._segmentation_timeout_s: float | None = None
         self._last_segmentation_s = 0.0
@@ -116,15 +117,7 @@ class Supervisor:
     # -- listeners ---------------------------------------------------------------
     def add_trip_listener(self, listener: TripListener) -> Callable[[], None]:
         """Call ``listener(trip)`` on the first trip after each reset; returns a remover."""
-        with self._lock:
-            self._listeners.append(listener)
-
-        def remove() -> None:
-            with self._lock:
-                if listener in self._listeners:
-                    self._listeners.remove(listener)
-
-        return remove
+        return self._listeners.add(listener)
 
     # -- state -------------------------------------------------------------------
     @property
@@ -162,15 +155,9 @@ class Supervisor:
                 return self._trip
             trip = Trip(cause=cause, axis=axis, message=message, time_s=self._clock())
             self._trip = trip
-            listeners = list(self._listeners)
-        # Outside the lock: listeners send quick stop and may call back into us.
-        for listener in listeners:
-            try:
-                listener(trip)
-            except Exception:  # noqa: BLE001 - one failing listener must not silence the others
-                import logging
-
-                logging.getLogger(__name__).exception("trip listener failed")
+        # Outside the lock: listeners send quick stop and may call back into us; a failing
+        # one is logged and does not silence the others.
+        self._listeners.notify(trip)
         return trip
 
     # -- event checks --------------------------------------------------------------
