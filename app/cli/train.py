@@ -50,6 +50,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=5e-4,
         help="Adam lr of the focal phase and of the semi-supervised methods (default 5e-4, the issue's)",
     )
+    p.add_argument(
+        "--anneal-iters",
+        type=int,
+        default=0,
+        help="cosine-anneal that lr to 1%% over the last N iterations (default 0: constant, the paper's)",
+    )
     p.add_argument("--ema-alpha", type=float, default=0.99, help="mean teacher EMA alpha (default 0.99)")
     p.add_argument("--lambda1", type=float, default=1.0, help="weight of the supervised loss")
     p.add_argument("--lambda2", type=float, default=1.0, help="weight of the semi-supervised loss")
@@ -130,6 +136,7 @@ def run(args: argparse.Namespace) -> int:
         "checkpoint_every": args.checkpoint_every,
         "ema_alpha": args.ema_alpha,
         "lr_focal": args.lr_focal,
+        "anneal_iters": args.anneal_iters,
         "lambda1": args.lambda1,
         "lambda2": args.lambda2,
         "seed": args.seed,

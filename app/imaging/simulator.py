@@ -15,7 +15,8 @@ Physics, kept fast enough for the live path (>= 300 frames/s on one core):
 * **Log compression** to uint8 with the volunteer's gain and dynamic range, after an
   electronic noise floor.
 * **Pressure.** The probe indentation compresses the tissue above the bone, flattens the
-  vein (aspect ratio and area decrease) until it collapses (empty mask); the artery keeps
+  vein (aspect ratio and area decrease) until it collapses (empty mask; a lumen lower than
+  the probe resolves is drawn but not labeled); the artery keeps
   its (pulsating) size. Where the flat probe does not reach the curved arm through the
   gel, the beam meets air: the column goes black apart from lens reverberations.
 * **Needle.** An in-plane needle is a bright specular line with a reverberation tail.
@@ -101,6 +102,15 @@ class ProbeGeometry:
         sigma_f_hz = self.fractional_bandwidth * self.center_frequency_mhz * 1e6 / 2.355
         sigma_t_s = 1.0 / (2 * math.pi * sigma_f_hz)
         return SOUND_SPEED_M_S * sigma_t_s / 2 * 1e3
+
+    @property
+    def resolvable_lumen_mm(self) -> float:
+        """Smallest lumen height (mm) the image can show as a dark gap between its walls.
+
+        One image row must fit inside the lumen beyond the blur of both walls: the row
+        pitch plus the axial FWHM (0.34 + 0.20 = 0.54 mm for the ST-1C at 70 rows).
+        """
+        return self.dz_mm + 2.355 * self.axial_sigma_mm
 
     def lateral_sigma_mm(self, depth_mm: float | np.ndarray) -> float | np.ndarray:
         """Lateral sigma of the pulse-echo amplitude PSF at ``depth_mm``, mm.
@@ -321,7 +331,8 @@ class SimFrame:
     ----------
     image : (70, 70) uint8
     mask : (70, 70) uint8 in {0, 1}
-        Visible vein lumen (empty when collapsed or out of contact).
+        Visible vein lumen (empty when collapsed, thinner than the probe resolves, or
+        out of contact).
     centroid_px : (x, y) | None
         Mean (col, row) of the mask pixels, as the paper defines the vein centre.
     vein : VesselGeometry | None
@@ -333,6 +344,10 @@ class SimFrame:
     vein_indentation_mm : float
         Probe indentation of the tissue above the vein, mm.
     collapsed : bool
+        The walls touch (``vein`` is ``None``).
+    resolved : bool
+        The lumen is tall enough to be seen (``ProbeGeometry.resolvable_lumen_mm``);
+        an open but unresolved lumen is drawn yet not labeled.
     """
 
     image: np.ndarray
@@ -343,6 +358,7 @@ class SimFrame:
     contact_fraction: float
     vein_indentation_mm: float
     collapsed: bool
+    resolved: bool = True
 
 
 #: Lumen narrower than this (axial half-height, mm) counts as collapsed.
@@ -621,11 +637,14 @@ class ForearmSimulator:
         grey = (level * 10.0 + self._tgc_px + (gain - self._floor_db)) * (255.0 / v.dynamic_range_db)
         image = np.clip(grey, 0, 255).astype(np.uint8)
 
-        # Ground truth at pixel resolution: the lumen where the probe couples (> half).
+        # Ground truth at pixel resolution: the lumen where the probe couples well enough,
+        # when it is tall enough to show as a gap between its walls (a thinner one is drawn
+        # but, like a collapsed vein, not labeled: no annotator could delineate it).
         bridge_px = (pose.indentation_mm - self.skin_sag_mm(pose.lateral_mm + self._xp * cos_yaw)) + state.gel_mm
         coupled_px = bridge_px > 0.0  # any signal at all
         contact_px = bridge_px >= LABEL_MIN_COUPLING * COUPLING_RAMP_MM  # coupled well enough to delineate the vein
-        mask = self._ellipse_mask(vein) & contact_px[None, :] if vein is not None else np.zeros((p.rows, p.cols), bool)
+        resolved = vein is not None and 2.0 * vein.half_height_mm >= p.resolvable_lumen_mm
+        mask = self._ellipse_mask(vein) & contact_px[None, :] if resolved else np.zeros((p.rows, p.cols), bool)
         amask = self._ellipse_mask(artery) & contact_px[None, :] if artery is not None else np.zeros_like(mask)
         mask &= ~amask
         centroid = None
@@ -641,6 +660,7 @@ class ForearmSimulator:
             contact_fraction=float(coupled_px.mean()),
             vein_indentation_mm=d_vein,
             collapsed=vein is None and math.isfinite(d_vein),
+            resolved=resolved,
         )
 
     def _geometry(self, pose: ProbePose, gel_mm: float) -> _Geometry:

@@ -92,6 +92,10 @@ class Method(enum.Enum):
         return self is not Method.SUPERVISED
 
 
+#: Where ``TrainConfig.anneal_iters`` ends, as a fraction of ``lr_focal``.
+ANNEAL_FLOOR = 0.01
+
+
 @dataclass(frozen=True, slots=True)
 class TrainConfig:
     """Hyper-parameters of one training run.
@@ -107,6 +111,10 @@ class TrainConfig:
         Unlabeled images per step for the semi-supervised methods.
     lr_bce, lr_focal : float
         Adam learning rates of the BCE and the focal phases.
+    anneal_iters : int
+        Anneal the focal / semi-supervised lr over the last this many iterations by a half
+        cosine down to ``ANNEAL_FLOOR`` of ``lr_focal``; 0 (default) keeps the paper's
+        constant lr.
     switch_iter : int | None
         Supervised: iteration at which BCE gives way to focal loss; ``None`` = half the budget.
     switch_dsc : float | None
@@ -134,6 +142,7 @@ class TrainConfig:
     unlabeled_batch_size: int = 8
     lr_bce: float = 1e-3
     lr_focal: float = 5e-4
+    anneal_iters: int = 0
     switch_iter: int | None = None
     switch_dsc: float | None = None
     eval_every: int = 100
@@ -152,6 +161,8 @@ class TrainConfig:
         for name in ("budget_iters", "batch_size", "unlabeled_batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.anneal_iters <= self.budget_iters:
+            raise ValueError(f"anneal_iters must lie in [0, budget_iters], got {self.anneal_iters}")
         if self.eval_every < 0 or self.checkpoint_every < 1:
             raise ValueError("eval_every must be >= 0 and checkpoint_every >= 1")
         for name in ("lr_bce", "lr_focal"):
@@ -165,6 +176,14 @@ class TrainConfig:
             raise ValueError(f"switch_iter must be >= 0, got {self.switch_iter}")
         if self.switch_dsc is not None and not 0.0 < self.switch_dsc <= 1.0:
             raise ValueError(f"switch_dsc must lie in (0, 1], got {self.switch_dsc}")
+
+    def focal_lr(self, iteration: int) -> float:
+        """The focal / semi-supervised lr of the step that starts at ``iteration``."""
+        start = self.budget_iters - self.anneal_iters
+        if iteration < start:
+            return self.lr_focal
+        t = (iteration - start + 1) / self.anneal_iters
+        return self.lr_focal * (ANNEAL_FLOOR + (1.0 - ANNEAL_FLOOR) * 0.5 * (1.0 + math.cos(math.pi * t)))
 
     @property
     def effective_switch_iter(self) -> int:
@@ -602,6 +621,8 @@ class Trainer:
                 f"{cfg.method.value}: loss became {float(loss)} at iteration {self.iteration}; "
                 "lower the learning rate or check the data"
             )
+        if self.phase == "focal" and cfg.anneal_iters:
+            self._set_lr(cfg.focal_lr(self.iteration))
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

@@ -315,3 +315,24 @@ def test_posterior_acoustic_enhancement_comes_from_blood(monkeypatch):
     control = np.mean([_below_minus_beside(i) for i in range(6)])
     assert physical > 8.0
     assert physical - control > 4.0, (physical, control)
+
+
+def test_a_lumen_thinner_than_the_probe_resolves_is_drawn_but_not_labeled():
+    sim = sim_for(2)
+    p = sim.probe
+    # One image row plus the axial FWHM: between one and two rows of the 70-row image.
+    assert p.dz_mm < p.resolvable_lumen_mm < 2 * p.dz_mm
+    fracs = np.linspace(0.0, 1.0, 201)
+    heights = []
+    for frac in fracs:
+        g, _ = sim.vein_geometry(over_vein(sim, float(frac)).pose)
+        heights.append(2 * g.half_height_mm if g is not None else 0.0)
+    heights = np.array(heights)
+    thin = np.nonzero((heights > 0) & (heights < p.resolvable_lumen_mm))[0]
+    tall = np.nonzero(heights >= p.resolvable_lumen_mm)[0]
+    assert thin.size and tall.size
+    f_thin = sim.render(over_vein(sim, float(fracs[thin[0]])))
+    assert f_thin.vein is not None and not f_thin.collapsed and not f_thin.resolved
+    assert f_thin.mask.sum() == 0 and f_thin.centroid_px is None
+    f_tall = sim.render(over_vein(sim, float(fracs[tall[-1]])))
+    assert f_tall.resolved and f_tall.mask.sum() > 0
