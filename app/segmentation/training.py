@@ -727,8 +727,9 @@ class Trainer:
         if not isinstance(s, dict) or s.get("version") != CHECKPOINT_VERSION:
             raise WeightsError(f"{path}: not a training checkpoint of version {CHECKPOINT_VERSION}")
         mine, theirs = self.config.to_dict(), dict(s["config"])
-        # Budget and eval/checkpoint cadence may change on resume; everything else must match.
-        for key in ("budget_iters", "eval_every", "checkpoint_every"):
+        # Budget, its annealed tail and eval/checkpoint cadence may change on resume (the lr is
+        # a function of the iteration); everything else must match.
+        for key in ("budget_iters", "anneal_iters", "eval_every", "checkpoint_every"):
             mine.pop(key), theirs.pop(key, None)
         if s.get("phase") == "bce" and int(s["iteration"]) < self.config.effective_switch_iter:
             # The BCE -> focal switch has not happened yet: its schedule may still change.

@@ -140,6 +140,18 @@ def test_resume_takes_the_same_next_step(data, tmp_path):
         assert param_checksum(resumed.student) == param_checksum(straight.student), method
 
 
+def test_resume_may_add_an_annealed_tail(data, tmp_path):
+    torch.set_num_threads(1)
+    a = Trainer(tiny(Method.MEAN_TEACHER, budget=2, checkpoint_every=1), data, tmp_path / "a", progress=False)
+    a.run()
+    resumed = Trainer(tiny(Method.MEAN_TEACHER, budget=4, anneal_iters=2), data, tmp_path / "a", progress=False)
+    resumed.run(resume=True)
+    straight = Trainer(tiny(Method.MEAN_TEACHER, budget=4, anneal_iters=2), data, tmp_path / "b", progress=False)
+    straight.run()
+    assert resumed.optimizer.param_groups[0]["lr"] == straight.optimizer.param_groups[0]["lr"] < 5e-4
+    assert param_checksum(resumed.student) == param_checksum(straight.student)
+
+
 def test_resume_refuses_other_settings_and_garbage(data, tmp_path):
     a = Trainer(tiny(Method.SUPERVISED, budget=1), data, tmp_path, progress=False)
     a.run()
