@@ -18,6 +18,9 @@ import os
 import subprocess
 import sys
 
+#: ``app.segmentation.augment.AUGMENTATIONS`` keys, spelled out so the parser needs no torch (tested).
+AUGMENT_CHOICES = ("paper", "robust")
+
 METHODS = ("supervised", "mean_teacher", "pseudo_label", "pi_model", "temporal_ensemble")
 
 
@@ -55,6 +58,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         type=int,
         default=0,
         help="cosine-anneal that lr to 1%% over the last N iterations (default 0: constant, the paper's)",
+    )
+    p.add_argument(
+        "--augment",
+        choices=AUGMENT_CHOICES,
+        default="paper",
+        help="augmentation set: paper (Table II, default) or robust (wider gain, speckle blur)",
     )
     p.add_argument("--ema-alpha", type=float, default=0.99, help="mean teacher EMA alpha (default 0.99)")
     p.add_argument("--lambda1", type=float, default=1.0, help="weight of the supervised loss")
@@ -137,6 +146,7 @@ def run(args: argparse.Namespace) -> int:
         "ema_alpha": args.ema_alpha,
         "lr_focal": args.lr_focal,
         "anneal_iters": args.anneal_iters,
+        "augment": args.augment,
         "lambda1": args.lambda1,
         "lambda2": args.lambda2,
         "seed": args.seed,

@@ -59,7 +59,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -131,6 +131,10 @@ class TrainConfig:
         Temporal-ensemble accumulation momentum (0.6 in Laine & Aila).
     pseudo_threshold : float
         Probability above which a pseudo-label pixel is vein.
+    augment : str
+        Augmentation set, a key of ``augment.AUGMENTATIONS``: ``"paper"`` (Table II, the
+        default) or ``"robust"`` (wider gain and a speckle-coarsening blur, for the shipped
+        model).
     seed : int
     bf16 : bool
         bfloat16 autocast and channels_last on the CPU.
@@ -152,6 +156,7 @@ class TrainConfig:
     lambda2: float = 1.0
     te_alpha: float = 0.6
     pseudo_threshold: float = 0.5
+    augment: str = "paper"
     seed: int = 0
     bf16: bool = True
 
@@ -161,6 +166,8 @@ class TrainConfig:
         for name in ("budget_iters", "batch_size", "unlabeled_batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.augment not in aug.AUGMENTATIONS:
+            raise ValueError(f"augment must be one of {sorted(aug.AUGMENTATIONS)}, got {self.augment!r}")
         if not 0 <= self.anneal_iters <= self.budget_iters:
             raise ValueError(f"anneal_iters must lie in [0, budget_iters], got {self.anneal_iters}")
         if self.eval_every < 0 or self.checkpoint_every < 1:
@@ -476,6 +483,7 @@ class Trainer:
         self.progress = progress and self.rank == 0
         self.autocast = config.bf16 and self.device.type == "cpu"
         self.memory_format = torch.channels_last if self.autocast else torch.contiguous_format
+        self.ranges = aug.AUGMENTATIONS[config.augment]
 
         torch.manual_seed(config.seed)  # identical initialisation on every rank
         student = build_model()
@@ -569,7 +577,7 @@ class Trainer:
         sp_l = aug.sample_spatial(il.numel(), g)
         xl = aug.warp(self.xl[il], sp_l)
         yl = aug.warp(self.yl[il], sp_l)  # soft targets, warped like the images (bilinear)
-        xl = aug.intensity(xl, aug.sample_intensity(il.numel(), g), g)
+        xl = aug.intensity(xl, aug.sample_intensity(il.numel(), g, self.ranges), g)
         terms: dict[str, float] = {}
         if cfg.method is Method.SUPERVISED:
             loss = self._sup_loss(self._forward(self.net, xl), yl)
@@ -582,19 +590,19 @@ class Trainer:
             if cfg.method is Method.MEAN_TEACHER:
                 with torch.no_grad():
                     target = vein_probability(self._forward(self.teacher, xu_sp))
-                xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g), g)
+                xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
                 sup = focal_loss(logits[: il.numel()], yl.to(self.device))
                 semi = consistency_mse(logits[il.numel() :], target)
             elif cfg.method is Method.PSEUDO_LABEL:
                 yu = (aug.warp(self.pseudo[iu], sp_u, mode="nearest") > 0.5).float()
-                xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g), g)
+                xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
                 sup = focal_loss(logits[: il.numel()], yl.to(self.device))
                 semi = focal_loss(logits[il.numel() :], yu.to(self.device))
             elif cfg.method is Method.PI_MODEL:
-                xa = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g), g)
-                xb = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g), g)
+                xa = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
+                xb = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xa, xb]))
                 k = il.numel()
                 sup = focal_loss(logits[:k], yl.to(self.device))
@@ -607,7 +615,7 @@ class Trainer:
                 corr = 1.0 - cfg.te_alpha**self.te_t
                 target_canon = (self.te_Z[iu] / corr).unsqueeze(1)
                 target = aug.warp(target_canon, sp_u)[:, 0]
-                xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g), g)
+                xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
                 sup = focal_loss(logits[: il.numel()], yl.to(self.device))
                 semi = consistency_mse(logits[il.numel() :], target.to(self.device))
@@ -727,6 +735,9 @@ class Trainer:
         if not isinstance(s, dict) or s.get("version") != CHECKPOINT_VERSION:
             raise WeightsError(f"{path}: not a training checkpoint of version {CHECKPOINT_VERSION}")
         mine, theirs = self.config.to_dict(), dict(s["config"])
+        for f in fields(TrainConfig):  # a checkpoint from before an option ran with its default
+            if f.name not in theirs and f.default is not MISSING:
+                theirs[f.name] = f.default
         # Budget, its annealed tail and eval/checkpoint cadence may change on resume (the lr is
         # a function of the iteration); everything else must match.
         for key in ("budget_iters", "anneal_iters", "eval_every", "checkpoint_every"):

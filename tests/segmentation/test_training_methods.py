@@ -152,6 +152,20 @@ def test_resume_may_add_an_annealed_tail(data, tmp_path):
     assert param_checksum(resumed.student) == param_checksum(straight.student)
 
 
+def test_resume_reads_a_checkpoint_from_before_an_option_existed(data, tmp_path):
+    a = Trainer(tiny(Method.SUPERVISED, budget=1), data, tmp_path, progress=False)
+    a.run()
+    ckpt = torch.load(tmp_path / "checkpoint.pt", weights_only=True)
+    del ckpt["config"]["augment"], ckpt["config"]["anneal_iters"]  # written before they existed
+    torch.save(ckpt, tmp_path / "old.pt")
+    b = Trainer(tiny(Method.SUPERVISED, budget=2), data, tmp_path / "b", progress=False)
+    b.load_checkpoint(tmp_path / "old.pt")
+    assert b.iteration == 1
+    robust = Trainer(tiny(Method.SUPERVISED, budget=2, augment="robust"), data, tmp_path / "c", progress=False)
+    with pytest.raises(WeightsError, match="augment"):
+        robust.load_checkpoint(tmp_path / "old.pt")  # the old run used the default, "paper"
+
+
 def test_resume_refuses_other_settings_and_garbage(data, tmp_path):
     a = Trainer(tiny(Method.SUPERVISED, budget=1), data, tmp_path, progress=False)
     a.run()
@@ -254,6 +268,54 @@ def test_intensity_terms_follow_imgaug_semantics():
     big = torch.full((1, 1, 200, 200), 0.5)
     frac = float((aug.intensity(big, drop, g) == 0).float().mean())
     assert 0.03 < frac < 0.07
+
+
+def test_blur_smooths_each_image_by_its_own_sigma_and_keeps_the_mean():
+    g = torch.Generator().manual_seed(0)
+    x = torch.rand(3, 1, 64, 64, generator=g)
+    y = aug.gaussian_blur(x, torch.tensor([0.0, 0.5, 1.2], dtype=torch.float64))
+    assert torch.allclose(y[0], x[0])  # sigma 0: unchanged
+    stds = [float(y[i].std()) for i in range(3)]
+    assert stds[0] > stds[1] > stds[2]  # more blur, less speckle variance
+    assert torch.allclose(y.mean((1, 2, 3)), x.mean((1, 2, 3)), atol=2e-3)
+    # A point spreads into the Gaussian of its sigma.
+    d = torch.zeros(1, 1, 64, 64)
+    d[0, 0, 32, 32] = 1.0
+    k = aug.gaussian_blur(d, torch.tensor([1.0], dtype=torch.float64))[0, 0, 32]
+    assert float(k[33] / k[32]) == pytest.approx(math.exp(-0.5), rel=1e-3)
+    with pytest.raises(SegmentationError):
+        aug.gaussian_blur(x, torch.tensor([1.0]))
+
+
+def test_robust_set_blurs_about_half_and_widens_the_gain_while_paper_draws_no_blur():
+    g = torch.Generator().manual_seed(1)
+    i = aug.sample_intensity(4000, g, aug.ROBUST_RANGES)
+    on = i.blur_sigma_px > 0
+    assert 0.45 < float(on.double().mean()) < 0.55 and float(i.blur_sigma_px.max()) <= 1.2
+    assert float(i.multiply.min()) < 0.65 and float(i.multiply.max()) > 1.45
+    # The paper's set draws exactly what it drew before the blur existed.
+    a, b = torch.Generator().manual_seed(5), torch.Generator().manual_seed(5)
+    p = aug.sample_intensity(8, a)
+    assert p.blur_sigma_px is None
+    assert torch.equal(p.add_grey, aug._uniform(aug.PAPER_RANGES.add_grey, 8, b))
+    with pytest.raises(ValueError):
+        aug.AugmentRanges(blur_sigma_px=(0.0, 9.0))
+    with pytest.raises(ValueError, match="augment"):
+        TrainConfig(Method.MEAN_TEACHER, 10, augment="fancy")
+
+
+def test_cli_augment_choices_are_the_library_sets():
+    from app.cli.train import AUGMENT_CHOICES
+
+    assert set(AUGMENT_CHOICES) == set(aug.AUGMENTATIONS)
+
+
+def test_robust_training_steps(data, tmp_path):
+    torch.set_num_threads(1)
+    trainer = Trainer(tiny(Method.MEAN_TEACHER, augment="robust"), data, tmp_path, progress=False)
+    before = param_checksum(trainer.student)
+    trainer.run()
+    assert param_checksum(trainer.student) != before
 
 
 def test_mean_teacher_student_and_teacher_see_the_same_geometry(data, tmp_path, monkeypatch):
