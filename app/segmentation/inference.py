@@ -42,7 +42,15 @@ import numpy as np
 
 from app.errors import SegmentationError, SourceError
 from app.observe import Listeners
-from app.segmentation.postprocess import DEFAULT_CONFIG, PostprocessConfig, Verdict, contact_fraction, postprocess
+from app.segmentation.postprocess import (
+    DEFAULT_CONFIG,
+    PostprocessConfig,
+    Verdict,
+    centroid_px,
+    contact_fraction,
+    largest_component,
+    postprocess,
+)
 
 log = logging.getLogger(__name__)
 
@@ -163,7 +171,8 @@ def to_grey(image: np.ndarray) -> tuple[np.ndarray, str | None]:
 
 
 #: Frames up to this side are post-processed at their own size (see ``segment``); larger
-#: ones at 64 x 64, the mask resampled (the chain's kernels are sized for ~64 px frames).
+#: ones at 64 x 64 (the chain's kernels are sized for ~64 px frames), the kept vein's
+#: boundary then redrawn along the upsampled probabilities (``_refine_boundary``).
 DELINEATE_MAX_SIDE_PX = 2 * NET_SIZE_PX
 
 
@@ -187,6 +196,20 @@ def _mask_to_input_size(mask64: np.ndarray, shape_hw: tuple[int, int]) -> np.nda
     if not mask.any() and mask64.any():  # a sliver thinner than an input pixel: keep it visible
         mask = cv2.resize(mask64, (w, h), interpolation=cv2.INTER_NEAREST)
     return mask
+
+
+def _refine_boundary(mask: np.ndarray, prob: np.ndarray, threshold: float) -> np.ndarray:
+    """A large frame's mask redrawn along its upsampled probabilities.
+
+    The 64 x 64 chain chose the vein; near that choice (one network pixel around it) the
+    boundary follows ``prob >= threshold`` at the frame's size instead of the resampled
+    64 x 64 staircase. Falls back to ``mask`` where nothing is left.
+    """
+    h, w = mask.shape
+    r = max(1, math.ceil(max(h, w) / NET_SIZE_PX))
+    near = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    fine = largest_component(((prob >= threshold) & (near > 0)).astype(np.uint8))
+    return fine if fine.any() else mask
 
 
 def simulated_calibration_frames(n: int = CALIBRATION_FRAMES, seed: int = CALIBRATION_SEED) -> np.ndarray:
@@ -432,6 +455,9 @@ class Segmenter:
                 pp = coarse
                 mask = _mask_to_input_size(coarse.mask, shape)
                 centroid = None if coarse.centroid_px is None else _map_centroid(coarse.centroid_px, shape)
+                if centroid is not None and max(shape) > DELINEATE_MAX_SIDE_PX:
+                    mask = _refine_boundary(mask, prob, self.config.threshold)
+                    centroid = centroid_px(mask)
         t3 = time.perf_counter()
         result = SegmentationResult(
             mask=mask,

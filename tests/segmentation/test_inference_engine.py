@@ -101,6 +101,18 @@ def test_small_frames_are_delineated_at_their_own_size(oracle_segmenter):
     assert abs(res.centroid_px[0] - 31.4) < 0.3 and abs(res.centroid_px[1] - 22.7) < 0.3
 
 
+@pytest.mark.parametrize("shape", [(512, 384), (256, 256)])
+def test_large_frames_keep_a_fine_boundary(oracle_segmenter, shape):
+    from app.segmentation.metrics import dice
+
+    # Chosen at 64 x 64, drawn along the upsampled probabilities: no 8-px staircase.
+    center = (0.39 * shape[1], 0.59 * shape[0])
+    img = dark_disk_frame(shape, center, 0.035 * max(shape))
+    res = oracle_segmenter.segment(img)
+    assert dice(res.mask, (img < 100).astype(np.uint8)) > 0.93
+    assert res.centroid_px == pytest.approx(center, abs=0.5)
+
+
 def test_centroid_mapping_is_through_pixel_centres():
     assert _map_centroid((31.5, 31.5), (70, 70)) == pytest.approx((34.5, 34.5))  # image centre to image centre
     assert _map_centroid((0.0, 0.0), (128, 128)) == pytest.approx((0.5, 0.5))
