@@ -49,6 +49,18 @@ def test_shipped_weights_load_with_both_roles():
     assert DEFAULT_WEIGHTS.stat().st_size < 25 * 1024 * 1024
 
 
+def test_the_opt_in_robust_weights_load_and_find_a_dark_ellipse():
+    path = DEFAULT_WEIGHTS.with_name("venibot_semi_resnext_unet_robust.safetensors")
+    _, info = read_weights(path)
+    assert set(info.roles) == {"teacher", "student"} and info.info.get("method") == "mean_teacher"
+    model = load_model(path)
+    with torch.no_grad():
+        p = vein_probability(model(aug.resize_frames(probe_frames())))[0].numpy()
+    row, col = np.unravel_index(int(np.argmax(p)), p.shape)
+    x, y = (col + 0.5) * 70 / 64 - 0.5, (row + 0.5) * 70 / 64 - 0.5
+    assert p.max() > 0.5 and ((x - 35) / 6) ** 2 + ((y - 30) / 4.2) ** 2 < 1  # the first probe ellipse
+
+
 def test_shipped_weights_golden_output():
     golden = json.loads(GOLDEN.read_text())
     for role, expected in golden.items():
