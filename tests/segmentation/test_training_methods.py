@@ -348,7 +348,8 @@ def test_mean_teacher_student_and_teacher_see_the_same_geometry(data, tmp_path, 
     assert torch.equal(student_batch[2:], unl_after)
 
 
-def test_cli_lr_focal_sets_the_learning_rate(tmp_path):
+def _cli_supervised_lrs(tmp_path, budget: int, *extra: str) -> list[float]:
+    """Train ``budget`` focal steps through the CLI; the lr of each step from train_log.csv."""
     import csv
 
     from app.cli import main as cli_main
@@ -357,29 +358,22 @@ def test_cli_lr_focal_sets_the_learning_rate(tmp_path):
     assert cli_main(["dataset", "simulate", "--out", str(data_path), "--volunteers", "2", "--frames", "4",
                      "--labeled", "2", "--seed", "3", "--no-progress"]) in (0, None)  # fmt: skip
     out = tmp_path / "run"
-    rc = cli_main(["train", "--data", str(data_path), "--method", "supervised", "--budget", "2", "--switch-iter", "0",
-                   "--eval-every", "0", "--lr-focal", "2e-4", "--out", str(out), "--threads", "1", "--no-progress"])  # fmt: skip
+    rc = cli_main(["train", "--data", str(data_path), "--method", "supervised", "--budget", str(budget),
+                   "--switch-iter", "0", "--eval-every", "0", *extra, "--out", str(out), "--threads", "1",
+                   "--no-progress"])  # fmt: skip
     assert rc in (0, None)
     with (out / "train_log.csv").open() as f:
-        rows = list(csv.DictReader(f))
-    assert [float(r["lr"]) for r in rows] == [2e-4, 2e-4]
+        return [float(r["lr"]) for r in csv.DictReader(f)]
+
+
+def test_cli_lr_focal_sets_the_learning_rate(tmp_path):
+    assert _cli_supervised_lrs(tmp_path, 2, "--lr-focal", "2e-4") == [2e-4, 2e-4]
 
 
 def test_cli_anneal_iters_cosine_anneals_the_tail(tmp_path):
-    import csv
-
-    from app.cli import main as cli_main
     from app.segmentation.training import ANNEAL_FLOOR
 
-    data_path = tmp_path / "tiny.npz"
-    assert cli_main(["dataset", "simulate", "--out", str(data_path), "--volunteers", "2", "--frames", "4",
-                     "--labeled", "2", "--seed", "3", "--no-progress"]) in (0, None)  # fmt: skip
-    out = tmp_path / "run"
-    rc = cli_main(["train", "--data", str(data_path), "--method", "supervised", "--budget", "4", "--switch-iter", "0",
-                   "--eval-every", "0", "--anneal-iters", "2", "--out", str(out), "--threads", "1", "--no-progress"])  # fmt: skip
-    assert rc in (0, None)
-    with (out / "train_log.csv").open() as f:
-        lrs = [float(r["lr"]) for r in csv.DictReader(f)]
+    lrs = _cli_supervised_lrs(tmp_path, 4, "--anneal-iters", "2")
     # Constant, then half way down the cosine, then the floor on the last step.
     assert lrs == pytest.approx([5e-4, 5e-4, 5e-4 * (ANNEAL_FLOOR + (1 - ANNEAL_FLOOR) / 2), 5e-4 * ANNEAL_FLOOR])
 
