@@ -21,11 +21,11 @@ dropout                  a fraction uniform in [0, 0.05] of pixels set to 0
 contrast normalization   ``(v - 128) * c + 128`` with c uniform in [0.8, 1.2]
 =======================  =================================================
 
-Beyond the paper, :data:`ROBUST_RANGES` (``venibot train --augment robust``, used for the
-shipped model) widens the gain to [0.6, 1.5] and blurs half of the student's images with a
+Beyond the paper, :data:`ROBUST_RANGES` (``venibot train --augment robust``; the opt-in
+``venibot_semi_resnext_unet_robust.safetensors`` was trained with it) widens the gain to [0.6, 1.5] and blurs half of the student's images with a
 Gaussian of sigma uniform in [0, 1.2] px (first, as an imaging-system property): frames
 from another scanner or simulator have coarser speckle and another gain, and a network
-trained on this simulator's speckle alone lost 0.27 DSC on test frames blurred by 1 px.
+trained on this simulator's speckle alone lost 0.29 DSC on test frames blurred by 1 px.
 
 The spatial warp is kornia's (:func:`kornia.geometry.transform.warp_affine`); the
 parameters are sampled here so that they can be replayed (:class:`SpatialParams`) and

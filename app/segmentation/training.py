@@ -133,8 +133,8 @@ class TrainConfig:
         Probability above which a pseudo-label pixel is vein.
     augment : str
         Augmentation set, a key of ``augment.AUGMENTATIONS``: ``"paper"`` (Table II, the
-        default) or ``"robust"`` (wider gain and a speckle-coarsening blur, for the shipped
-        model).
+        default) or ``"robust"`` (wider gain and a speckle-coarsening blur; the opt-in robust
+        weights were trained with it).
     seed : int
     bf16 : bool
         bfloat16 autocast and channels_last on the CPU.
