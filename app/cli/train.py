@@ -21,6 +21,9 @@ import sys
 #: ``app.segmentation.augment.AUGMENTATIONS`` keys, spelled out so the parser needs no torch (tested).
 AUGMENT_CHOICES = ("paper", "robust")
 
+#: ``app.segmentation.training.SELECT_CHOICES``, spelled out likewise (tested).
+SELECT_CHOICES = ("dice", "frame_dice")
+
 METHODS = ("supervised", "mean_teacher", "pseudo_label", "pi_model", "temporal_ensemble")
 
 
@@ -64,6 +67,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         choices=AUGMENT_CHOICES,
         default="paper",
         help="augmentation set: paper (Table II, default) or robust (wider gain, speckle blur)",
+    )
+    p.add_argument(
+        "--detect-weight",
+        type=float,
+        default=0.0,
+        help="add this weight times a frame-level detection loss (vein or not, from the highest "
+        "logit) to the focal term on labeled frames (default 0: the paper's loss)",
+    )
+    p.add_argument(
+        "--select",
+        choices=SELECT_CHOICES,
+        default="dice",
+        help="validation score that picks the kept iteration and role: dice (over vein frames, default) "
+        "or frame_dice (over all frames, a false positive on a vein-free frame scoring 0)",
     )
     p.add_argument("--ema-alpha", type=float, default=0.99, help="mean teacher EMA alpha (default 0.99)")
     p.add_argument("--lambda1", type=float, default=1.0, help="weight of the supervised loss")
@@ -147,6 +164,8 @@ def run(args: argparse.Namespace) -> int:
         "lr_focal": args.lr_focal,
         "anneal_iters": args.anneal_iters,
         "augment": args.augment,
+        "detect_weight": args.detect_weight,
+        "select": args.select,
         "lambda1": args.lambda1,
         "lambda2": args.lambda2,
         "seed": args.seed,

@@ -68,7 +68,7 @@ from torch import nn
 
 from app.errors import SegmentationError, WeightsError
 from app.segmentation import augment as aug
-from app.segmentation.losses import bce_loss, combined_loss, consistency_mse, focal_loss
+from app.segmentation.losses import bce_loss, combined_loss, consistency_mse, detection_loss, focal_loss
 from app.segmentation.model import SemiResNeXtUnet, build_model, vein_probability
 from app.segmentation.weights import save_weights
 
@@ -91,6 +91,9 @@ class Method(enum.Enum):
     def semi(self) -> bool:
         return self is not Method.SUPERVISED
 
+
+#: Validation scores that rank checkpoints (``TrainConfig.select``).
+SELECT_CHOICES = ("dice", "frame_dice")
 
 #: Where ``TrainConfig.anneal_iters`` ends, as a fraction of ``lr_focal``.
 ANNEAL_FLOOR = 0.01
@@ -135,6 +138,14 @@ class TrainConfig:
         Augmentation set, a key of ``augment.AUGMENTATIONS``: ``"paper"`` (Table II, the
         default) or ``"robust"`` (wider gain and a speckle-coarsening blur; the opt-in robust
         weights were trained with it).
+    detect_weight : float
+        Weight of :func:`~app.segmentation.losses.detection_loss` added to the supervised
+        (focal) term on labeled frames; 0 (default) is the paper's loss. Not during BCE.
+    select : str
+        How validation ranks checkpoints (and teacher against student): ``"dice"`` (default,
+        the paper's: DSC over vein frames, a missed frame counting 0) or ``"frame_dice"``
+        (the same mean over *all* frames, a vein-free frame counting 1 when nothing is
+        predicted and 0 otherwise, so false positives cost too).
     seed : int
     bf16 : bool
         bfloat16 autocast and channels_last on the CPU.
@@ -157,6 +168,8 @@ class TrainConfig:
     te_alpha: float = 0.6
     pseudo_threshold: float = 0.5
     augment: str = "paper"
+    detect_weight: float = 0.0
+    select: str = "dice"
     seed: int = 0
     bf16: bool = True
 
@@ -168,6 +181,10 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.augment not in aug.AUGMENTATIONS:
             raise ValueError(f"augment must be one of {sorted(aug.AUGMENTATIONS)}, got {self.augment!r}")
+        if not (math.isfinite(self.detect_weight) and self.detect_weight >= 0.0):
+            raise ValueError(f"detect_weight must be a finite number >= 0, got {self.detect_weight}")
+        if self.select not in SELECT_CHOICES:
+            raise ValueError(f"select must be one of {SELECT_CHOICES}, got {self.select!r}")
         if not 0 <= self.anneal_iters <= self.budget_iters:
             raise ValueError(f"anneal_iters must lie in [0, budget_iters], got {self.anneal_iters}")
         if self.eval_every < 0 or self.checkpoint_every < 1:
@@ -343,13 +360,38 @@ def _val_summary(ev) -> dict:
         "centroid_error_px": o.centroid_error_px.mean,
         "centroid_error_detected_px": o.centroid_error_detected_px.mean,
         "false_positive_rate": o.false_positive_rate,
+        "n_vein_frames": o.n_vein_frames,
+        "n_vein_free_frames": o.n_vein_free_frames,
     }
 
 
-def _score(summary: dict) -> float:
-    # Selection criterion: DSC (failures count as 0 in it); NaN (no vein frames) is worst.
-    d = summary.get("dice", math.nan)
-    return -1.0 if d is None or not math.isfinite(d) else float(d)
+def _finite(v) -> bool:
+    return v is not None and math.isfinite(v)
+
+
+def frame_dice(summary: dict) -> float:
+    """Mean per-frame DSC over all frames of a validation summary; NaN without frames.
+
+    A vein frame scores its DSC (0 when missed), a vein-free frame 1 when nothing is
+    predicted and 0 otherwise.
+    """
+    n_vein, n_free = summary.get("n_vein_frames", 0), summary.get("n_vein_free_frames", 0)
+    total = 0.0
+    if n_vein:
+        if not _finite(summary.get("dice")):
+            return math.nan
+        total += n_vein * summary["dice"]
+    if n_free:
+        if not _finite(summary.get("false_positive_rate")):
+            return math.nan
+        total += n_free * (1.0 - summary["false_positive_rate"])
+    return total / (n_vein + n_free) if n_vein + n_free else math.nan
+
+
+def _score(summary: dict, select: str = "dice") -> float:
+    # Selection criterion (TrainConfig.select); NaN (nothing to score) is worst.
+    d = frame_dice(summary) if select == "frame_dice" else summary.get("dice", math.nan)
+    return -1.0 if not _finite(d) else float(d)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -553,7 +595,17 @@ class Trainer:
 
     def _sup_loss(self, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         y = y.to(self.device)
-        return bce_loss(logits, y) if self.phase == "bce" else focal_loss(logits, y)
+        if self.phase == "bce":
+            return bce_loss(logits, y)
+        return self._focal_sup(logits, y)
+
+    def _focal_sup(self, logits: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        # The supervised term on labeled frames after BCE: focal, plus the optional frame term.
+        y = y.to(self.device)
+        loss = focal_loss(logits, y)
+        if self.config.detect_weight:
+            loss = loss + self.config.detect_weight * detection_loss(logits, y)
+        return loss
 
     def _set_lr(self, lr: float) -> None:
         for g in self.optimizer.param_groups:
@@ -592,20 +644,20 @@ class Trainer:
                     target = vein_probability(self._forward(self.teacher, xu_sp))
                 xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
-                sup = focal_loss(logits[: il.numel()], yl.to(self.device))
+                sup = self._focal_sup(logits[: il.numel()], yl)
                 semi = consistency_mse(logits[il.numel() :], target)
             elif cfg.method is Method.PSEUDO_LABEL:
                 yu = (aug.warp(self.pseudo[iu], sp_u, mode="nearest") > 0.5).float()
                 xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
-                sup = focal_loss(logits[: il.numel()], yl.to(self.device))
+                sup = self._focal_sup(logits[: il.numel()], yl)
                 semi = focal_loss(logits[il.numel() :], yu.to(self.device))
             elif cfg.method is Method.PI_MODEL:
                 xa = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 xb = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xa, xb]))
                 k = il.numel()
-                sup = focal_loss(logits[:k], yl.to(self.device))
+                sup = self._focal_sup(logits[:k], yl)
                 pa = torch.softmax(logits[k : k + iu.numel()], dim=1)[:, 1]
                 pb = torch.softmax(logits[k + iu.numel() :], dim=1)[:, 1]
                 semi = torch.mean((pa - pb) ** 2)
@@ -617,7 +669,7 @@ class Trainer:
                 target = aug.warp(target_canon, sp_u)[:, 0]
                 xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
-                sup = focal_loss(logits[: il.numel()], yl.to(self.device))
+                sup = self._focal_sup(logits[: il.numel()], yl)
                 semi = consistency_mse(logits[il.numel() :], target.to(self.device))
                 with torch.no_grad():
                     z = torch.softmax(logits[il.numel() :].detach(), dim=1)[:, 1:2].cpu()
@@ -678,7 +730,7 @@ class Trainer:
             ev, _ = evaluate_model(model, frames, masks, groups, probabilities=prob)
             summary = _val_summary(ev)
             out[role] = summary
-            score = _score(summary)
+            score = _score(summary, self.config.select)
             if role not in self.best or score > self.best[role][0]:
                 state = {k: v.detach().cpu().clone() for k, v in _bare(model).state_dict().items()}
                 self.best[role] = (score, state, {**summary, "iteration": self.iteration})

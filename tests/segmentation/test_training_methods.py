@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from app.errors import SegmentationError, WeightsError
 from app.segmentation import augment as aug
-from app.segmentation.losses import bce_loss, combined_loss, consistency_mse, focal_loss
+from app.segmentation.losses import bce_loss, combined_loss, consistency_mse, detection_loss, focal_loss
 from app.segmentation.model import build_model
 from app.segmentation.training import (
     Method,
@@ -18,6 +18,7 @@ from app.segmentation.training import (
     TrainData,
     Trainer,
     ema_update,
+    frame_dice,
     param_checksum,
     train_method,
 )
@@ -125,6 +126,72 @@ def test_bce_focal_and_consistency_values():
     assert float(consistency_mse(logits, torch.zeros(1, 4, 4))) == pytest.approx(float(p**2), rel=1e-5)
     with pytest.raises(SegmentationError):
         bce_loss(logits, torch.ones(1, 3, 3))
+
+
+def test_detection_loss_charges_the_frame_by_its_highest_logit():
+    logits = torch.zeros(2, 2, 8, 8)
+    logits[:, 1] = -4.0  # background everywhere ...
+    logits[0, 1, 3, 3] = 1.0  # ... but one 1-pixel blob on frame 0: margin 1
+    empty = torch.zeros(2, 8, 8)
+    want0 = float(torch.nn.functional.softplus(torch.tensor(1.0)))  # -log(1 - sigmoid(1))
+    want1 = float(torch.nn.functional.softplus(torch.tensor(-4.0)))
+    assert float(detection_loss(logits, empty)) == pytest.approx((want0 + want1) / 2, rel=1e-5)
+    # The same blob is right on a frame with a vein there: -log(sigmoid(1)).
+    vein = empty.clone()
+    vein[:, 3, 3] = 1.0
+    got = detection_loss(logits[:1], vein[:1])
+    assert float(got) == pytest.approx(float(torch.nn.functional.softplus(torch.tensor(-1.0))), rel=1e-5)
+    # A focal loss that averages over 64 pixels barely sees the false blob; this term does.
+    assert float(detection_loss(logits[:1], empty[:1])) > 20 * float(focal_loss(logits[:1], empty[:1]))
+    # Only the arg-max pixel gets a gradient.
+    x = logits[:1].clone().requires_grad_(True)
+    detection_loss(x, empty[:1]).backward()
+    assert int((x.grad[0, 1] != 0).sum()) == 1 and float(x.grad[0, 1, 3, 3]) > 0
+    with pytest.raises(SegmentationError):
+        detection_loss(logits, torch.zeros(2, 4, 4))
+
+
+def test_detect_weight_adds_the_frame_term_to_the_supervised_loss(data, tmp_path):
+    torch.set_num_threads(1)
+    # Vein-free labeled frames: an untrained network's blobs on them are false detections.
+    free = TrainData(data.labeled_frames, np.zeros_like(data.labeled_masks), data.unlabeled_frames)
+    losses = {}
+    for w in (0.0, 0.5):
+        for method in (Method.SUPERVISED, Method.MEAN_TEACHER):
+            cfg = tiny(method, detect_weight=w, switch_iter=0)
+            losses[w, method] = Trainer(cfg, free, tmp_path / f"{w}{method.value}", progress=False).step()["sup"]
+    for method in (Method.SUPERVISED, Method.MEAN_TEACHER):
+        # The same first batch and weights: the frame term comes on top of the focal loss.
+        assert losses[0.5, method] > losses[0.0, method] + 0.01
+    with pytest.raises(ValueError, match="detect_weight"):
+        TrainConfig(Method.SUPERVISED, 10, detect_weight=-1.0)
+    with pytest.raises(ValueError, match="detect_weight"):
+        TrainConfig(Method.SUPERVISED, 10, detect_weight=float("nan"))
+
+
+def test_frame_dice_counts_false_positives_and_select_ranks_by_it():
+    from app.segmentation.training import _score
+
+    s = {"dice": 0.9, "false_positive_rate": 0.25, "n_vein_frames": 30, "n_vein_free_frames": 10}
+    assert frame_dice(s) == pytest.approx((30 * 0.9 + 10 * 0.75) / 40)
+    assert frame_dice({**s, "n_vein_free_frames": 0}) == pytest.approx(0.9)
+    assert math.isnan(frame_dice({**s, "dice": float("nan")}))
+    a = {**s, "dice": 0.92, "false_positive_rate": 0.30}  # more DSC, more false positives
+    b = {**s, "dice": 0.90, "false_positive_rate": 0.05}
+    assert _score(a, "dice") > _score(b, "dice")
+    assert _score(b, "frame_dice") > _score(a, "frame_dice")
+    assert _score({}, "frame_dice") == -1.0
+    with pytest.raises(ValueError, match="select"):
+        TrainConfig(Method.SUPERVISED, 10, select="loss")
+
+
+def test_validation_keeps_the_frame_dice_best_under_select(data, tmp_path):
+    torch.set_num_threads(1)
+    trainer = Trainer(tiny(Method.SUPERVISED, select="frame_dice"), data, tmp_path, progress=False)
+    trainer.validate()
+    score, _, summary = trainer.best["model"]
+    assert score == pytest.approx(frame_dice(summary))
+    assert summary["n_vein_frames"] == 6 and summary["n_vein_free_frames"] == 0
 
 
 def test_resume_takes_the_same_next_step(data, tmp_path):
@@ -304,10 +371,12 @@ def test_robust_set_blurs_about_half_and_widens_the_gain_while_paper_draws_no_bl
         TrainConfig(Method.MEAN_TEACHER, 10, augment="fancy")
 
 
-def test_cli_augment_choices_are_the_library_sets():
-    from app.cli.train import AUGMENT_CHOICES
+def test_cli_augment_and_select_choices_are_the_library_ones():
+    from app.cli.train import AUGMENT_CHOICES, SELECT_CHOICES
+    from app.segmentation import training
 
     assert set(AUGMENT_CHOICES) == set(aug.AUGMENTATIONS)
+    assert set(SELECT_CHOICES) == set(training.SELECT_CHOICES)
 
 
 def test_robust_training_steps(data, tmp_path):
