@@ -1,4 +1,4 @@
-"""``venibot dataset``: simulate, import, inspect vein-segmentation datasets; draw the contact sheet."""
+"""``venibot dataset``: simulate, make phantoms, import, inspect vein-segmentation datasets; draw the contact sheet."""
 
 from __future__ import annotations
 
@@ -19,6 +19,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, default=0, help="population seed (default 0)")
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=_simulate)
+
+    h = sub.add_parser(
+        "phantom", help="generic randomised vein phantoms (domain randomisation for training), all labeled"
+    )
+    h.add_argument("--out", required=True, help="output .npz file")
+    h.add_argument("--frames", type=int, default=3000, help="frames (default 3000)")
+    h.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    h.add_argument("--no-progress", action="store_true", help="no progress bar")
+    h.set_defaults(func=_phantom)
 
     i = sub.add_parser("import", help="convert a folder VOLUNTEER/NAME.png [+ NAME_mask.png] to a dataset")
     i.add_argument("folder", help="folder with one sub-folder per volunteer")
@@ -51,6 +60,18 @@ def _simulate(args: argparse.Namespace) -> int:
         args.out, volunteers=args.volunteers, frames=args.frames, labeled=args.labeled, seed=args.seed, progress=show
     )
     print(f"wrote {path}: {args.volunteers * args.frames} frames, {args.labeled} labeled volunteers")
+    return 0
+
+
+def _phantom(args: argparse.Namespace) -> int:
+    from app.errors import ConfigError
+    from app.imaging.phantom import phantom_dataset
+
+    if args.frames < 1:
+        raise ConfigError(f"need --frames >= 1, got {args.frames}")
+    show = not args.no_progress and sys.stderr.isatty()
+    path = phantom_dataset(args.out, frames=args.frames, seed=args.seed, progress=show)
+    print(f"wrote {path}: {args.frames} labeled phantom frames")
     return 0
 
 

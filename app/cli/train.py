@@ -29,7 +29,12 @@ METHODS = ("supervised", "mean_teacher", "pseudo_label", "pi_model", "temporal_e
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("train", help="train the segmentation network (mean teacher or a baseline)")
-    p.add_argument("--data", required=True, help="dataset .npz (venibot dataset simulate/import)")
+    p.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        help="dataset .npz (venibot dataset simulate/phantom/import); several are pooled",
+    )
     p.add_argument("--method", choices=METHODS, default="mean_teacher", help="training method (default mean_teacher)")
     p.add_argument("--budget", type=int, required=True, help="iterations (optimizer steps) of --method")
     p.add_argument(
@@ -120,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"--nproc must be >= 1, got {args.nproc}")
         return _relaunch(args.nproc)
 
+    import numpy as np
     import torch
 
     from app.imaging.dataset import load_dataset
@@ -140,12 +146,18 @@ def run(args: argparse.Namespace) -> int:
     if device.startswith("cuda") and world > 1:
         device = f"cuda:{int(os.environ.get('LOCAL_RANK', rank))}"
 
-    ds = load_dataset(args.data)
+    sets = [load_dataset(path) for path in args.data]
+    shapes = {s.frames.shape[1:] for s in sets}
+    if len(shapes) > 1:
+        raise ConfigError(f"--data files have different frame sizes {sorted(shapes)}; pool sets of one size")
+    lab_f = np.concatenate([s.frames[s.labeled] for s in sets])
+    lab_m = np.concatenate([s.masks[s.labeled] for s in sets])
+    unl_f = np.concatenate([s.frames[~s.labeled] for s in sets])
     val_f = val_m = val_g = None
     if args.val:
         v = load_dataset(args.val)
         val_f, val_m, val_g = v.frames, v.masks, v.volunteer
-    data = TrainData(ds.frames[ds.labeled], ds.masks[ds.labeled], ds.frames[~ds.labeled], val_f, val_m, val_g)
+    data = TrainData(lab_f, lab_m, unl_f, val_f, val_m, val_g)
     init_state = None
     if args.init:
         states, info = read_weights(args.init)

@@ -452,3 +452,28 @@ def test_anneal_iters_must_fit_the_budget():
 
     with pytest.raises(ValueError, match="anneal_iters"):
         TrainConfig(Method.MEAN_TEACHER, budget_iters=10, anneal_iters=11)
+
+
+def test_cli_train_pools_several_data_files(tmp_path, monkeypatch):
+    from app.cli import main as cli_main
+    from app.segmentation import training
+
+    sim, ph = tmp_path / "sim.npz", tmp_path / "ph.npz"
+    assert cli_main(["dataset", "simulate", "--out", str(sim), "--volunteers", "2", "--frames", "3",
+                     "--labeled", "1", "--seed", "3", "--no-progress"]) in (0, None)  # fmt: skip
+    assert cli_main(["dataset", "phantom", "--out", str(ph), "--frames", "4", "--no-progress"]) in (0, None)
+    seen = []
+    real = training.Trainer.__init__
+
+    def spy(self, config, data, *a, **kw):
+        seen.append(data)
+        real(self, config, data, *a, **kw)
+
+    monkeypatch.setattr(training.Trainer, "__init__", spy)
+    rc = cli_main(["train", "--data", str(sim), str(ph), "--method", "mean_teacher", "--sup-budget", "1",
+                   "--budget", "1", "--eval-every", "0", "--out", str(tmp_path / "run"), "--threads", "1",
+                   "--no-progress"])  # fmt: skip
+    assert rc in (0, None)
+    # 3 labeled simulated frames + 4 phantoms; the 3 unlabeled simulated ones.
+    assert [d.labeled_frames.shape[0] for d in seen] == [7, 7]
+    assert [d.unlabeled_frames.shape[0] for d in seen] == [3, 3]
