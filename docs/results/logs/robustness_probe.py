@@ -1,7 +1,9 @@
 """How the engine copes with frames unlike this simulator's: gain, gamma, offset, blur
 (coarser speckle), noise, size. Vein frames of a labeled dataset, through ``Segmenter``.
 
-    .venv/bin/python docs/results/logs/robustness_probe.py WEIGHTS DATASET OUT.json [BACKEND]
+    .venv/bin/python docs/results/logs/robustness_probe.py WEIGHTS DATASET OUT.json [BACKEND] [ROLE]
+
+ROLE defaults to ``teacher`` (how the earlier JSONs were made); ``primary`` takes the file's own.
 """
 
 import json
@@ -39,12 +41,12 @@ def variants() -> dict:
     return out
 
 
-def main(weights: str, dataset: str, out: str, backend: str = "openvino-int8") -> None:
+def main(weights: str, dataset: str, out: str, backend: str = "openvino-int8", role: str = "teacher") -> None:
     torch.set_num_threads(1)
     ds = load_dataset(dataset)
-    seg = Segmenter(None if weights == "default" else weights, backend=backend, role="teacher")
+    seg = Segmenter(None if weights == "default" else weights, backend=backend, role=None if role == "primary" else role)
     vein = np.nonzero(ds.masks.reshape(len(ds.masks), -1).any(1))[0]
-    report = {"weights": weights, "dataset": dataset, "backend": backend, "n_vein_frames": int(vein.size), "rows": {}}
+    report = {"weights": weights, "role": seg.role, "dataset": dataset, "backend": backend, "n_vein_frames": int(vein.size), "rows": {}}
     for name, (frame_fn, mask_fn) in variants().items():
         d, fails = [], 0
         for i in vein:
@@ -58,4 +60,4 @@ def main(weights: str, dataset: str, out: str, backend: str = "openvino-int8") -
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:5])
+    main(*sys.argv[1:6])
