@@ -44,9 +44,18 @@ def variants() -> dict:
 def main(weights: str, dataset: str, out: str, backend: str = "openvino-int8", role: str = "teacher") -> None:
     torch.set_num_threads(1)
     ds = load_dataset(dataset)
-    seg = Segmenter(None if weights == "default" else weights, backend=backend, role=None if role == "primary" else role)
+    seg = Segmenter(
+        None if weights == "default" else weights, backend=backend, role=None if role == "primary" else role
+    )
     vein = np.nonzero(ds.masks.reshape(len(ds.masks), -1).any(1))[0]
-    report = {"weights": weights, "role": seg.role, "dataset": dataset, "backend": backend, "n_vein_frames": int(vein.size), "rows": {}}
+    report = {
+        "weights": weights,
+        "role": seg.role,
+        "dataset": dataset,
+        "backend": backend,
+        "n_vein_frames": int(vein.size),
+        "rows": {},
+    }
     for name, (frame_fn, mask_fn) in variants().items():
         d, fails = [], 0
         for i in vein:
