@@ -34,7 +34,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--source", required=True, help="frame source URI or path (see `app.imaging.sources`)")
     p.add_argument("--frames", type=int, default=None, help="stop after N frames (required for live sources)")
     p.add_argument("--output", required=True, type=Path, help="output .npz")
-    p.add_argument("--weights", type=Path, default=None, help="weights .safetensors (default: shipped model)")
+    p.add_argument(
+        "--weights",
+        default=None,
+        help="weights .safetensors, or 'default' / 'robust' for the shipped files (default: the shipped default)",
+    )
     p.add_argument(
         "--backend",
         default="auto",

@@ -248,8 +248,9 @@ class Segmenter:
     Parameters
     ----------
     weights : str or Path, optional
-        Weights file (safetensors, :mod:`app.segmentation.weights`); default: the shipped
-        ``resources/models/venibot_semi_resnext_unet.safetensors``.
+        Weights file (safetensors, :mod:`app.segmentation.weights`), or ``"default"`` /
+        ``"robust"`` for the shipped files (:data:`~app.segmentation.weights.SHIPPED_WEIGHTS`);
+        default: the shipped ``resources/models/venibot_semi_resnext_unet.safetensors``.
     backend : str
         ``"auto"`` (fastest working, see :data:`app.segmentation.runtime.FALLBACK_CHAIN`) or
         one of ``onnx-int8``, ``onnx-fp32``, ``torch-bf16``, ``torch-fp32``.
@@ -293,11 +294,11 @@ class Segmenter:
         from app.segmentation import runtime
         from app.segmentation.augment import resize_frame, resize_frames
         from app.segmentation.model import SemiResNeXtUnet
-        from app.segmentation.weights import DEFAULT_WEIGHTS, read_weights
+        from app.segmentation.weights import read_weights, resolve_weights
 
         if threads is not None:
             torch.set_num_threads(int(threads))
-        path = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+        path = resolve_weights(weights)
         state_dicts, info = read_weights(path)  # verifies hashes and architecture; raises WeightsError
         role = role or info.primary
         if role not in state_dicts:

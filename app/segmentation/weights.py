@@ -40,10 +40,25 @@ from app.segmentation.model import ARCHITECTURE, ARCHITECTURE_VERSION, SemiResNe
 FORMAT_VERSION = "1"
 #: Shipped default weights (mean teacher on simulated data), loaded by the GUI and the CLI.
 DEFAULT_WEIGHTS = resource("models", "venibot_semi_resnext_unet.safetensors")
+#: Shipped opt-in weights trained for frames unlike the simulator's (other scanners, simulators).
+ROBUST_WEIGHTS = resource("models", "venibot_semi_resnext_unet_robust.safetensors")
+#: Names that ``--weights`` and :class:`~app.segmentation.inference.Segmenter` accept for the shipped files.
+SHIPPED_WEIGHTS = {"default": DEFAULT_WEIGHTS, "robust": ROBUST_WEIGHTS}
 #: Role used when a single model is saved.
 DEFAULT_ROLE = "model"
 
 _ROLE_SEP = "/"
+
+
+def resolve_weights(weights: str | Path | None) -> Path:
+    """The weights file for ``weights``: ``None`` or ``"default"`` gives the shipped default,
+    ``"robust"`` the shipped robust file; anything else is a path (an existing file of
+    that name wins over the shipped names)."""
+    if weights is None:
+        return DEFAULT_WEIGHTS
+    if str(weights) in SHIPPED_WEIGHTS and not Path(weights).exists():
+        return SHIPPED_WEIGHTS[str(weights)]
+    return Path(weights)
 
 
 @dataclass(frozen=True, slots=True)

@@ -73,3 +73,16 @@ if __name__ == "__main__" and "--write" in sys.argv:
     _, info = read_weights(DEFAULT_WEIGHTS)
     GOLDEN.write_text(json.dumps({r: pooled_probabilities(r).round(6).tolist() for r in info.roles}))
     print(f"wrote {GOLDEN}")
+
+
+def test_shipped_names_resolve_and_a_real_file_of_that_name_wins(tmp_path, monkeypatch):
+    from app.segmentation.inference import Segmenter
+    from app.segmentation.weights import ROBUST_WEIGHTS, resolve_weights
+
+    assert resolve_weights(None) == resolve_weights("default") == DEFAULT_WEIGHTS
+    assert resolve_weights("robust") == ROBUST_WEIGHTS and ROBUST_WEIGHTS.is_file()
+    assert Segmenter("robust", backend="torch-fp32").weights_path == str(ROBUST_WEIGHTS)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "robust").write_bytes(b"not weights")
+    assert resolve_weights("robust") == Path("robust")
+    assert resolve_weights("elsewhere.safetensors") == Path("elsewhere.safetensors")
