@@ -37,7 +37,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--weights",
         default=None,
-        help="weights .safetensors, or 'default' / 'robust' for the shipped files (default: the shipped default)",
+        help="weights .safetensors, or 'default' / 'simulator' for the shipped files (default: the shipped default)",
     )
     p.add_argument(
         "--backend",

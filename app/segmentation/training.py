@@ -136,7 +136,7 @@ class TrainConfig:
         Probability above which a pseudo-label pixel is vein.
     augment : str
         Augmentation set, a key of ``augment.AUGMENTATIONS``: ``"paper"`` (Table II, the
-        default) or ``"robust"`` (wider gain and a speckle-coarsening blur; the opt-in robust
+        default) or ``"robust"`` (wider gain and a speckle-coarsening blur; the shipped default
         weights were trained with it).
     detect_weight : float
         Weight of :func:`~app.segmentation.losses.detection_loss` added to the supervised

@@ -38,12 +38,14 @@ from app.segmentation.model import ARCHITECTURE, ARCHITECTURE_VERSION, SemiResNe
 
 #: Version of this file layout (header keys, role prefixes).
 FORMAT_VERSION = "1"
-#: Shipped default weights (mean teacher on simulated data), loaded by the GUI and the CLI.
+#: Shipped default weights (mean teacher on simulated frames and generic phantoms), loaded by
+#: the GUI and the CLI; they hold up on frames of other simulators.
 DEFAULT_WEIGHTS = resource("models", "venibot_semi_resnext_unet.safetensors")
-#: Shipped opt-in weights trained for frames unlike the simulator's (other scanners, simulators).
-ROBUST_WEIGHTS = resource("models", "venibot_semi_resnext_unet_robust.safetensors")
+#: Shipped opt-in weights trained on the project's simulator alone: a little better on its
+#: frames, poor on anyone else's (see the model card).
+SIMULATOR_WEIGHTS = resource("models", "venibot_semi_resnext_unet_simulator.safetensors")
 #: Names that ``--weights`` and :class:`~app.segmentation.inference.Segmenter` accept for the shipped files.
-SHIPPED_WEIGHTS = {"default": DEFAULT_WEIGHTS, "robust": ROBUST_WEIGHTS}
+SHIPPED_WEIGHTS = {"default": DEFAULT_WEIGHTS, "simulator": SIMULATOR_WEIGHTS}
 #: Role used when a single model is saved.
 DEFAULT_ROLE = "model"
 
@@ -52,7 +54,7 @@ _ROLE_SEP = "/"
 
 def resolve_weights(weights: str | Path | None) -> Path:
     """The weights file for ``weights``: ``None`` or ``"default"`` gives the shipped default,
-    ``"robust"`` the shipped robust file; anything else is a path (an existing file of
+    ``"simulator"`` the simulator-only file; anything else is a path (an existing file of
     that name wins over the shipped names)."""
     if weights is None:
         return DEFAULT_WEIGHTS

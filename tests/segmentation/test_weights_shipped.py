@@ -49,8 +49,8 @@ def test_shipped_weights_load_with_both_roles():
     assert DEFAULT_WEIGHTS.stat().st_size < 25 * 1024 * 1024
 
 
-def test_the_opt_in_robust_weights_load_and_find_a_dark_ellipse():
-    path = DEFAULT_WEIGHTS.with_name("venibot_semi_resnext_unet_robust.safetensors")
+def test_the_opt_in_simulator_weights_load_and_find_a_dark_ellipse():
+    path = DEFAULT_WEIGHTS.with_name("venibot_semi_resnext_unet_simulator.safetensors")
     _, info = read_weights(path)
     assert set(info.roles) == {"teacher", "student"} and info.info.get("method") == "mean_teacher"
     model = load_model(path)
@@ -77,12 +77,33 @@ if __name__ == "__main__" and "--write" in sys.argv:
 
 def test_shipped_names_resolve_and_a_real_file_of_that_name_wins(tmp_path, monkeypatch):
     from app.segmentation.inference import Segmenter
-    from app.segmentation.weights import ROBUST_WEIGHTS, resolve_weights
+    from app.segmentation.weights import SIMULATOR_WEIGHTS, resolve_weights
 
     assert resolve_weights(None) == resolve_weights("default") == DEFAULT_WEIGHTS
-    assert resolve_weights("robust") == ROBUST_WEIGHTS and ROBUST_WEIGHTS.is_file()
-    assert Segmenter("robust", backend="torch-fp32").weights_path == str(ROBUST_WEIGHTS)
+    assert resolve_weights("simulator") == SIMULATOR_WEIGHTS and SIMULATOR_WEIGHTS.is_file()
+    assert Segmenter("simulator", backend="torch-fp32").weights_path == str(SIMULATOR_WEIGHTS)
     monkeypatch.chdir(tmp_path)
-    (tmp_path / "robust").write_bytes(b"not weights")
-    assert resolve_weights("robust") == Path("robust")
+    (tmp_path / "simulator").write_bytes(b"not weights")
+    assert resolve_weights("simulator") == Path("simulator")
     assert resolve_weights("elsewhere.safetensors") == Path("elsewhere.safetensors")
+
+
+def test_the_default_weights_find_veins_of_an_independent_simulator():
+    """Six pymust frames (plane-wave compounding, docs/results/logs/pymust_frames.py): five
+    with a vein, one without. The simulator-only file finds none of the five."""
+    from app.segmentation.inference import Segmenter
+    from app.segmentation.metrics import dice
+
+    d = np.load(Path(__file__).with_name("pymust_frames.npz"))
+    seg = Segmenter(DEFAULT_WEIGHTS, backend="torch-fp32")
+    found = []
+    for frame, mask in zip(d["frames"], d["masks"], strict=True):
+        result = seg.segment(frame)
+        if mask.any():
+            found.append(dice(result.mask, mask))
+        else:
+            assert not result.mask.any()
+    assert len(found) == 5
+    # Four of the five found (the fifth, a 2.9 x 2.6 mm lumen at 5.5 mm, is barely darker than
+    # the tissue: grey 151 against 179), with a mask that overlaps the truth well.
+    assert sum(s > 0.6 for s in found) >= 4 and np.mean(sorted(found)[1:]) > 0.8
