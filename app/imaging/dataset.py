@@ -212,7 +212,8 @@ class NpzStreamWriter:
             self.abort()
 
 
-def _members_for(n: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+def dataset_members(n: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """The required members of an ``n``-frame dataset file, for :class:`NpzStreamWriter`."""
     h, w = FRAME_SHAPE
     return {
         "frames": ((n, h, w), np.dtype(np.uint8)),
@@ -224,7 +225,8 @@ def _members_for(n: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
     }
 
 
-def _progress(total: int, enabled: bool, desc: str):
+def progress_bar(total: int, enabled: bool, desc: str):
+    """A tqdm bar over frames on stderr (disabled: a no-op)."""
     from tqdm import tqdm
 
     return tqdm(total=total, disable=not enabled, desc=desc, unit="frame", leave=False, mininterval=0.5)
@@ -315,12 +317,12 @@ def simulate_dataset(
     if not 0 <= labeled <= volunteers:
         raise ValueError(f"labeled volunteers {labeled} must be within 0-{volunteers}")
     n = volunteers * frames
-    members = _members_for(n)
+    members = dataset_members(n)
     members["condition_names"] = ((len(Condition),), np.dtype("<U16"))
     members["volunteer_names"] = ((volunteers,), np.dtype("<U16"))
     h, w = FRAME_SHAPE
     probe = probe if probe is not None else ProbeGeometry.load()
-    with NpzStreamWriter(out, members) as writer, _progress(n, progress, "simulate") as bar:
+    with NpzStreamWriter(out, members) as writer, progress_bar(n, progress, "simulate") as bar:
         writer.append("condition_names", np.array([c.name.lower() for c in Condition]))
         writer.append("volunteer_names", np.array([f"sim-{i}" for i in range(volunteers)]))
         for vi in range(volunteers):
@@ -412,12 +414,12 @@ def import_folder(root: str | os.PathLike, out: str | os.PathLike, progress: boo
     vnames = sorted({v for v, _, _ in items})
     vid = {name: i for i, name in enumerate(vnames)}
     n = len(items)
-    members = _members_for(n)
+    members = dataset_members(n)
     width = max(len(s) for s in vnames)
     members["condition_names"] = ((len(Condition),), np.dtype("<U16"))
     members["volunteer_names"] = ((len(vnames),), np.dtype(f"<U{width}"))
     empty = np.zeros(FRAME_SHAPE, np.uint8)
-    with NpzStreamWriter(out, members) as writer, _progress(n, progress, "import") as bar:
+    with NpzStreamWriter(out, members) as writer, progress_bar(n, progress, "import") as bar:
         writer.append("condition_names", np.array([c.name.lower() for c in Condition]))
         writer.append("volunteer_names", np.array(vnames))
         for vname, fpath, mpath in items:

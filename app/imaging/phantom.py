@@ -28,6 +28,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from app.imaging.dataset import CONDITION_UNKNOWN, NpzStreamWriter, dataset_members, progress_bar
 from app.imaging.source import FRAME_SHAPE
 
 #: Smallest full height of a drawn vein (mm): clearly above the resolvable 0.54 mm.
@@ -160,15 +161,13 @@ def phantom_dataset(
     SourceError
         If the output cannot be written.
     """
-    from app.imaging.dataset import CONDITION_UNKNOWN, NpzStreamWriter, _members_for, _progress
-
     if frames < 1 or group < 1:
         raise ValueError(f"need frames >= 1 and group >= 1, got {frames} and {group}")
     rng = np.random.default_rng(seed)
     n_groups = math.ceil(frames / group)
-    members = _members_for(frames)
+    members = dataset_members(frames)
     members["volunteer_names"] = ((n_groups,), np.dtype("<U16"))
-    with NpzStreamWriter(out, members) as writer, _progress(frames, progress, "phantoms") as bar:
+    with NpzStreamWriter(out, members) as writer, progress_bar(frames, progress, "phantoms") as bar:
         writer.append("volunteer_names", np.array([f"phantom-{i}" for i in range(n_groups)]))
         for g in range(n_groups):
             k = min(group, frames - g * group)
