@@ -87,6 +87,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="validation score that picks the kept iteration and role: dice (over vein frames, default) "
         "or frame_dice (over all frames, a false positive on a vein-free frame scoring 0)",
     )
+    p.add_argument(
+        "--hard-fraction",
+        type=float,
+        default=0.0,
+        help="share of each labeled batch drawn in proportion to the frame's last detection loss "
+        "(hard-example sampling; default 0: uniform, the paper's)",
+    )
     p.add_argument("--ema-alpha", type=float, default=0.99, help="mean teacher EMA alpha (default 0.99)")
     p.add_argument("--lambda1", type=float, default=1.0, help="weight of the supervised loss")
     p.add_argument("--lambda2", type=float, default=1.0, help="weight of the semi-supervised loss")
@@ -178,6 +185,7 @@ def run(args: argparse.Namespace) -> int:
         "augment": args.augment,
         "detect_weight": args.detect_weight,
         "select": args.select,
+        "hard_fraction": args.hard_fraction,
         "lambda1": args.lambda1,
         "lambda2": args.lambda2,
         "seed": args.seed,

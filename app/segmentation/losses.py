@@ -58,20 +58,23 @@ def focal_loss(
     return (target * term1 + (1.0 - target) * term0).mean()
 
 
-def detection_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean frame-level detection loss: does the frame hold a vein at all?
+def detection_loss(logits: torch.Tensor, target: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """Frame-level detection loss: does the frame hold a vein at all?
 
     Binary cross-entropy (with logits) of each image's **highest** vein logit margin
     ``max(l_vein - l_background)`` against its highest target value (1 for a frame with a
     vein, 0 for a vein-free one; soft targets give a soft label). The pixel losses hardly
     notice a false blob of a few pixels on a vein-free frame, or a thin vein left out,
     though either flips the frame's verdict; this term charges the whole frame for it.
-    The gradient reaches the arg-max pixel of each image.
+    The gradient reaches the arg-max pixel of each image. ``reduction="none"`` gives one
+    value per image, shape (B,).
     """
+    if reduction not in ("mean", "none"):
+        raise SegmentationError(f"reduction must be 'mean' or 'none', got {reduction!r}")
     target = _check(logits, target).float()
     margin = (logits[:, 1].float() - logits[:, 0].float()).flatten(1).amax(1)
     present = target.flatten(1).amax(1).clamp(0.0, 1.0)
-    return F.binary_cross_entropy_with_logits(margin, present)
+    return F.binary_cross_entropy_with_logits(margin, present, reduction=reduction)
 
 
 def consistency_mse(student_logits: torch.Tensor, target_prob: torch.Tensor) -> torch.Tensor:

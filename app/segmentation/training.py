@@ -146,6 +146,13 @@ class TrainConfig:
         the paper's: DSC over vein frames, a missed frame counting 0) or ``"frame_dice"``
         (the same mean over *all* frames, a vein-free frame counting 1 when nothing is
         predicted and 0 otherwise, so false positives cost too).
+    hard_fraction : float
+        Share of each labeled batch drawn by **hardness** instead of uniformly: with
+        probability proportional to each labeled frame's last detection loss
+        (:func:`~app.segmentation.losses.detection_loss` of its last visit; unvisited frames
+        count ``log 2``, an undecided verdict). 0 (default) samples uniformly, the paper's.
+        Frames whose verdict flips (a thin vein missed, a speck on a vein-free frame) come
+        back more often. Each DDP rank keeps its own record.
     seed : int
     bf16 : bool
         bfloat16 autocast and channels_last on the CPU.
@@ -170,6 +177,7 @@ class TrainConfig:
     augment: str = "paper"
     detect_weight: float = 0.0
     select: str = "dice"
+    hard_fraction: float = 0.0
     seed: int = 0
     bf16: bool = True
 
@@ -183,6 +191,8 @@ class TrainConfig:
             raise ValueError(f"augment must be one of {sorted(aug.AUGMENTATIONS)}, got {self.augment!r}")
         if not (math.isfinite(self.detect_weight) and self.detect_weight >= 0.0):
             raise ValueError(f"detect_weight must be a finite number >= 0, got {self.detect_weight}")
+        if not (math.isfinite(self.hard_fraction) and 0.0 <= self.hard_fraction <= 1.0):
+            raise ValueError(f"hard_fraction must lie in [0, 1], got {self.hard_fraction}")
         if self.select not in SELECT_CHOICES:
             raise ValueError(f"select must be one of {SELECT_CHOICES}, got {self.select!r}")
         if not 0 <= self.anneal_iters <= self.budget_iters:
@@ -549,6 +559,8 @@ class Trainer:
         self.yl = aug.resize_masks(data.labeled_masks)
         self.xu = aug.resize_frames(data.unlabeled_frames) if data.unlabeled_frames.shape[0] else None
         self.lab_sampler = _Sampler(self.xl.shape[0])
+        # Last detection loss of every labeled frame, for hard-example sampling.
+        self.hardness = torch.full((self.xl.shape[0],), math.log(2.0))
         self.unl_sampler = _Sampler(0 if self.xu is None else self.xu.shape[0])
 
         self.iteration = 0
@@ -607,6 +619,20 @@ class Trainer:
             loss = loss + self.config.detect_weight * detection_loss(logits, y)
         return loss
 
+    def _take_labeled(self, k: int) -> torch.Tensor:
+        # Uniform epoch-wise draw, with ``hard_fraction`` of the batch drawn by hardness.
+        n_hard = min(round(self.config.hard_fraction * k), self.hardness.numel())
+        il, _ = self.lab_sampler.take(k - n_hard, self.gen)
+        if n_hard:
+            hard = torch.multinomial(self.hardness + 1e-6, n_hard, replacement=False, generator=self.gen)
+            il = torch.cat([il, hard])
+        return il
+
+    def _record_hardness(self, il: torch.Tensor, logits: torch.Tensor, y: torch.Tensor) -> None:
+        if self.config.hard_fraction:
+            with torch.no_grad():
+                self.hardness[il] = detection_loss(logits.detach(), y.to(logits.device), reduction="none").cpu()
+
     def _set_lr(self, lr: float) -> None:
         for g in self.optimizer.param_groups:
             g["lr"] = lr
@@ -625,14 +651,16 @@ class Trainer:
             self._switch_to_focal()
         self.student.train()
         t0 = time.perf_counter()
-        il, _ = self.lab_sampler.take(cfg.batch_size, g)
+        il = self._take_labeled(cfg.batch_size)
         sp_l = aug.sample_spatial(il.numel(), g)
         xl = aug.warp(self.xl[il], sp_l)
         yl = aug.warp(self.yl[il], sp_l)  # soft targets, warped like the images (bilinear)
         xl = aug.intensity(xl, aug.sample_intensity(il.numel(), g, self.ranges), g)
         terms: dict[str, float] = {}
         if cfg.method is Method.SUPERVISED:
-            loss = self._sup_loss(self._forward(self.net, xl), yl)
+            logits = self._forward(self.net, xl)
+            loss = self._sup_loss(logits, yl)
+            self._record_hardness(il, logits, yl)
             terms["sup"] = float(loss.detach())
         else:
             iu, wrapped = self.unl_sampler.take(cfg.unlabeled_batch_size, g)
@@ -645,12 +673,14 @@ class Trainer:
                 xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
                 sup = self._focal_sup(logits[: il.numel()], yl)
+                self._record_hardness(il, logits[: il.numel()], yl)
                 semi = consistency_mse(logits[il.numel() :], target)
             elif cfg.method is Method.PSEUDO_LABEL:
                 yu = (aug.warp(self.pseudo[iu], sp_u, mode="nearest") > 0.5).float()
                 xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
                 sup = self._focal_sup(logits[: il.numel()], yl)
+                self._record_hardness(il, logits[: il.numel()], yl)
                 semi = focal_loss(logits[il.numel() :], yu.to(self.device))
             elif cfg.method is Method.PI_MODEL:
                 xa = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
@@ -658,6 +688,7 @@ class Trainer:
                 logits = self._forward(self.net, torch.cat([xl, xa, xb]))
                 k = il.numel()
                 sup = self._focal_sup(logits[:k], yl)
+                self._record_hardness(il, logits[: il.numel()], yl)
                 pa = torch.softmax(logits[k : k + iu.numel()], dim=1)[:, 1]
                 pb = torch.softmax(logits[k + iu.numel() :], dim=1)[:, 1]
                 semi = torch.mean((pa - pb) ** 2)
@@ -670,6 +701,7 @@ class Trainer:
                 xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
                 sup = self._focal_sup(logits[: il.numel()], yl)
+                self._record_hardness(il, logits[: il.numel()], yl)
                 semi = consistency_mse(logits[il.numel() :], target.to(self.device))
                 with torch.no_grad():
                     z = torch.softmax(logits[il.numel() :].detach(), dim=1)[:, 1:2].cpu()
@@ -752,6 +784,7 @@ class Trainer:
             "gen": self.gen.get_state(),
             "lab_sampler": self.lab_sampler.state(),
             "unl_sampler": self.unl_sampler.state(),
+            "hardness": self.hardness.clone(),
             "best": {r: {"score": b[0], "state": b[1], "summary": json.dumps(b[2])} for r, b in self.best.items()},
             "last_val": json.dumps(self.last_val),
             "te_t": self.te_t,
@@ -808,6 +841,8 @@ class Trainer:
         self.gen.set_state(s["gen"])
         self.lab_sampler.load(s["lab_sampler"])
         self.unl_sampler.load(s["unl_sampler"])
+        if "hardness" in s:  # checkpoints from before hard-example sampling lack it
+            self.hardness = s["hardness"].clone()
         self.iteration, self.phase, self.wall_s = int(s["iteration"]), s["phase"], float(s["wall_s"])
         self.best = {r: (float(b["score"]), b["state"], json.loads(b["summary"])) for r, b in s["best"].items()}
         self.last_val = json.loads(s["last_val"])

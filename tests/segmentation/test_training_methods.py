@@ -169,6 +169,54 @@ def test_detect_weight_adds_the_frame_term_to_the_supervised_loss(data, tmp_path
         TrainConfig(Method.SUPERVISED, 10, detect_weight=float("nan"))
 
 
+def test_detection_loss_per_frame_reduction():
+    logits = torch.randn(3, 2, 8, 8)
+    target = torch.zeros(3, 8, 8)
+    target[1, 2:4, 2:4] = 1.0
+    per = detection_loss(logits, target, reduction="none")
+    assert per.shape == (3,)
+    assert float(per.mean()) == pytest.approx(float(detection_loss(logits, target)), rel=1e-6)
+    assert float(per[1]) == pytest.approx(float(detection_loss(logits[1:2], target[1:2])), rel=1e-6)
+    with pytest.raises(SegmentationError, match="reduction"):
+        detection_loss(logits, target, reduction="sum")
+
+
+def test_hard_fraction_draws_the_frames_the_network_gets_wrong(data, tmp_path):
+    torch.set_num_threads(1)
+    cfg = TrainConfig(Method.MEAN_TEACHER, 4, batch_size=4, unlabeled_batch_size=2, eval_every=0, hard_fraction=0.5)
+    trainer = Trainer(cfg, data, tmp_path, progress=False)
+    assert torch.allclose(trainer.hardness, torch.full((12,), math.log(2.0)))  # nothing seen: all undecided
+    trainer.step()
+    assert int((trainer.hardness != math.log(2.0)).sum()) >= 2  # the visited frames got their loss
+    # One frame far harder than the rest: it fills the hard half of nearly every batch.
+    trainer.hardness[:] = 1e-4
+    trainer.hardness[7] = 10.0
+    draws = [trainer._take_labeled(4) for _ in range(50)]
+    assert all(d.numel() == 4 for d in draws)
+    assert sum(int((d == 7).any()) for d in draws) >= 45
+    # Uniform sampling (the default) never consults the record.
+    uniform = Trainer(TrainConfig(Method.SUPERVISED, 4, batch_size=4, eval_every=0), data, tmp_path / "u", progress=False)
+    uniform.hardness[:] = 1e-4
+    uniform.hardness[7] = 10.0
+    assert sum(int((uniform._take_labeled(4) == 7).any()) for _ in range(12)) <= 6  # 4 epochs of 12: once each
+    for bad in (-0.1, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="hard_fraction"):
+            TrainConfig(Method.SUPERVISED, 10, hard_fraction=bad)
+
+
+def test_resume_with_hard_sampling_takes_the_same_next_step(data, tmp_path):
+    torch.set_num_threads(1)
+    kw = dict(hard_fraction=0.5)
+    a = Trainer(tiny(Method.MEAN_TEACHER, budget=2, checkpoint_every=1, **kw), data, tmp_path / "a", progress=False)
+    a.run()
+    resumed = Trainer(tiny(Method.MEAN_TEACHER, budget=3, **kw), data, tmp_path / "a", progress=False)
+    resumed.run(resume=True)
+    straight = Trainer(tiny(Method.MEAN_TEACHER, budget=3, **kw), data, tmp_path / "b", progress=False)
+    straight.run()
+    assert torch.equal(resumed.hardness, straight.hardness)
+    assert param_checksum(resumed.student) == param_checksum(straight.student)
+
+
 def test_frame_dice_counts_false_positives_and_select_ranks_by_it():
     from app.segmentation.training import _score
 
