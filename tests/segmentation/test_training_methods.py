@@ -195,7 +195,9 @@ def test_hard_fraction_draws_the_frames_the_network_gets_wrong(data, tmp_path):
     assert all(d.numel() == 4 for d in draws)
     assert sum(int((d == 7).any()) for d in draws) >= 45
     # Uniform sampling (the default) never consults the record.
-    uniform = Trainer(TrainConfig(Method.SUPERVISED, 4, batch_size=4, eval_every=0), data, tmp_path / "u", progress=False)
+    uniform = Trainer(
+        TrainConfig(Method.SUPERVISED, 4, batch_size=4, eval_every=0), data, tmp_path / "u", progress=False
+    )
     uniform.hardness[:] = 1e-4
     uniform.hardness[7] = 10.0
     assert sum(int((uniform._take_labeled(4) == 7).any()) for _ in range(12)) <= 6  # 4 epochs of 12: once each
