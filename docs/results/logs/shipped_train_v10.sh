@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Tenth training round (started 2026-12-13 ~18:00): round 9 (the default file) fine-tuned
+# Tenth training round (started 2026-12-13 17:46): round 9 (the default file) fine-tuned
 # with hard-example sampling (--hard-fraction 0.5: half of each labeled batch drawn in
 # proportion to the frame's last detection loss). Why: on the test set s22, 22 of round 9's
 # 32 misses are one volunteer (index 6: a 1.8 x 1.4 mm vein 9.6 mm deep, gain -4.7 dB), and

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Round 10b (started 2026-12-13 ~18:07, beside round 10 on the second core, before any
+# Round 10b (started 2026-12-13 17:53, beside round 10 on the second core, before any
 # round-10 figure was read): round 10's recipe (simulator + 3000 generic phantoms, robust
 # augmentation, detection term, frame-DSC selection, --hard-fraction 0.5) started from the
 # simulator-only file (round 4, its primary role, the teacher) instead of round 9. Why: on
