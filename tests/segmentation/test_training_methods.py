@@ -527,3 +527,26 @@ def test_cli_train_pools_several_data_files(tmp_path, monkeypatch):
     # 3 labeled simulated frames + 4 phantoms; the 3 unlabeled simulated ones.
     assert [d.labeled_frames.shape[0] for d in seen] == [7, 7]
     assert [d.unlabeled_frames.shape[0] for d in seen] == [3, 3]
+
+
+def test_cli_hard_fraction_reaches_the_trainer(tmp_path, monkeypatch):
+    from app.cli import main as cli_main
+    from app.segmentation import training
+
+    sim = tmp_path / "sim.npz"
+    assert cli_main(["dataset", "simulate", "--out", str(sim), "--volunteers", "2", "--frames", "3",
+                     "--labeled", "2", "--seed", "3", "--no-progress"]) in (0, None)  # fmt: skip
+    seen = []
+    real = training.Trainer.__init__
+
+    def spy(self, config, *a, **kw):
+        seen.append(config.hard_fraction)
+        real(self, config, *a, **kw)
+
+    monkeypatch.setattr(training.Trainer, "__init__", spy)
+    rc = cli_main(["train", "--data", str(sim), "--method", "supervised", "--budget", "1", "--hard-fraction", "0.25",
+                   "--eval-every", "0", "--out", str(tmp_path / "run"), "--threads", "1", "--no-progress"])  # fmt: skip
+    assert rc in (0, None) and seen == [0.25]
+    rc = cli_main(["train", "--data", str(sim), "--method", "supervised", "--budget", "1", "--hard-fraction", "2",
+                   "--eval-every", "0", "--out", str(tmp_path / "bad"), "--threads", "1", "--no-progress"])  # fmt: skip
+    assert rc not in (0, None)  # a clear config error, not a crash
