@@ -44,7 +44,12 @@ def main(weights: str, out: str, *datasets: str) -> None:
     a = np.array([r[1] for r in rows])
     found = np.array([r[2] for r in rows])
     q = [0.1, 0.25, 0.5, 0.75, 0.9]
-    report = {"weights": weights, "datasets": list(datasets), "n_vein_frames": len(rows), "n_missed": int((~found).sum())}
+    report = {
+        "weights": weights,
+        "datasets": list(datasets),
+        "n_vein_frames": len(rows),
+        "n_missed": int((~found).sum()),
+    }
     for name, sel in (("found", found), ("missed", ~found)):
         report[name] = {"cnr_quantiles": dict(zip(map(str, q), np.nanquantile(c[sel], q).round(3).tolist(), strict=True)),
                         "area_px_quantiles": dict(zip(map(str, q), np.quantile(a[sel], q).tolist(), strict=True))}  # fmt: skip
@@ -53,7 +58,10 @@ def main(weights: str, out: str, *datasets: str) -> None:
     for lo, hi in zip(bins[:-1], bins[1:], strict=True):
         sel = (c >= lo) & (c < hi)
         if sel.any():
-            report["miss_rate_by_cnr"][f"[{lo}, {hi})"] = {"n": int(sel.sum()), "miss_rate": float((~found[sel]).mean())}
+            report["miss_rate_by_cnr"][f"[{lo}, {hi})"] = {
+                "n": int(sel.sum()),
+                "miss_rate": float((~found[sel]).mean()),
+            }
     print(json.dumps(report, indent=1))
     with open(out, "w") as f:
         json.dump(report, f, indent=1)

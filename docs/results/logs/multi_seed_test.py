@@ -42,8 +42,17 @@ def main(out: str, *args: str) -> None:
         rows = {}
         for d in datasets:
             r = evaluate_weights(weights, d, backend="openvino-int8")
-            rows[d] = {k: r[k] for k in KEYS} | {"role": r["role"], "misses_per_volunteer": misses_per_volunteer(weights, d)}
-            print(name, d, json.dumps({k: round(rows[d][k], 4) for k in KEYS[:4]}), rows[d]["misses_per_volunteer"], flush=True)
+            rows[d] = {k: r[k] for k in KEYS} | {
+                "role": r["role"],
+                "misses_per_volunteer": misses_per_volunteer(weights, d),
+            }
+            print(
+                name,
+                d,
+                json.dumps({k: round(rows[d][k], 4) for k in KEYS[:4]}),
+                rows[d]["misses_per_volunteer"],
+                flush=True,
+            )
         nv = np.array([rows[d]["n_vein_frames"] for d in datasets])
         nf = np.array([rows[d]["n_vein_free_frames"] for d in datasets])
         fr = np.array([rows[d]["failure_rate"] for d in datasets])

@@ -11,12 +11,13 @@ Among those that pass, the higher val2 frame DSC wins; if none passes, round 9 s
 
 import json
 import sys
+from pathlib import Path
 
 FAMILIES = ("fine 70x70", "coarse 70x70", "coarse 128x128")
 
 
 def main(val2: str, external: str, pymust: str, out: str) -> None:
-    v, e, p = (json.load(open(f)) for f in (val2, external, pymust))
+    v, e, p = (json.loads(Path(f).read_text()) for f in (val2, external, pymust))
     free = [i for i, x in enumerate(p["round9"]["per_frame"]) if isinstance(x, bool)]
     ext = {n: sum(e[n][f]["dice"] for f in FAMILIES) / len(FAMILIES) for n in e}
     base = v["round9"]
