@@ -660,7 +660,6 @@ class Trainer:
         if cfg.method is Method.SUPERVISED:
             logits = self._forward(self.net, xl)
             loss = self._sup_loss(logits, yl)
-            self._record_hardness(il, logits, yl)
             terms["sup"] = float(loss.detach())
         else:
             iu, wrapped = self.unl_sampler.take(cfg.unlabeled_batch_size, g)
@@ -673,14 +672,12 @@ class Trainer:
                 xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
                 sup = self._focal_sup(logits[: il.numel()], yl)
-                self._record_hardness(il, logits[: il.numel()], yl)
                 semi = consistency_mse(logits[il.numel() :], target)
             elif cfg.method is Method.PSEUDO_LABEL:
                 yu = (aug.warp(self.pseudo[iu], sp_u, mode="nearest") > 0.5).float()
                 xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
                 sup = self._focal_sup(logits[: il.numel()], yl)
-                self._record_hardness(il, logits[: il.numel()], yl)
                 semi = focal_loss(logits[il.numel() :], yu.to(self.device))
             elif cfg.method is Method.PI_MODEL:
                 xa = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
@@ -688,7 +685,6 @@ class Trainer:
                 logits = self._forward(self.net, torch.cat([xl, xa, xb]))
                 k = il.numel()
                 sup = self._focal_sup(logits[:k], yl)
-                self._record_hardness(il, logits[: il.numel()], yl)
                 pa = torch.softmax(logits[k : k + iu.numel()], dim=1)[:, 1]
                 pb = torch.softmax(logits[k + iu.numel() :], dim=1)[:, 1]
                 semi = torch.mean((pa - pb) ** 2)
@@ -701,13 +697,13 @@ class Trainer:
                 xu_st = aug.intensity(xu_sp, aug.sample_intensity(iu.numel(), g, self.ranges), g)
                 logits = self._forward(self.net, torch.cat([xl, xu_st]))
                 sup = self._focal_sup(logits[: il.numel()], yl)
-                self._record_hardness(il, logits[: il.numel()], yl)
                 semi = consistency_mse(logits[il.numel() :], target.to(self.device))
                 with torch.no_grad():
                     z = torch.softmax(logits[il.numel() :].detach(), dim=1)[:, 1:2].cpu()
                     self.te_epoch_z[iu] = aug.warp(z, sp_u, inverse=True)[:, 0]
             loss = combined_loss(sup, semi, m, n, cfg.lambda1, cfg.lambda2)
             terms["sup"], terms["semi"] = float(sup.detach()), float(semi.detach())
+        self._record_hardness(il, logits[: il.numel()], yl)  # every method: labeled rows first
         if not torch.isfinite(loss):
             raise SegmentationError(
                 f"{cfg.method.value}: loss became {float(loss)} at iteration {self.iteration}; "
