@@ -7,6 +7,8 @@
 # configuration as the third run otherwise. Two threads (nothing else trains alongside).
 # Started 19:42 with --budget 300 and restarted at 19:48 with 600 (fold 1's mean teacher
 # resumed from its iteration-200 checkpoint; the budget may grow on resume, the lr is constant).
+# At 19:54 restarted on one thread (resuming) to free a core for a training run, and 30 s later
+# back on two (resuming) when that run was dropped.
 set -euo pipefail
 cd /work/main
 V=.venv/bin/venibot
