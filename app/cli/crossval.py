@@ -29,6 +29,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--report", default=None, help="also write the Markdown tables here (CSV and PNG beside it)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-every", type=int, default=0, help="validate every N iterations (default: at the end)")
+    p.add_argument(
+        "--rampup-iters",
+        type=int,
+        default=0,
+        help="ramp the semi-supervised weight up over the first N iterations of each semi-supervised "
+        "method (Laine & Aila; default 0: the paper's constant weight)",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--no-progress", action="store_true")
@@ -73,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         ds.frames, ds.masks, ds.volunteer, ds.labeled, args.out,
         budget_iters=args.budget, sup_budget_iters=args.sup_budget, folds=_int_list(args.folds, "folds"),
         methods=methods, seed=args.seed, device=args.device, progress=not args.no_progress,
-        config_overrides={"eval_every": args.eval_every},
+        config_overrides={"eval_every": args.eval_every, "rampup_iters": args.rampup_iters},
     )  # fmt: skip
     wall = time.perf_counter() - t0
     results = load_results(args.out)

@@ -94,6 +94,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="share of each labeled batch drawn in proportion to the frame's last detection loss "
         "(hard-example sampling; default 0: uniform, the paper's)",
     )
+    p.add_argument(
+        "--rampup-iters",
+        type=int,
+        default=0,
+        help="semi-supervised methods: ramp the semi-supervised weight up over the first N iterations "
+        "(Laine & Aila's exp(-5(1-t)^2); default 0: the paper's constant weight)",
+    )
     p.add_argument("--ema-alpha", type=float, default=0.99, help="mean teacher EMA alpha (default 0.99)")
     p.add_argument("--lambda1", type=float, default=1.0, help="weight of the supervised loss")
     p.add_argument("--lambda2", type=float, default=1.0, help="weight of the semi-supervised loss")
@@ -186,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
         "detect_weight": args.detect_weight,
         "select": args.select,
         "hard_fraction": args.hard_fraction,
+        "rampup_iters": args.rampup_iters,
         "lambda1": args.lambda1,
         "lambda2": args.lambda2,
         "seed": args.seed,

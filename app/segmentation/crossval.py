@@ -178,7 +178,8 @@ def run_crossval(
 
         t0 = time.perf_counter()
         sup_dir = fdir / "supervised"
-        sup_cfg = TrainConfig(Method.SUPERVISED, sup_budget_iters, seed=seed, **overrides)
+        sup_over = {k2: v for k2, v in overrides.items() if k2 != "rampup_iters"}
+        sup_cfg = TrainConfig(Method.SUPERVISED, sup_budget_iters, seed=seed, **sup_over)
         sup_trainer = Trainer(sup_cfg, data, sup_dir, device=device, progress=progress)
         sup_result = sup_trainer.run(resume=True)
         init = sup_result.models[sup_result.primary]

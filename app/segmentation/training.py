@@ -153,6 +153,11 @@ class TrainConfig:
         count ``log 2``, an undecided verdict). 0 (default) samples uniformly, the paper's.
         Frames whose verdict flips (a thin vein missed, a speck on a vein-free frame) come
         back more often. Each DDP rank keeps its own record.
+    rampup_iters : int
+        Semi-supervised methods: ramp ``λ2`` up over the first this many iterations along
+        Laine & Aila's Gaussian ``exp(-5 (1 - t/T)^2)`` (their Π-model and temporal
+        ensemble ramp the unsupervised weight so that early, unreliable targets do not
+        dominate). 0 (default) keeps the paper's constant ``λ2``.
     seed : int
     bf16 : bool
         bfloat16 autocast and channels_last on the CPU.
@@ -178,6 +183,7 @@ class TrainConfig:
     detect_weight: float = 0.0
     select: str = "dice"
     hard_fraction: float = 0.0
+    rampup_iters: int = 0
     seed: int = 0
     bf16: bool = True
 
@@ -197,6 +203,8 @@ class TrainConfig:
             raise ValueError(f"select must be one of {SELECT_CHOICES}, got {self.select!r}")
         if not 0 <= self.anneal_iters <= self.budget_iters:
             raise ValueError(f"anneal_iters must lie in [0, budget_iters], got {self.anneal_iters}")
+        if not 0 <= self.rampup_iters <= self.budget_iters:
+            raise ValueError(f"rampup_iters must lie in [0, budget_iters], got {self.rampup_iters}")
         if self.eval_every < 0 or self.checkpoint_every < 1:
             raise ValueError("eval_every must be >= 0 and checkpoint_every >= 1")
         for name in ("lr_bce", "lr_focal"):
@@ -218,6 +226,13 @@ class TrainConfig:
             return self.lr_focal
         t = (iteration - start + 1) / self.anneal_iters
         return self.lr_focal * (ANNEAL_FLOOR + (1.0 - ANNEAL_FLOOR) * 0.5 * (1.0 + math.cos(math.pi * t)))
+
+    def semi_weight(self, iteration: int) -> float:
+        """``λ2`` of the step that starts at ``iteration`` (ramped up over ``rampup_iters``)."""
+        if iteration >= self.rampup_iters:
+            return self.lambda2
+        t = iteration / self.rampup_iters
+        return self.lambda2 * math.exp(-5.0 * (1.0 - t) ** 2)
 
     @property
     def effective_switch_iter(self) -> int:
@@ -701,7 +716,7 @@ class Trainer:
                 with torch.no_grad():
                     z = torch.softmax(logits[il.numel() :].detach(), dim=1)[:, 1:2].cpu()
                     self.te_epoch_z[iu] = aug.warp(z, sp_u, inverse=True)[:, 0]
-            loss = combined_loss(sup, semi, m, n, cfg.lambda1, cfg.lambda2)
+            loss = combined_loss(sup, semi, m, n, cfg.lambda1, cfg.semi_weight(self.iteration))
             terms["sup"], terms["semi"] = float(sup.detach()), float(semi.detach())
         self._record_hardness(il, logits[: il.numel()], yl)  # every method: labeled rows first
         if not torch.isfinite(loss):
@@ -1025,15 +1040,18 @@ def train_method(
     (result, supervised_result) — the latter ``None`` when no supervised phase ran here.
     """
     overrides = dict(config_overrides or {})
+    if not method.semi:  # the ramp-up concerns the semi-supervised loss only
+        overrides.pop("rampup_iters", None)
     out_dir = Path(out_dir)
     sup_result = None
+    sup_overrides = {k: v for k, v in overrides.items() if k != "rampup_iters"}
     if method.semi and init_state is None:
         if not sup_budget_iters:
             raise SegmentationError(
                 f"{method.value} starts from a supervised model: pass --init WEIGHTS or a supervised budget"
             )
         sup_result = Trainer(
-            TrainConfig(Method.SUPERVISED, sup_budget_iters, **overrides), data, out_dir / "supervised",
+            TrainConfig(Method.SUPERVISED, sup_budget_iters, **sup_overrides), data, out_dir / "supervised",
             device=device, progress=progress,
         ).run(resume=resume)  # fmt: skip
         init_state = sup_result.models[sup_result.primary]

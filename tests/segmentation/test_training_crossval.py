@@ -68,3 +68,39 @@ def test_tables_and_ordering(tmp_path):
     assert ordering_verdict(results).startswith("did not hold")
     del results[2]["pi_model"]
     assert "average" in write_tables(results, tmp_path / "cv2.csv")
+
+
+def test_one_fold_runs_records_resumes_and_ramps_only_the_semi_method(tmp_path, monkeypatch):
+    import torch
+
+    from app.segmentation import training
+    from app.segmentation.crossval import load_results, run_crossval
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    volunteer = np.repeat(np.arange(12), 2)  # 10 labeled volunteers x 2 frames + 2 unlabeled
+    labeled = volunteer < 10
+    yy, xx = np.mgrid[:70, :70]
+    masks = np.stack([(((xx - 35 + d) / 8.0) ** 2 + ((yy - 30) / 6.0) ** 2 < 1) for d in rng.integers(-9, 9, 24)])
+    frames = np.where(masks, 20, 140).astype(np.uint8) + rng.integers(0, 40, masks.shape).astype(np.uint8)
+    masks = masks.astype(np.uint8)
+    seen = []
+    real = training.Trainer.__init__
+
+    def spy(self, config, *a, **kw):
+        seen.append((config.method, config.rampup_iters))
+        real(self, config, *a, **kw)
+
+    monkeypatch.setattr(training.Trainer, "__init__", spy)
+    kw = dict(budget_iters=2, sup_budget_iters=1, folds=[1], methods=[training.Method.PI_MODEL], progress=False,
+              config_overrides={"eval_every": 0, "rampup_iters": 2})  # fmt: skip
+    run_crossval(frames, masks, volunteer, labeled, tmp_path, **kw)
+    assert seen == [(training.Method.SUPERVISED, 0), (training.Method.PI_MODEL, 2)]
+    res = load_results(tmp_path)
+    assert list(res) == [1] and set(res[1]) == {"supervised", "pi_model"}
+    assert res[1]["pi_model"]["test_volunteers"] == [0, 1] and res[1]["pi_model"]["iterations"] == 2
+    seen.clear()
+    run_crossval(frames, masks, volunteer, labeled, tmp_path, **kw)  # a rerun: recorded rows are skipped
+    assert seen == [(training.Method.SUPERVISED, 0)]  # only the (finished) supervised trainer is rebuilt
+    with pytest.raises(SegmentationError, match="folds"):
+        run_crossval(frames, masks, volunteer, labeled, tmp_path, **{**kw, "folds": [6]})

@@ -550,3 +550,53 @@ def test_cli_hard_fraction_reaches_the_trainer(tmp_path, monkeypatch):
     rc = cli_main(["train", "--data", str(sim), "--method", "supervised", "--budget", "1", "--hard-fraction", "2",
                    "--eval-every", "0", "--out", str(tmp_path / "bad"), "--threads", "1", "--no-progress"])  # fmt: skip
     assert rc not in (0, None)  # a clear config error, not a crash
+
+
+def test_rampup_follows_laine_and_aila_gaussian_and_then_holds():
+    cfg = TrainConfig(Method.PI_MODEL, 100, rampup_iters=40, lambda2=2.0)
+    w = [cfg.semi_weight(i) for i in range(100)]
+    assert w[0] == pytest.approx(2.0 * math.exp(-5.0))
+    assert w[20] == pytest.approx(2.0 * math.exp(-5.0 * 0.25))
+    assert all(a < b for a, b in zip(w[:40], w[1:41], strict=True))  # rising up to the end of the ramp
+    assert w[40:] == [2.0] * 60
+    assert [TrainConfig(Method.PI_MODEL, 10).semi_weight(i) for i in (0, 9)] == [1.0, 1.0]  # the paper's
+    for bad in (-1, 11):
+        with pytest.raises(ValueError, match="rampup_iters"):
+            TrainConfig(Method.PI_MODEL, 10, rampup_iters=bad)
+
+
+@pytest.mark.parametrize("method", [Method.PI_MODEL, Method.MEAN_TEACHER])
+def test_rampup_weighs_the_semi_supervised_term_of_the_step(method, data, tmp_path):
+    torch.set_num_threads(1)
+    m, n = data.labeled_frames.shape[0], data.unlabeled_frames.shape[0]
+    for ramp in (0, 2):
+        t = Trainer(tiny(method, rampup_iters=ramp), data, tmp_path / str(ramp), progress=False).step()
+        w = 1.0 if ramp == 0 else math.exp(-5.0)
+        assert t["semi"] > 0
+        assert t["loss"] == pytest.approx((m * t["sup"] + w * n * t["semi"]) / (m + n), rel=1e-4)
+
+
+def test_cli_rampup_reaches_the_semi_supervised_trainer_only(tmp_path, monkeypatch):
+    from app.cli import main as cli_main
+    from app.segmentation import training
+
+    sim = tmp_path / "sim.npz"
+    assert cli_main(["dataset", "simulate", "--out", str(sim), "--volunteers", "2", "--frames", "3",
+                     "--labeled", "1", "--seed", "3", "--no-progress"]) in (0, None)  # fmt: skip
+    seen = []
+    real = training.Trainer.__init__
+
+    def spy(self, config, *a, **kw):
+        seen.append((config.method, config.rampup_iters))
+        real(self, config, *a, **kw)
+
+    monkeypatch.setattr(training.Trainer, "__init__", spy)
+    rc = cli_main(["train", "--data", str(sim), "--method", "pi_model", "--sup-budget", "1", "--budget", "2",
+                   "--rampup-iters", "2", "--eval-every", "0", "--out", str(tmp_path / "run"), "--threads", "1",
+                   "--no-progress"])  # fmt: skip
+    assert rc in (0, None)
+    assert seen == [(Method.SUPERVISED, 0), (Method.PI_MODEL, 2)]
+    rc = cli_main(["train", "--data", str(sim), "--method", "pi_model", "--sup-budget", "1", "--budget", "2",
+                   "--rampup-iters", "3", "--eval-every", "0", "--out", str(tmp_path / "bad"), "--threads", "1",
+                   "--no-progress"])  # fmt: skip
+    assert rc not in (0, None)  # ramp longer than the budget: a clear config error
