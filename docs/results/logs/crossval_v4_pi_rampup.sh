@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The Π-model row of the fourth cross-validation run again, with Laine & Aila's ramp-up of
+# the consistency weight (exp(-5(1-t/T)^2) over the first T = 150 of 600 iterations, a
+# quarter of the budget as their 80 of 300 epochs), which the paper's total loss leaves out
+# and run 4 (like run 3) ran without. Same folds, the same supervised models (run 4's,
+# copied: the trainer finds them finished), seed and settings otherwise. Ramp length fixed
+# here before any ramped figure was seen. One thread, beside run 4 on two.
+set -euo pipefail
+cd /work/main
+V=.venv/bin/venibot
+FOLDS=${FOLDS:-1}  # only fold 1 ran (19:59-20:18): the CPU went to run 4
+echo "start $(date -Is) folds $FOLDS"
+for k in ${FOLDS//,/ }; do
+  mkdir -p runs/crossval_v4_pi_rampup/fold$k
+  [ -d runs/crossval_v4_pi_rampup/fold$k/supervised ] || cp -r runs/crossval_v4/fold$k/supervised runs/crossval_v4_pi_rampup/fold$k/
+done
+$V crossval --data data/sim_cv_s0.npz --sup-budget 1200 --budget 600 --methods pi_model --rampup-iters 150 \
+  --folds "$FOLDS" --out runs/crossval_v4_pi_rampup --threads 1 --no-progress
+echo "done $(date -Is)"
