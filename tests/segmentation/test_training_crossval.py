@@ -70,7 +70,7 @@ def test_tables_and_ordering(tmp_path):
     assert "average" in write_tables(results, tmp_path / "cv2.csv")
 
 
-def test_one_fold_runs_records_resumes_and_ramps_only_the_semi_method(tmp_path, monkeypatch):
+def test_one_fold_runs_records_resumes_and_ramps_only_the_semi_method(tmp_path, trainer_configs):
     import torch
 
     from app.segmentation import training
@@ -84,23 +84,19 @@ def test_one_fold_runs_records_resumes_and_ramps_only_the_semi_method(tmp_path, 
     masks = np.stack([(((xx - 35 + d) / 8.0) ** 2 + ((yy - 30) / 6.0) ** 2 < 1) for d in rng.integers(-9, 9, 24)])
     frames = np.where(masks, 20, 140).astype(np.uint8) + rng.integers(0, 40, masks.shape).astype(np.uint8)
     masks = masks.astype(np.uint8)
-    seen = []
-    real = training.Trainer.__init__
 
-    def spy(self, config, *a, **kw):
-        seen.append((config.method, config.rampup_iters))
-        real(self, config, *a, **kw)
+    def seen() -> list:
+        return [(c.method, c.rampup_iters) for c in trainer_configs]
 
-    monkeypatch.setattr(training.Trainer, "__init__", spy)
     kw = dict(budget_iters=2, sup_budget_iters=1, folds=[1], methods=[training.Method.PI_MODEL], progress=False,
               config_overrides={"eval_every": 0, "rampup_iters": 2})  # fmt: skip
     run_crossval(frames, masks, volunteer, labeled, tmp_path, **kw)
-    assert seen == [(training.Method.SUPERVISED, 0), (training.Method.PI_MODEL, 2)]
+    assert seen() == [(training.Method.SUPERVISED, 0), (training.Method.PI_MODEL, 2)]
     res = load_results(tmp_path)
     assert list(res) == [1] and set(res[1]) == {"supervised", "pi_model"}
     assert res[1]["pi_model"]["test_volunteers"] == [0, 1] and res[1]["pi_model"]["iterations"] == 2
-    seen.clear()
+    trainer_configs.clear()
     run_crossval(frames, masks, volunteer, labeled, tmp_path, **kw)  # a rerun: recorded rows are skipped
-    assert seen == [(training.Method.SUPERVISED, 0)]  # only the (finished) supervised trainer is rebuilt
+    assert seen() == [(training.Method.SUPERVISED, 0)]  # only the (finished) supervised trainer is rebuilt
     with pytest.raises(SegmentationError, match="folds"):
         run_crossval(frames, masks, volunteer, labeled, tmp_path, **{**kw, "folds": [6]})

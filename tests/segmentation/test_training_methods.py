@@ -529,24 +529,15 @@ def test_cli_train_pools_several_data_files(tmp_path, monkeypatch):
     assert [d.unlabeled_frames.shape[0] for d in seen] == [3, 3]
 
 
-def test_cli_hard_fraction_reaches_the_trainer(tmp_path, monkeypatch):
+def test_cli_hard_fraction_reaches_the_trainer(tmp_path, trainer_configs):
     from app.cli import main as cli_main
-    from app.segmentation import training
 
     sim = tmp_path / "sim.npz"
     assert cli_main(["dataset", "simulate", "--out", str(sim), "--volunteers", "2", "--frames", "3",
                      "--labeled", "2", "--seed", "3", "--no-progress"]) in (0, None)  # fmt: skip
-    seen = []
-    real = training.Trainer.__init__
-
-    def spy(self, config, *a, **kw):
-        seen.append(config.hard_fraction)
-        real(self, config, *a, **kw)
-
-    monkeypatch.setattr(training.Trainer, "__init__", spy)
     rc = cli_main(["train", "--data", str(sim), "--method", "supervised", "--budget", "1", "--hard-fraction", "0.25",
                    "--eval-every", "0", "--out", str(tmp_path / "run"), "--threads", "1", "--no-progress"])  # fmt: skip
-    assert rc in (0, None) and seen == [0.25]
+    assert rc in (0, None) and [c.hard_fraction for c in trainer_configs] == [0.25]
     rc = cli_main(["train", "--data", str(sim), "--method", "supervised", "--budget", "1", "--hard-fraction", "2",
                    "--eval-every", "0", "--out", str(tmp_path / "bad"), "--threads", "1", "--no-progress"])  # fmt: skip
     assert rc not in (0, None)  # a clear config error, not a crash
@@ -576,26 +567,17 @@ def test_rampup_weighs_the_semi_supervised_term_of_the_step(method, data, tmp_pa
         assert t["loss"] == pytest.approx((m * t["sup"] + w * n * t["semi"]) / (m + n), rel=1e-4)
 
 
-def test_cli_rampup_reaches_the_semi_supervised_trainer_only(tmp_path, monkeypatch):
+def test_cli_rampup_reaches_the_semi_supervised_trainer_only(tmp_path, trainer_configs):
     from app.cli import main as cli_main
-    from app.segmentation import training
 
     sim = tmp_path / "sim.npz"
     assert cli_main(["dataset", "simulate", "--out", str(sim), "--volunteers", "2", "--frames", "3",
                      "--labeled", "1", "--seed", "3", "--no-progress"]) in (0, None)  # fmt: skip
-    seen = []
-    real = training.Trainer.__init__
-
-    def spy(self, config, *a, **kw):
-        seen.append((config.method, config.rampup_iters))
-        real(self, config, *a, **kw)
-
-    monkeypatch.setattr(training.Trainer, "__init__", spy)
     rc = cli_main(["train", "--data", str(sim), "--method", "pi_model", "--sup-budget", "1", "--budget", "2",
                    "--rampup-iters", "2", "--eval-every", "0", "--out", str(tmp_path / "run"), "--threads", "1",
                    "--no-progress"])  # fmt: skip
     assert rc in (0, None)
-    assert seen == [(Method.SUPERVISED, 0), (Method.PI_MODEL, 2)]
+    assert [(c.method, c.rampup_iters) for c in trainer_configs] == [(Method.SUPERVISED, 0), (Method.PI_MODEL, 2)]
     rc = cli_main(["train", "--data", str(sim), "--method", "pi_model", "--sup-budget", "1", "--budget", "2",
                    "--rampup-iters", "3", "--eval-every", "0", "--out", str(tmp_path / "bad"), "--threads", "1",
                    "--no-progress"])  # fmt: skip
