@@ -36,7 +36,14 @@ from pathlib import Path
 import numpy as np
 
 from app.errors import SegmentationError
-from app.segmentation.training import Method, TrainConfig, TrainData, Trainer, evaluate_model
+from app.segmentation.training import (
+    Method,
+    TrainConfig,
+    TrainData,
+    Trainer,
+    evaluate_model,
+    supervised_overrides,
+)
 
 log = logging.getLogger(__name__)
 
@@ -178,8 +185,7 @@ def run_crossval(
 
         t0 = time.perf_counter()
         sup_dir = fdir / "supervised"
-        sup_over = {k2: v for k2, v in overrides.items() if k2 != "rampup_iters"}
-        sup_cfg = TrainConfig(Method.SUPERVISED, sup_budget_iters, seed=seed, **sup_over)
+        sup_cfg = TrainConfig(Method.SUPERVISED, sup_budget_iters, seed=seed, **supervised_overrides(overrides))
         sup_trainer = Trainer(sup_cfg, data, sup_dir, device=device, progress=progress)
         sup_result = sup_trainer.run(resume=True)
         init = sup_result.models[sup_result.primary]

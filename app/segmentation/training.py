@@ -1019,6 +1019,16 @@ class _CsvLog:
 # --------------------------------------------------------------------------- pipelines
 
 
+#: Settings of the semi-supervised loss only: a supervised run never takes them, so its
+#: checkpoint resumes whatever they are set to.
+SEMI_ONLY_SETTINGS = ("rampup_iters",)
+
+
+def supervised_overrides(overrides: dict) -> dict:
+    """``overrides`` without :data:`SEMI_ONLY_SETTINGS`, for a supervised :class:`TrainConfig`."""
+    return {k: v for k, v in overrides.items() if k not in SEMI_ONLY_SETTINGS}
+
+
 def train_method(
     method: Method,
     data: TrainData,
@@ -1040,11 +1050,9 @@ def train_method(
     (result, supervised_result) — the latter ``None`` when no supervised phase ran here.
     """
     overrides = dict(config_overrides or {})
-    if not method.semi:  # the ramp-up concerns the semi-supervised loss only
-        overrides.pop("rampup_iters", None)
     out_dir = Path(out_dir)
     sup_result = None
-    sup_overrides = {k: v for k, v in overrides.items() if k != "rampup_iters"}
+    sup_overrides = supervised_overrides(overrides)
     if method.semi and init_state is None:
         if not sup_budget_iters:
             raise SegmentationError(
@@ -1056,7 +1064,9 @@ def train_method(
         ).run(resume=resume)  # fmt: skip
         init_state = sup_result.models[sup_result.primary]
     if method is Method.SUPERVISED:
-        result = Trainer(TrainConfig(method, budget_iters, **overrides), data, out_dir, init_state, device, progress)
+        result = Trainer(
+            TrainConfig(method, budget_iters, **sup_overrides), data, out_dir, init_state, device, progress
+        )
         return result.run(resume=resume), None
     semi_overrides = {k: v for k, v in overrides.items() if k not in ("switch_iter", "switch_dsc")}
     cfg = TrainConfig(method, budget_iters, **semi_overrides)
