@@ -7,6 +7,7 @@ URI                       Source
 ========================  =====================================================================
 ``sim:...``               the forearm simulator coupled to the twin (``app.imaging.sim_source``)
 ``PATH.npz``              ``frames`` (N, H, W[, C]), optional ``masks``, ``timestamps_s``, ``fps``
+``PATH.npy``              one array of frames (N, H, W[, C]) or one frame (H, W)
 ``PATH.mp4`` (any video)  OpenCV ``VideoCapture``, replayed at the file's fps
 ``DIR/``                  a folder of images (recursively, natural order; ``X_mask.png`` = mask)
 ``DIR/`` with manifest    a session recording (``app.imaging.recording``)
@@ -50,11 +51,13 @@ log = logging.getLogger(__name__)
 DEFAULT_FPS = 30.0
 #: Video file extensions handed to OpenCV ``VideoCapture``.
 VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".mpg", ".mpeg", ".m4v", ".wmv", ".webm", ".ogv"})
+#: Names an ``.npz`` member holding the frames may have, in order of preference.
+FRAME_KEYS = ("frames", "images", "image", "imgs", "frame", "bmode", "b_mode", "ultrasound", "us", "data", "x", "arr_0")
 #: Image file extensions read by the folder source (``cv2.imread``).
 IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"})
 #: What ``open_source`` understands, for error messages.
 SUPPORTED_URIS = (
-    "sim:..., a .npz file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), a folder of images, "
+    "sim:..., a .npz or .npy file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), a folder of images, "
     "a recording folder, igtl://HOST[:PORT][?device=NAME], camera:N"
 )
 
@@ -876,6 +879,11 @@ def load_npz(path: Path, mmap: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
 class NpzReader(FrameReader):
     """An ``.npz`` with ``frames`` (N, H, W[, C]) and optional ``masks``, ``timestamps_s``, ``fps``.
 
+    Files from other tools are read too: the frames may be named as in :data:`FRAME_KEYS`
+    (``images``, ``arr_0``, ...) or be the file's only image stack (logged), the masks
+    ``mask``; an ``.npy`` holds the frames alone (one frame if 2-D). Several candidate
+    stacks and no ``frames`` is refused rather than guessed.
+
     Files written by ``venibot dataset simulate`` also carry ``volunteer`` (N,),
     ``condition`` (N,) and ``labeled`` (N,) bool: they go into ``Frame.meta``, and frames not
     labelled get no ground truth.
@@ -884,17 +892,20 @@ class NpzReader(FrameReader):
     def __init__(self, path: Path):
         self.path = path
         try:
-            data = load_npz(path, mmap=("frames", "masks"))
+            if path.suffix.lower() == ".npy":
+                frames = np.load(path, mmap_mode="r", allow_pickle=False)
+                data = {"frames": frames[np.newaxis] if frames.ndim == 2 else frames}
+            else:
+                data = load_npz(path, mmap=("masks", *FRAME_KEYS))
         except SourceError:
             raise
         except FileNotFoundError:
             raise SourceError(f"{path}: no such file") from None
         except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, struct.error) as exc:
             raise _truncated_error(path, exc) from None
-        if "frames" not in data:
-            raise SourceError(f"{path}: no 'frames' array (found {sorted(data)}); expected frames (N, H, W)")
-        self.frames = data["frames"]
-        self.masks = data.get("masks")
+        frames_key = self._frames_key(data)
+        self.frames = data[frames_key]
+        self.masks = data.get("masks", data.get("mask"))
         timestamps = data.get("timestamps_s")
         fps = data.get("fps")
         self.volunteer = data.get("volunteer")
@@ -907,6 +918,21 @@ class NpzReader(FrameReader):
             arr = getattr(self, name)
             if arr is not None and arr.shape != (n,):
                 raise SourceError(f"{path}: '{name}' has shape {arr.shape}, expected ({n},)")
+
+    def _frames_key(self, data: Mapping[str, np.ndarray]) -> str:
+        """``frames``, else the first of :data:`FRAME_KEYS` present, else the only image stack."""
+        key = next((k for k in FRAME_KEYS if k in data), None)
+        if key is None:
+            stacks = [k for k, a in data.items() if a.ndim in (3, 4) and k not in ("masks", "mask")]
+            if len(stacks) != 1:
+                raise SourceError(
+                    f"{self.path}: no 'frames' array (found {sorted(data)}); expected frames (N, H, W)"
+                    + (f"; several could be frames ({', '.join(sorted(stacks))}): name one 'frames'" if stacks else "")
+                )
+            key = stacks[0]
+        if key != "frames":
+            log.warning("%s: no 'frames' array; reading frames from %r %s", self.path, key, tuple(data[key].shape))
+        return key
 
     def _check_frames(self) -> int:
         f = self.frames
@@ -1019,11 +1045,23 @@ class VideoReader(FrameReader):
             self._cap = None
 
 
+#: Folder names that hold masks, not frames (``ROOT/images/x.png`` + ``ROOT/masks/x.png``).
+MASK_DIRS = frozenset(
+    {"masks", "mask", "labels", "label", "gt", "ground_truth", "groundtruth", "annotations", "segmentations"}
+)
+#: Folder names that hold the frames beside a mask folder; not taken for volunteer names.
+IMAGE_DIRS = frozenset({"images", "image", "imgs", "frames"})
+
+
 class FolderReader(FrameReader):
     """A folder of image files, read recursively in natural order.
 
-    ``NAME_mask.EXT`` (or ``NAME_mask.png``) next to ``NAME.EXT`` is its mask, the layout
-    of ``venibot dataset`` real-data folders (``VOLUNTEER/NAME.png``).
+    A frame's mask is ``NAME_mask.EXT`` (or ``NAME_mask.png``) beside ``NAME.EXT``, the layout
+    of ``venibot dataset`` real-data folders (``VOLUNTEER/NAME.png``), or the file of the same
+    relative path and name (any image type) in a mask folder (:data:`MASK_DIRS`) inside the
+    folder, or beside it when the folder is an image folder (:data:`IMAGE_DIRS`):
+    ``ROOT/images/a.png`` with ``ROOT/masks/a.png``, given ``ROOT`` or ``ROOT/images``.
+    Mask folders are never read as frames.
     """
 
     channel_order = "bgr"
@@ -1042,7 +1080,10 @@ class FolderReader(FrameReader):
                 (
                     p
                     for p in path.rglob("*")
-                    if p.is_file() and p.suffix.lower() in IMAGE_EXTENSIONS and not p.stem.endswith("_mask")
+                    if p.is_file()
+                    and p.suffix.lower() in IMAGE_EXTENSIONS
+                    and not p.stem.endswith("_mask")
+                    and not MASK_DIRS.intersection(part.lower() for part in p.relative_to(path).parts[:-1])
                 ),
                 key=lambda p: natural_key(str(p.relative_to(path))),
             )
@@ -1051,6 +1092,11 @@ class FolderReader(FrameReader):
                 f"{path}: no image files ({', '.join(sorted(IMAGE_EXTENSIONS))}) in this folder or below it"
             )
         self.root = root
+        beside = [root.parent] if root.name.lower() in IMAGE_DIRS else []
+        self.mask_roots = [d for base in (root, *beside) if base.is_dir() for d in sorted(base.iterdir())
+                           if d.is_dir() and d.name.lower() in MASK_DIRS]  # fmt: skip
+        if self.mask_roots:
+            log.info("%s: masks from %s", path, ", ".join(str(d) for d in self.mask_roots))
 
     def __len__(self) -> int:
         return len(self.files)
@@ -1061,20 +1107,33 @@ class FolderReader(FrameReader):
             raise SourceError(f"{path}: cannot decode this image file (corrupt or unsupported format)")
         return image
 
+    def _mask_file(self, path: Path, rel: Path) -> Path | None:
+        for candidate in (path.with_name(f"{path.stem}_mask{path.suffix}"), path.with_name(f"{path.stem}_mask.png")):
+            if candidate.is_file():
+                return candidate
+        # ROOT/images/a/b.png -> MASKS/a/b.*, and ROOT/a/b.png -> MASKS/a/b.*
+        tails = [rel] + ([Path(*rel.parts[1:])] if len(rel.parts) > 1 else [])
+        for mask_root in self.mask_roots:
+            for tail in tails:
+                stem = mask_root / tail.parent / tail.stem
+                for suffix in (path.suffix, ".png", *sorted(IMAGE_EXTENSIONS)):
+                    candidate = stem.with_name(stem.name + suffix)
+                    if candidate.is_file():
+                        return candidate
+        return None
+
     def get(self, index: int) -> RawItem | None:
         if index >= len(self.files):
             return None
         path = self.files[index]
         image = self._imread(path)
-        mask = None
-        for candidate in (path.with_name(f"{path.stem}_mask{path.suffix}"), path.with_name(f"{path.stem}_mask.png")):
-            if candidate.is_file():
-                mask = self._imread(candidate)
-                break
         rel = path.relative_to(self.root)
+        mask_file = self._mask_file(path, rel)
+        mask = None if mask_file is None else self._imread(mask_file)
         meta: dict = {"file": str(rel)}
-        if len(rel.parts) > 1:
-            meta["volunteer"] = rel.parts[0]
+        folders = [part for part in rel.parts[:-1] if part.lower() not in IMAGE_DIRS]
+        if folders:
+            meta["volunteer"] = folders[0]
         return RawItem(image=image, mask=mask, meta=meta)
 
 
@@ -1333,7 +1392,7 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     if path.is_dir():
         return FolderSource(path, **options)
     suffix = path.suffix.lower()
-    if suffix == ".npz":
+    if suffix in (".npz", ".npy"):
         return NpzSource(path, **options)
     if suffix in VIDEO_EXTENSIONS:
         return VideoSource(path, **options)

@@ -128,13 +128,74 @@ def test_truncated_npz_is_a_source_error(tmp_path, npz_path):
 
 def test_npz_without_frames_or_wrong_masks(tmp_path):
     p = tmp_path / "noframes.npz"
-    np.savez(p, images=_frames(2))
-    with pytest.raises(SourceError, match="no 'frames'"):
+    np.savez(p, volunteer=np.arange(2), a=_frames(2), b=_frames(2, seed=1))
+    with pytest.raises(SourceError, match="no 'frames'.*several could be frames \\(a, b\\)"):
         open_source(p)
+    p1 = tmp_path / "noimages.npz"
+    np.savez(p1, fps=np.array(10.0))
+    with pytest.raises(SourceError, match="no 'frames'"):
+        open_source(p1)
     p2 = tmp_path / "badmasks.npz"
     np.savez(p2, frames=_frames(3), masks=np.zeros((2, 70, 70), np.uint8))
     with pytest.raises(SourceError, match="masks"):
         open_source(p2)
+
+
+@pytest.mark.parametrize(
+    ("arrays", "key"),
+    [
+        ({"images": 0, "mask": "m"}, "images"),  # another tool's names
+        ({"arr_0": 0}, "arr_0"),  # np.savez(path, frames) without a name
+        ({"stack": 0, "fps": np.array(10.0)}, "stack"),  # the only image stack
+        ({"images": 0, "labels": 1}, "images"),  # a known name wins over another stack
+    ],
+)
+def test_npz_frames_under_other_names(tmp_path, caplog, arrays, key):
+    frames = {0: _frames(3), 1: _frames(3, seed=5)}
+    masks = (frames[0] > 128).astype(np.uint8)
+    path = tmp_path / "other.npz"
+    np.savez(path, **{k: masks if v == "m" else frames[v] if isinstance(v, int) else v for k, v in arrays.items()})
+    with open_source(path, fps=0) as src:
+        got = list(src)
+    np.testing.assert_array_equal(np.stack([f.image for f in got]), frames[0])
+    assert f"frames from {key!r}" in caplog.text
+    if "mask" in arrays:
+        np.testing.assert_array_equal(got[1].truth.mask, masks[1])
+
+
+def test_npy_file_is_a_frame_stack_or_one_frame(tmp_path):
+    frames = _frames(4)
+    np.save(tmp_path / "stack.npy", frames)
+    np.save(tmp_path / "one.npy", frames[2])
+    with open_source(tmp_path / "stack.npy", fps=0) as src:
+        np.testing.assert_array_equal(np.stack([f.image for f in src]), frames)
+    with open_source(tmp_path / "one.npy", fps=0) as src:
+        (only,) = list(src)
+    np.testing.assert_array_equal(only.image, frames[2])
+    np.save(tmp_path / "objects.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    with pytest.raises(SourceError):
+        open_source(tmp_path / "objects.npy")
+
+
+@pytest.mark.parametrize("given", ["root", "images"])
+def test_folder_with_a_mask_folder_beside_the_images(tmp_path, given):
+    frames = _frames(3, seed=2)
+    (tmp_path / "images" / "v1").mkdir(parents=True)
+    (tmp_path / "masks" / "v1").mkdir(parents=True)
+    for i, frame in enumerate(frames):
+        cv2.imwrite(str(tmp_path / "images" / "v1" / f"f{i}.jpg"), frame, [cv2.IMWRITE_JPEG_QUALITY, 100])
+        if i != 1:  # frame 1 has no mask
+            mask = np.zeros(FRAME_SHAPE, np.uint8)
+            mask[10 + i : 20 + i, 30:40] = 255
+            cv2.imwrite(str(tmp_path / "masks" / "v1" / f"f{i}.png"), mask)
+    with open_source(tmp_path if given == "root" else tmp_path / "images", fps=0) as src:
+        got = list(src)
+    assert [f.meta["file"].replace("\\", "/").split("/")[-1] for f in got] == ["f0.jpg", "f1.jpg", "f2.jpg"]
+    assert all(f.meta["volunteer"] == "v1" for f in got)
+    assert got[1].truth is None or got[1].truth.mask is None
+    for i in (0, 2):
+        rows = np.flatnonzero(got[i].truth.mask.any(axis=1))
+        assert (rows.min(), rows.max()) == (10 + i, 19 + i)
 
 
 def test_nan_frames_are_dropped_never_passed_on(tmp_path):
