@@ -1,6 +1,6 @@
 """Tables, figure and ordering verdict of the folds of a cross-validation run that are complete.
 
-    .venv/bin/python docs/results/logs/crossval_v4_report.py RUN_DIR DATA.npz REPORT_DIR
+    .venv/bin/python docs/results/logs/crossval_report.py RUN_DIR DATA.npz REPORT_DIR
 
 ``venibot crossval --report`` writes these when every fold has finished; this writes them
 from the folds whose six rows are all recorded (a run stopped before its last fold), and
