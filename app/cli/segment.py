@@ -11,8 +11,12 @@ Output arrays (one row per frame read; frames a source drops as doubtful are abs
 ``timestamps_s``  (N,) float64, source clock
 ``total_ms``      (N,) float64, per-frame segmentation time
 ``backend``, ``weights``  0-d str arrays
-``uncertainty``   (N, 70, 70) float16 ``|p_teacher - p_student|`` at the delivered frame
-                  size, only with ``--uncertainty`` and a teacher/student weights file
+``uncertainty``   (N, H, W) float16 ``|p_teacher - p_student|`` at the masks' size, only
+                  with ``--uncertainty`` and a teacher/student weights file
+
+Frames are segmented at the size the source read them in (``Frame.meta["native_image"]``),
+not at the 70 x 70 the sources deliver to views. A file whose frames differ in size gets
+every mask (and uncertainty map) at 70 x 70 instead; centroids on that grid too.
 
 The file is written atomically; if the source fails or the command is interrupted
 midway, the frames done so far are still written before the error is reported.
@@ -68,14 +72,21 @@ def _rescale(result, shape_hw: tuple[int, int]):
     return mask, c
 
 
+def _resized(a, shape_hw: tuple[int, int]):
+    import cv2
+
+    return a if a.shape == shape_hw else cv2.resize(a, (shape_hw[1], shape_hw[0]), interpolation=cv2.INTER_AREA)
+
+
 def _save(path: Path, rows: list, backend: str, weights: str) -> None:
     import numpy as np
 
     from app.errors import RecordingError
+    from app.imaging.source import FRAME_SHAPE
 
     if len({r[1].shape for r in rows}) > 1:
-        # Files with frames of several sizes: keep every mask at the delivered frame size.
-        rows = [(r[0], r[4].mask, r[4].centroid_px, r[3], r[4]) for r in rows]
+        # Files with frames of several sizes: every mask at the delivered frame size (70 x 70).
+        rows = [(r[0], *_rescale(r[4], FRAME_SHAPE), r[3], r[4]) for r in rows]
     n = len(rows)
     masks = np.stack([r[1] for r in rows]).astype(np.uint8) if n else np.zeros((0, 70, 70), np.uint8)
     centroids = np.full((n, 2), np.nan)
@@ -95,9 +106,10 @@ def _save(path: Path, rows: list, backend: str, weights: str) -> None:
         "backend": np.array(backend),
         "weights": np.array(weights),
     }
-    if res and all(x.uncertainty is not None for x in res) and len({x.uncertainty.shape for x in res}) == 1:
-        # Teacher/student disagreement at the delivered frame size, float16 to keep files small.
-        arrays["uncertainty"] = np.stack([x.uncertainty for x in res]).astype(np.float16)
+    if res and all(x.uncertainty is not None for x in res):
+        # Teacher/student disagreement at the masks' size, float16 to keep files small.
+        size = masks.shape[1:]
+        arrays["uncertainty"] = np.stack([_resized(x.uncertainty, size) for x in res]).astype(np.float16)
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp.npz")
     try:
@@ -142,7 +154,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"{args.source} is a live source with no end: give --frames N")
         bar = tqdm(total=total, desc="segment", unit="frame", file=sys.stderr, mininterval=0.5)
         try:
-            for frame, result in segmenter.segment_stream(source, max_frames=args.frames, timeout_s=args.timeout):
+            frames = segmenter.segment_stream(source, max_frames=args.frames, timeout_s=args.timeout, native=True)
+            for frame, result in frames:
                 shape = frame.meta.get("original_shape", result.mask.shape) if isinstance(frame.meta, dict) else None
                 mask, centroid = _rescale(result, tuple(shape or result.mask.shape))
                 rows.append((frame.index, mask, centroid, frame.timestamp_s, result))

@@ -18,7 +18,8 @@ URI                       Source
 File sources take ``?fps=F`` (0 = as fast as possible), ``?loop=1`` and ``?paused=1`` in the
 URI or as keyword arguments, and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
 rehearsal. Every source delivers (70, 70) uint8 grey frames: other sizes are resized with
-``INTER_AREA`` (logged once, original size in ``Frame.meta["original_shape"]``), colour is
+``INTER_AREA`` (logged once, original size in ``Frame.meta["original_shape"]``, the grey
+image at that size in ``Frame.meta["native_image"]``), colour is
 converted to grey, 16-bit and float images are scaled to 0–255. A frame with NaN or inf
 pixels is doubtful: it is dropped (counted in ``status().message``), never passed on.
 """
@@ -222,6 +223,8 @@ class ImageNormalizer:
         image : ndarray, shape (70, 70), uint8
         meta : dict
             Notes on what was done (``original_shape``, ``converted``, intensity mapping).
+            A resized frame also keeps ``native_image``: the grey uint8 image at its own
+            size, for work that is more exact there (``venibot segment`` output).
 
         Raises
         ------
@@ -260,7 +263,10 @@ class ImageNormalizer:
                 f"frames of {a.shape[0]}x{a.shape[1]} px resized to {FRAME_SHAPE[0]}x{FRAME_SHAPE[1]} (INTER_AREA)",
             )
             meta["original_shape"] = (int(a.shape[0]), int(a.shape[1]))
-            a = cv2.resize(np.ascontiguousarray(a), (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=cv2.INTER_AREA)
+            if a.dtype != np.uint8:
+                a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
+            meta["native_image"] = a = np.ascontiguousarray(a)
+            a = cv2.resize(a, (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=cv2.INTER_AREA)
         if a.dtype != np.uint8:
             a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
         return np.ascontiguousarray(a), meta

@@ -103,6 +103,32 @@ def test_uncertainty_maps_are_written(tmp_path):
     d = np.load(out)
     assert d["uncertainty"].shape == (2, 70, 70) and d["uncertainty"].dtype == np.float16
     assert float(d["uncertainty"].max()) > 0
+    big = np.stack([np.kron(f, np.ones((2, 2), np.uint8)) for f in simulated_calibration_frames(2, seed=23)])
+    np.savez(src, frames=big)  # 140 x 140: the maps come back at the input size, like the masks
+    assert main([*args, "--uncertainty"]) == 0
+    d = np.load(out)
+    assert d["uncertainty"].shape == (2, 140, 140) and d["masks"].shape == (2, 140, 140)
+
+
+def test_frames_of_several_sizes_come_back_on_one_grid(tmp_path):
+    import cv2
+
+    torch.manual_seed(2)
+    pair = save_weights(
+        tmp_path / "mt.safetensors",
+        {"teacher": build_model().eval(), "student": build_model().eval()},
+        primary="teacher",
+    )
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for i, (f, size) in enumerate(zip(simulated_calibration_frames(2, seed=24), [(140, 140), (96, 128)], strict=True)):
+        cv2.imwrite(str(folder / f"f{i}.png"), cv2.resize(f, (size[1], size[0])))
+    out = tmp_path / "o.npz"
+    args = ["segment", "--source", str(folder), "--output", str(out), "--weights", str(pair), "--backend", "torch-fp32"]
+    assert main([*args, "--uncertainty"]) == 0
+    d = np.load(out)
+    assert d["masks"].shape == (2, 70, 70) and d["uncertainty"].shape == (2, 70, 70)
+    assert d["centroids"].shape == (2, 2)
 
 
 def test_backend_choices_are_the_runtime_back_ends():

@@ -178,6 +178,37 @@ def test_stream_listeners_and_snapshot(oracle_segmenter, tmp_path):
     assert len(seen) == 4  # unsubscribed
 
 
+def test_stream_native_segments_frames_at_the_size_they_were_read(oracle_segmenter, tmp_path):
+    from app.imaging.sources import open_source
+
+    # A thin dark slit two rows of 140 tall: one row at 70 x 70, where its boundary is coarse.
+    imgs = np.full((2, 140, 140), 200, np.uint8)
+    imgs[:, 60:62, 40:100] = 10
+    imgs[1, 20:40, 20:40] = 10  # and a disk-like square
+    np.savez(tmp_path / "big.npz", frames=imgs)
+    with open_source(tmp_path / "big.npz", fps=0) as src:
+        frames = list(src)
+    assert frames[0].image.shape == (70, 70) and frames[0].meta["native_image"].shape == (140, 140)
+    np.testing.assert_array_equal(frames[0].meta["native_image"], imgs[0])
+
+    class Replay:
+        def __init__(self):
+            self.queue = list(frames)
+
+        def read(self, timeout_s):
+            return self.queue.pop(0) if self.queue else None
+
+    views = [r for _, r in oracle_segmenter.segment_stream(Replay())]
+    native = [r for _, r in oracle_segmenter.segment_stream(Replay(), native=True)]
+    assert all(r.mask.shape == (70, 70) for r in views)  # what a view overlays on frame.image
+    assert all(r.mask.shape == (140, 140) for r in native)
+    for view, full in zip(views, native, strict=True):
+        assert (view.centroid_px is None) == (full.centroid_px is None)
+    # The native square is delineated on its own grid: exact to a pixel at 140 x 140.
+    ys, xs = np.nonzero(native[1].mask)
+    assert (ys.min(), ys.max(), xs.min(), xs.max()) == pytest.approx((20, 39, 20, 39), abs=1)
+
+
 def test_tampered_and_wrong_weights_refused(weights, tmp_path):
     data = bytearray(weights.read_bytes())
     data[-100] ^= 0xFF
