@@ -18,7 +18,7 @@ URI                       Source
 File sources take ``?fps=F`` (0 = as fast as possible), ``?loop=1`` and ``?paused=1`` in the
 URI or as keyword arguments, and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
 rehearsal. Every source delivers (70, 70) uint8 grey frames: other sizes are resized with
-``INTER_AREA`` (logged once, original size in ``Frame.meta["original_shape"]``, the grey
+``INTER_AREA`` (``INTER_LINEAR`` where a side is enlarged; logged once, original size in ``Frame.meta["original_shape"]``, the grey
 image at that size in ``Frame.meta["native_image"]``), colour is
 converted to grey, 16-bit and float images are scaled to 0–255. A frame with NaN or inf
 pixels is doubtful: it is dropped (counted in ``status().message``), never passed on.
@@ -258,15 +258,21 @@ class ImageNormalizer:
         if a.shape != FRAME_SHAPE:
             import cv2
 
+            # Area averaging to shrink (moire-free); OpenCV's INTER_AREA enlarges like
+            # nearest-neighbour, so a frame smaller along either axis is interpolated.
+            shrink = a.shape[0] >= FRAME_SHAPE[0] and a.shape[1] >= FRAME_SHAPE[1]
+            how = "INTER_AREA" if shrink else "INTER_LINEAR"
             self._note_once(
-                "resize",
-                f"frames of {a.shape[0]}x{a.shape[1]} px resized to {FRAME_SHAPE[0]}x{FRAME_SHAPE[1]} (INTER_AREA)",
+                f"resize{how}",
+                f"frames of {a.shape[0]}x{a.shape[1]} px resized to {FRAME_SHAPE[0]}x{FRAME_SHAPE[1]} ({how})",
             )
             meta["original_shape"] = (int(a.shape[0]), int(a.shape[1]))
             if a.dtype != np.uint8:
                 a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
             meta["native_image"] = a = np.ascontiguousarray(a)
-            a = cv2.resize(a, (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=cv2.INTER_AREA)
+            a = cv2.resize(
+                a, (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
+            )
         if a.dtype != np.uint8:
             a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
         return np.ascontiguousarray(a), meta

@@ -325,7 +325,7 @@ def test_folder_of_pngs_in_natural_order_with_masks(tmp_path):
     assert [f.meta["file"] for f in got] == ["f1.png", "f2.png", "f10.png"]
     assert got[0].truth is None and got[1].truth is not None
     assert set(np.unique(got[1].truth.mask)) == {0, 1}
-    expected = cv2.resize(frames[0], (70, 70), interpolation=cv2.INTER_AREA)
+    expected = cv2.resize(frames[0], (70, 70), interpolation=cv2.INTER_LINEAR)  # enlarged: interpolated, not blocky
     np.testing.assert_array_equal(got[0].image, expected)
 
 
