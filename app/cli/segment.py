@@ -26,7 +26,9 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -56,60 +58,90 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def _rescale(result, shape_hw: tuple[int, int]):
-    """Mask and centroid of ``result`` mapped from the frame to ``shape_hw`` (the original file's size)."""
+@dataclass(frozen=True, slots=True)
+class _Row:
+    """What the output keeps of one frame (not the probability maps: a video's would not fit)."""
+
+    index: int
+    timestamp_s: float
+    mask: Any  # (H, W) uint8 at the input size
+    centroid_px: tuple[float, float] | None
+    confidence: float
+    accepted: bool
+    reason: str
+    total_ms: float
+    uncertainty: Any  # (H, W) float16 or None
+
+    @classmethod
+    def of(cls, frame, result, shape_hw: tuple[int, int]) -> _Row:
+        import numpy as np
+
+        mask, centroid = _rescale(result.mask, result.centroid_px, shape_hw)
+        unc = None if result.uncertainty is None else _resized(result.uncertainty, shape_hw).astype(np.float16)
+        return cls(frame.index, frame.timestamp_s, mask, centroid, float(result.confidence), bool(result.accepted),
+                   str(result.reason), float(result.timings_ms.get("total", np.nan)), unc)  # fmt: skip
+
+
+def _rescale(mask, centroid_px, shape_hw: tuple[int, int]):
+    """``mask`` and ``centroid_px`` mapped from the mask's grid to ``shape_hw``."""
     import cv2
     import numpy as np
 
-    h0, w0 = result.mask.shape
+    h0, w0 = mask.shape
     h, w = shape_hw
     if (h0, w0) == (h, w):
-        return result.mask, result.centroid_px
-    mask = (cv2.resize(result.mask.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR) >= 0.5).astype(np.uint8)
-    c = result.centroid_px
+        return mask, centroid_px
+    out = (cv2.resize(mask.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR) >= 0.5).astype(np.uint8)
+    c = centroid_px
     if c is not None:
         c = ((c[0] + 0.5) * w / w0 - 0.5, (c[1] + 0.5) * h / h0 - 0.5)
-    return mask, c
+    return out, c
 
 
 def _resized(a, shape_hw: tuple[int, int]):
+    """A float map (uncertainty) resampled to ``shape_hw``, in its own dtype."""
     import cv2
+    import numpy as np
 
-    return a if a.shape == shape_hw else cv2.resize(a, (shape_hw[1], shape_hw[0]), interpolation=cv2.INTER_AREA)
+    if a.shape == shape_hw:
+        return a
+    return cv2.resize(a.astype(np.float32), (shape_hw[1], shape_hw[0]), interpolation=cv2.INTER_AREA).astype(a.dtype)
 
 
-def _save(path: Path, rows: list, backend: str, weights: str) -> None:
+def _save(path: Path, rows: list[_Row], backend: str, weights: str) -> None:
     import numpy as np
 
     from app.errors import RecordingError
     from app.imaging.source import FRAME_SHAPE
 
-    if len({r[1].shape for r in rows}) > 1:
+    if len({r.mask.shape for r in rows}) > 1:
         # Files with frames of several sizes: every mask at the delivered frame size (70 x 70).
-        rows = [(r[0], *_rescale(r[4], FRAME_SHAPE), r[3], r[4]) for r in rows]
+        rows = [
+            replace(r, **dict(zip(("mask", "centroid_px"), _rescale(r.mask, r.centroid_px, FRAME_SHAPE), strict=True)),
+                    uncertainty=None if r.uncertainty is None else _resized(r.uncertainty, FRAME_SHAPE))
+            for r in rows
+        ]  # fmt: skip
     n = len(rows)
-    masks = np.stack([r[1] for r in rows]).astype(np.uint8) if n else np.zeros((0, 70, 70), np.uint8)
+    masks = np.stack([r.mask for r in rows]).astype(np.uint8) if n else np.zeros((0, *FRAME_SHAPE), np.uint8)
     centroids = np.full((n, 2), np.nan)
     for i, r in enumerate(rows):
-        if r[2] is not None:
-            centroids[i] = r[2]
-    res = [r[4] for r in rows]
+        if r.centroid_px is not None:
+            centroids[i] = r.centroid_px
     arrays = {
         "masks": masks,
         "centroids": centroids,
-        "confidence": np.array([x.confidence for x in res], np.float64),
-        "accepted": np.array([x.accepted for x in res], bool),
-        "reason": np.array([x.reason for x in res], dtype="<U32"),
-        "indices": np.array([r[0] for r in rows], np.int64),
-        "timestamps_s": np.array([r[3] for r in rows], np.float64),
-        "total_ms": np.array([x.timings_ms.get("total", np.nan) for x in res], np.float64),
+        "confidence": np.array([r.confidence for r in rows], np.float64),
+        "accepted": np.array([r.accepted for r in rows], bool),
+        "reason": np.array([r.reason for r in rows], dtype="<U32"),
+        "indices": np.array([r.index for r in rows], np.int64),
+        "timestamps_s": np.array([r.timestamp_s for r in rows], np.float64),
+        "total_ms": np.array([r.total_ms for r in rows], np.float64),
         "backend": np.array(backend),
         "weights": np.array(weights),
     }
-    if res and all(x.uncertainty is not None for x in res):
+    if rows and all(r.uncertainty is not None for r in rows):
         # Teacher/student disagreement at the masks' size, float16 to keep files small.
-        size = masks.shape[1:]
-        arrays["uncertainty"] = np.stack([_resized(x.uncertainty, size) for x in res]).astype(np.float16)
+        arrays["uncertainty"] = np.stack([r.uncertainty for r in rows]).astype(np.float16)
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp.npz")
     try:
@@ -143,7 +175,7 @@ def run(args: argparse.Namespace) -> int:
         f"segment: weights {segmenter.weights_path} ({segmenter.role}), back-end {segmenter.backend.value}",
         file=sys.stderr,
     )
-    rows: list = []  # (frame index, mask, centroid, timestamp_s, SegmentationResult)
+    rows: list[_Row] = []
     error: BaseException | None = None
     with source:
         total = args.frames
@@ -157,8 +189,7 @@ def run(args: argparse.Namespace) -> int:
             frames = segmenter.segment_stream(source, max_frames=args.frames, timeout_s=args.timeout, native=True)
             for frame, result in frames:
                 shape = frame.meta.get("original_shape", result.mask.shape) if isinstance(frame.meta, dict) else None
-                mask, centroid = _rescale(result, tuple(shape or result.mask.shape))
-                rows.append((frame.index, mask, centroid, frame.timestamp_s, result))
+                rows.append(_Row.of(frame, result, tuple(shape or result.mask.shape)))
                 bar.update(1)
         except (VenibotError, KeyboardInterrupt) as exc:
             error = exc
@@ -168,8 +199,8 @@ def run(args: argparse.Namespace) -> int:
         raise SegmentationError(f"{args.source} delivered no frames; nothing written")
     _save(args.output, rows, segmenter.backend.value, segmenter.weights_path)
     n = len(rows)
-    accepted = sum(r[4].accepted for r in rows)
-    found = sum(r[2] is not None for r in rows)
+    accepted = sum(r.accepted for r in rows)
+    found = sum(r.centroid_px is not None for r in rows)
     print(f"segment: {n} frames -> {args.output} (vein found {found}, accepted {accepted})", file=sys.stderr)
     if error is not None:
         print(f"segment: stopped early; the {n} frames segmented before it are in {args.output}", file=sys.stderr)
