@@ -88,13 +88,18 @@ def test_segment_live_sim_source_needs_and_honours_frames(weights, tmp_path, cap
     assert d["indices"].tolist() == [0, 1, 2]
 
 
-def test_uncertainty_maps_are_written(tmp_path):
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    """A teacher/student weights file (two different random networks)."""
     torch.manual_seed(1)
-    pair = save_weights(
-        tmp_path / "mt.safetensors",
+    return save_weights(
+        tmp_path_factory.mktemp("w") / "mt.safetensors",
         {"teacher": build_model().eval(), "student": build_model().eval()},
         primary="teacher",
     )
+
+
+def test_uncertainty_maps_are_written(pair, tmp_path):
     src = tmp_path / "in.npz"
     np.savez(src, frames=simulated_calibration_frames(2, seed=23))
     out = tmp_path / "o.npz"
@@ -110,15 +115,9 @@ def test_uncertainty_maps_are_written(tmp_path):
     assert d["uncertainty"].shape == (2, 140, 140) and d["masks"].shape == (2, 140, 140)
 
 
-def test_frames_of_several_sizes_come_back_on_one_grid(tmp_path):
+def test_frames_of_several_sizes_come_back_on_one_grid(pair, tmp_path):
     import cv2
 
-    torch.manual_seed(2)
-    pair = save_weights(
-        tmp_path / "mt.safetensors",
-        {"teacher": build_model().eval(), "student": build_model().eval()},
-        primary="teacher",
-    )
     folder = tmp_path / "frames"
     folder.mkdir()
     for i, (f, size) in enumerate(zip(simulated_calibration_frames(2, seed=24), [(140, 140), (96, 128)], strict=True)):
