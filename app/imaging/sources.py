@@ -255,6 +255,8 @@ class ImageNormalizer:
             meta["converted"] = "colour_to_grey"
             r, g, b = (2, 1, 0) if self.channel_order == "bgr" else (0, 1, 2)
             a = 0.299 * a[..., r].astype(np.float32) + 0.587 * a[..., g] + 0.114 * a[..., b]
+        if a.dtype != np.uint8:
+            a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
         if a.shape != FRAME_SHAPE:
             import cv2
 
@@ -267,14 +269,10 @@ class ImageNormalizer:
                 f"frames of {a.shape[0]}x{a.shape[1]} px resized to {FRAME_SHAPE[0]}x{FRAME_SHAPE[1]} ({how})",
             )
             meta["original_shape"] = (int(a.shape[0]), int(a.shape[1]))
-            if a.dtype != np.uint8:
-                a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
             meta["native_image"] = a = np.ascontiguousarray(a)
             a = cv2.resize(
                 a, (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR
             )
-        if a.dtype != np.uint8:
-            a = np.clip(np.rint(a), 0, 255).astype(np.uint8)
         return np.ascontiguousarray(a), meta
 
     def mask(self, array: Any) -> np.ndarray:
