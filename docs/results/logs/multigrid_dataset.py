@@ -3,24 +3,30 @@
     .venv/bin/python docs/results/logs/multigrid_dataset.py OUT.npz SEED VOLUNTEERS
 
 Each volunteer gets one grid (rows uniform in 48-256, columns rows x U(0.5, 1.5) within
-40-256); every frame is rendered on it and brought to 70 x 70 with ``INTER_AREA`` as the
-sources do. The label is the 70 x 70 render's mask of the same scan state (the label rule of
+40-256); every frame is rendered on it and brought to 70 x 70 by the frame sources' own
+conversion (``ImageNormalizer``: ``INTER_AREA`` to shrink, ``INTER_LINEAR`` where a side is
+enlarged). The label is the 70 x 70 render's mask of the same scan state (the label rule of
 the other training data), all frames labeled.
+
+``data/multigrid_train_s40.npz`` (round 11) was made before the sources interpolated small
+sides: there every frame went through ``INTER_AREA`` (commit 341c40d has that version);
+``data/multigrid_train_s40_v2.npz`` (round 12) with this one.
 """
 
 import sys
 
-import cv2
 import numpy as np
 
 from app.imaging.dataset import mask_centroids, session_states
 from app.imaging.simulator import ForearmSimulator, ProbeGeometry, Volunteer
+from app.imaging.sources import ImageNormalizer
 
 
 def main(out: str, seed: str, volunteers: str) -> None:
     seed_i, n_vol = int(seed), int(volunteers)
     rng = np.random.default_rng([seed_i, 0x6D67])
     frames, masks, vol_ids, conds, grids = [], [], [], [], []
+    to_frame = ImageNormalizer("multigrid")
     for vi in range(n_vol):
         rows = int(rng.integers(48, 257))
         cols = int(np.clip(round(rows * rng.uniform(0.5, 1.5)), 40, 256))
@@ -29,7 +35,7 @@ def main(out: str, seed: str, volunteers: str) -> None:
         sim = ForearmSimulator(vol, ProbeGeometry(rows=rows, cols=cols))
         for state, cond in session_states(ref, 30, seed_i):
             image = sim.render(state).image
-            frames.append(cv2.resize(image, (70, 70), interpolation=cv2.INTER_AREA))
+            frames.append(to_frame(image)[0])
             masks.append(ref.render(state).mask)
             vol_ids.append(vi)
             conds.append(int(cond))
