@@ -7,7 +7,10 @@ resolution cell) with a brighter skin layer and a fascia line; the vein is an el
 emptied of scatterers with a wall of brighter ones; the mask is that ellipse sampled at
 the pixel centres. Slow on purpose-free CPUs (about a minute per frame), so few frames.
 
-    .venv/bin/python docs/results/logs/pymust_frames.py OUT.npz N_FRAMES
+    .venv/bin/python docs/results/logs/pymust_frames.py OUT.npz N_FRAMES [SEED [TILTS]]
+
+``pymust_frames.npz`` (6 frames): seed 11, 7 tilts. ``pymust_frames_s12.npz`` (session 13):
+seed 12, 3 tilts (-9, 0, +9 degrees; less compounding, so grainier speckle, and ~2x faster).
 """
 
 import sys
@@ -34,7 +37,7 @@ def param() -> pymust.utils.Param:
     return p
 
 
-def frame(rng: np.random.Generator, vein: tuple[float, float, float, float] | None):
+def frame(rng: np.random.Generator, vein: tuple[float, float, float, float] | None, tilts: int = 7):
     n = SCATTERERS
     x = rng.uniform(-WIDTH_MM / 2, WIDTH_MM / 2, n)
     z = rng.uniform(0.3, DEPTH_MM, n)
@@ -55,7 +58,7 @@ def frame(rng: np.random.Generator, vein: tuple[float, float, float, float] | No
     zi = ((np.arange(ROWS) + 0.5) * DEPTH_MM / ROWS) * 1e-3
     XI, ZI = np.meshgrid(xi, zi)
     bf = np.zeros(XI.shape, complex)
-    for tilt_deg in np.linspace(-9.0, 9.0, 7):
+    for tilt_deg in np.linspace(-9.0, 9.0, tilts):
         dels = pymust.txdelay(p, np.deg2rad(tilt_deg))
         rf = pymust.simus(x * 1e-3, z * 1e-3, rc, dels, p)[0]
         iq = pymust.rf2iq(rf, p)
@@ -68,8 +71,8 @@ def frame(rng: np.random.Generator, vein: tuple[float, float, float, float] | No
     return np.rint(img).astype(np.uint8), mask
 
 
-def main(out: str, n: str) -> None:
-    rng = np.random.default_rng(11)
+def main(out: str, n: str, seed: str = "11", tilts: str = "7") -> None:
+    rng = np.random.default_rng(int(seed))
     frames, masks = [], []
     for i in range(int(n)):
         t = time.time()
@@ -77,7 +80,7 @@ def main(out: str, n: str) -> None:
         if i % 4 != 3:  # every fourth frame has no vein
             a, b = rng.uniform(1.2, 3.0), rng.uniform(0.6, 2.0)
             vein = (rng.uniform(-WIDTH_MM / 2 + a + 0.5, WIDTH_MM / 2 - a - 0.5), rng.uniform(4.0 + b, 14.0), a, b)
-        f, m = frame(rng, vein)
+        f, m = frame(rng, vein, int(tilts))
         frames.append(f)
         masks.append(m)
         print(f"frame {i}: vein {vein}, {time.time() - t:.0f} s", flush=True)
@@ -85,4 +88,4 @@ def main(out: str, n: str) -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:5])
