@@ -26,6 +26,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     h.add_argument("--out", required=True, help="output .npz file")
     h.add_argument("--frames", type=int, default=3000, help="frames (default 3000)")
     h.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    h.add_argument(
+        "--lumen-fill",
+        type=float,
+        default=0.0,
+        help="share of veins whose lumen is filled with clutter, 5-25 dB under the tissue (default 0: anechoic)",
+    )
     h.add_argument("--no-progress", action="store_true", help="no progress bar")
     h.set_defaults(func=_phantom)
 
@@ -69,8 +75,10 @@ def _phantom(args: argparse.Namespace) -> int:
 
     if args.frames < 1:
         raise ConfigError(f"need --frames >= 1, got {args.frames}")
+    if not 0.0 <= args.lumen_fill <= 1.0:
+        raise ConfigError(f"need 0 <= --lumen-fill <= 1, got {args.lumen_fill}")
     show = not args.no_progress and sys.stderr.isatty()
-    path = phantom_dataset(args.out, frames=args.frames, seed=args.seed, progress=show)
+    path = phantom_dataset(args.out, frames=args.frames, seed=args.seed, progress=show, lumen_fill=args.lumen_fill)
     print(f"wrote {path}: {args.frames} labeled phantom frames")
     return 0
 

@@ -9,6 +9,9 @@ gain and dynamic range, and a vein of any shape from round to flat, with or with
 bright wall and posterior enhancement; a fifth of the frames have no vein. There is no
 artery: telling a vein from an artery is what the forearm simulator's frames teach, and a
 second dark vessel here would only blur what these teach (any dark vessel is the vein).
+With ``lumen_fill`` > 0 that share of the veins is not anechoic: clutter and side lobes
+(few transmit angles, reverberation) fill the lumen to 5-25 dB under the tissue around it,
+as other simulators and scanners show them.
 
 Labels follow the simulator's rule, with a margin so that no label here is ambiguous: a
 vein is labeled wherever it is drawn, and it is only drawn at least ``RESOLVE_MARGIN``
@@ -92,8 +95,19 @@ def _place_vein(
     return Vessel(float(x), float(z), float(a), float(b))
 
 
+#: Echo of a filled lumen relative to the tissue around it (power): -25 to -5 dB.
+LUMEN_FILL_RANGE = (0.0032, 0.32)
+
+
 def _draw_vessel(
-    rng: np.random.Generator, echo: np.ndarray, v: Vessel, x: np.ndarray, z: np.ndarray, wall_mm: float, wall: float
+    rng: np.random.Generator,
+    echo: np.ndarray,
+    v: Vessel,
+    x: np.ndarray,
+    z: np.ndarray,
+    wall_mm: float,
+    wall: float,
+    fill: float = 0.0,
 ) -> np.ndarray:
     r = v.radius(x, z)
     inside = r < 1.0
@@ -104,11 +118,20 @@ def _draw_vessel(
     if enhance > 1.05:  # posterior enhancement under the low-attenuation lumen
         under = (z > v.z_mm) & (np.abs(x - v.x_mm) < v.half_width_mm) & ~inside
         echo = np.where(under, echo * (1.0 + (enhance - 1.0) * np.exp(-(z - v.z_mm) / 6.0)), echo)
+    if fill > 0.0:  # clutter in the lumen: a fraction of the tissue echo around it
+        around = (r >= 1.0 + 0.5) & (r < 3.0)
+        level = fill * float(np.median(echo[around])) if around.any() else fill
+        return np.where(inside, level, echo)
     return np.where(inside, rng.uniform(0.0, 0.004), echo)  # blood: anechoic
 
 
-def render_phantom(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """One phantom frame and its vein mask, both (70, 70) uint8 (mask in {0, 1})."""
+def render_phantom(rng: np.random.Generator, lumen_fill: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """One phantom frame and its vein mask, both (70, 70) uint8 (mask in {0, 1}).
+
+    ``lumen_fill`` is the probability that the vein's lumen is filled with clutter
+    (``LUMEN_FILL_RANGE`` of the tissue echo) instead of anechoic; 0 draws exactly the
+    random stream of earlier versions.
+    """
     rows, cols = FRAME_SHAPE
     depth_mm, width_mm = rng.uniform(16.0, 30.0), rng.uniform(10.0, 22.0)
     scale = rng.uniform(1.0, 2.0)  # render finer, then area-average: speckle size varies
@@ -123,7 +146,12 @@ def render_phantom(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         vein = _place_vein(rng, depth_mm, width_mm, min_h, min_w)
     if vein is not None:
         wall_mm = rng.uniform(0.08, 0.3) if rng.random() < 0.6 else 0.0
-        echo = _draw_vessel(rng, echo, vein, x, z, wall_mm, rng.uniform(1.3, 3.0))
+        wall = rng.uniform(1.3, 3.0)
+        fill = 0.0
+        if lumen_fill > 0.0 and rng.random() < lumen_fill:
+            lo, hi = np.log(LUMEN_FILL_RANGE[0]), np.log(LUMEN_FILL_RANGE[1])
+            fill = float(np.exp(rng.uniform(lo, hi)))
+        echo = _draw_vessel(rng, echo, vein, x, z, wall_mm, wall, fill)
     # Speckle: complex scatterers, anisotropic Gaussian PSF of random size.
     iq = (rng.normal(size=echo.shape) + 1j * rng.normal(size=echo.shape)) * np.sqrt(echo)
     sz, sx = sigma_z_mm / (depth_mm / hr), sigma_x_mm / (width_mm / wr)  # in render pixels
@@ -147,22 +175,30 @@ def render_phantom(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
 
 
 def phantom_dataset(
-    out: str | os.PathLike, frames: int = 3000, seed: int = 0, group: int = 30, progress: bool = True
+    out: str | os.PathLike,
+    frames: int = 3000,
+    seed: int = 0,
+    group: int = 30,
+    progress: bool = True,
+    lumen_fill: float = 0.0,
 ) -> Path:
     """Write ``frames`` phantom frames as a labeled dataset (the layout of :mod:`app.imaging.dataset`).
 
     Every ``group`` consecutive frames share a pseudo-volunteer id (``phantom-<i>``), so
-    per-volunteer statistics work; condition codes are ``CONDITION_UNKNOWN``.
+    per-volunteer statistics work; condition codes are ``CONDITION_UNKNOWN``. ``lumen_fill``:
+    see :func:`render_phantom`.
 
     Raises
     ------
     ValueError
-        On ``frames < 1`` or ``group < 1``.
+        On ``frames < 1``, ``group < 1`` or ``lumen_fill`` outside [0, 1].
     SourceError
         If the output cannot be written.
     """
     if frames < 1 or group < 1:
         raise ValueError(f"need frames >= 1 and group >= 1, got {frames} and {group}")
+    if not 0.0 <= lumen_fill <= 1.0:
+        raise ValueError(f"lumen_fill must lie in [0, 1], got {lumen_fill!r}")
     rng = np.random.default_rng(seed)
     n_groups = math.ceil(frames / group)
     members = dataset_members(frames)
@@ -171,7 +207,7 @@ def phantom_dataset(
         writer.append("volunteer_names", np.array([f"phantom-{i}" for i in range(n_groups)]))
         for g in range(n_groups):
             k = min(group, frames - g * group)
-            pairs = [render_phantom(rng) for _ in range(k)]
+            pairs = [render_phantom(rng, lumen_fill) for _ in range(k)]
             masks = np.stack([p[1] for p in pairs])
             cents = np.full((k, 2), np.nan, np.float32)
             for i, m in enumerate(masks):

@@ -63,3 +63,34 @@ def test_cli_dataset_phantom(tmp_path, capsys):
     )
     assert "6 labeled phantom frames" in capsys.readouterr().out
     assert len(load_dataset(out)) == 6
+
+
+def _lumen_contrast(pairs) -> list[float]:
+    out = []
+    for f, m in pairs:
+        if m.any():
+            ring = (cv2.dilate(m, np.ones((7, 7), np.uint8)) > 0) & (m == 0)
+            out.append(float(f[ring].mean() - f[m > 0].mean()))
+    return out
+
+
+def test_filled_lumens_are_darker_than_tissue_but_less_than_anechoic_ones():
+    anechoic = _lumen_contrast([render_phantom(np.random.default_rng([5, i])) for i in range(150)])
+    filled = _lumen_contrast([render_phantom(np.random.default_rng([5, i]), lumen_fill=1.0) for i in range(150)])
+    assert len(filled) == len(anechoic) > 100  # the fill changes the lumen, not whether a vein is drawn
+    assert np.median(filled) > 3.0  # still a darker lumen
+    assert np.median(filled) < 0.8 * np.median(anechoic)
+    with pytest.raises(ValueError, match="lumen_fill"):
+        phantom_dataset("unused.npz", frames=3, lumen_fill=1.5, progress=False)
+
+
+def test_cli_dataset_phantom_lumen_fill(tmp_path, capsys):
+    from app.cli import main as cli_main
+
+    out = tmp_path / "f.npz"
+    args = ["dataset", "phantom", "--out", str(out), "--frames", "4", "--seed", "3", "--no-progress"]
+    assert cli_main([*args, "--lumen-fill", "1"]) == 0
+    ds = load_dataset(out)
+    assert np.array_equal(ds.frames[0], render_phantom(np.random.default_rng(3), 1.0)[0])
+    assert cli_main([*args, "--lumen-fill", "1.5"]) != 0
+    assert "--lumen-fill" in capsys.readouterr().err
