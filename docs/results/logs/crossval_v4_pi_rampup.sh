@@ -8,7 +8,7 @@
 set -euo pipefail
 cd /work/main
 V=.venv/bin/venibot
-FOLDS=${FOLDS:-1}  # only fold 1 ran (19:59-20:18): the CPU went to run 4
+FOLDS=${FOLDS:-1}  # fold 1 ran 19:59-20:18 (session 11); folds 2 and 3 in session 13 (FOLDS=2, FOLDS=3 side by side)
 echo "start $(date -Is) folds $FOLDS"
 for k in ${FOLDS//,/ }; do
   mkdir -p runs/crossval_v4_pi_rampup/fold$k
