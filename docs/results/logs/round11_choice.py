@@ -14,36 +14,28 @@ import json
 import sys
 from pathlib import Path
 
-FAMILIES = ("fine 70x70", "coarse 70x70", "coarse 128x128")
-
-
-def _errors(r: dict) -> float:
-    return r["failure_rate"] + r["false_positive_rate"]
+from choice_checks import errors, external_mean, write_choice
 
 
 def main(multigrid: str, val2: str, external: str, pymust: str, out: str) -> None:
     g, v, e, p = (json.loads(Path(f).read_text()) for f in (multigrid, val2, external, pymust))
     g = {n: r["mean"] for n, r in g["results"].items()}
     free = [i for i, x in enumerate(p["round9"]["per_frame"]) if isinstance(x, bool)]
-    ext = {n: sum(e[n][f]["dice"] for f in FAMILIES) / len(FAMILIES) for n in e}
+    ext = external_mean(e)
     conditions = {
-        "1_multigrid": g["round11"]["dice"] >= g["round9"]["dice"] + 0.01 and _errors(g["round11"]) <= _errors(g["round9"]),
+        "1_multigrid": g["round11"]["dice"] >= g["round9"]["dice"] + 0.01 and errors(g["round11"]) <= errors(g["round9"]),
         "2_val2": v["round11"]["frame_dice"] >= v["round9"]["frame_dice"] - 0.005
-        and _errors(v["round11"]) <= _errors(v["round9"]) + 0.005,
+        and errors(v["round11"]) <= errors(v["round9"]) + 0.005,
         "3_pymust": p["round11"]["veins_found"] >= 4 and not any(p["round11"]["per_frame"][i] for i in free),
         "4_external": ext["round11"] >= ext["round9"] - 0.02,
     }  # fmt: skip
     report = {
-        name: {"multigrid_dice": g[name]["dice"], "multigrid_fail_plus_fp": _errors(g[name]),
-               "val2_frame_dice": v[name]["frame_dice"], "val2_fail_plus_fp": _errors(v[name]),
+        name: {"multigrid_dice": g[name]["dice"], "multigrid_fail_plus_fp": errors(g[name]),
+               "val2_frame_dice": v[name]["frame_dice"], "val2_fail_plus_fp": errors(v[name]),
                "pymust_found": p[name]["veins_found"], "external_mean_dice": ext[name]}
         for name in ("round9", "round11")
     }  # fmt: skip
-    report["conditions"] = conditions
-    report["choice"] = "round11" if all(conditions.values()) else "round9"
-    print(json.dumps(report, indent=1))
-    with open(out, "w") as f:
-        json.dump(report, f, indent=1)
+    write_choice(report, conditions, "round9", "round11", out)
 
 
 if __name__ == "__main__":

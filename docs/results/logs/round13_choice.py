@@ -15,41 +15,30 @@ import json
 import sys
 from pathlib import Path
 
-FAMILIES = ("fine 70x70", "coarse 70x70", "coarse 128x128")
+from choice_checks import errors, external_mean, masked_vein_free, write_choice
+
 OLD, NEW = "round12", "round13"
-
-
-def _errors(r: dict) -> float:
-    return r["failure_rate"] + r["false_positive_rate"]
-
-
-def _masked_free(r: dict) -> int:
-    return sum(x for x in r["per_frame"] if isinstance(x, bool))
 
 
 def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str, out: str) -> None:
     g, v, e, p, q = (json.loads(Path(f).read_text()) for f in (multigrid, val2, external, pymust, pymust_val))
     g = {n: r["mean"] for n, r in g["results"].items()}
-    ext = {n: sum(e[n][f]["dice"] for f in FAMILIES) / len(FAMILIES) for n in e}
+    ext = external_mean(e)
     conditions = {
-        "1_multigrid": g[NEW]["dice"] >= g[OLD]["dice"] - 0.005 and _errors(g[NEW]) <= _errors(g[OLD]) + 0.005,
-        "2_val2": v[NEW]["frame_dice"] >= v[OLD]["frame_dice"] - 0.003 and _errors(v[NEW]) <= _errors(v[OLD]) + 0.005,
-        "3_pymust_val": q[NEW]["veins_found"] > q[OLD]["veins_found"] and _masked_free(q[NEW]) <= _masked_free(q[OLD]),
-        "4_pymust": p[NEW]["veins_found"] >= 4 and _masked_free(p[NEW]) == 0,
+        "1_multigrid": g[NEW]["dice"] >= g[OLD]["dice"] - 0.005 and errors(g[NEW]) <= errors(g[OLD]) + 0.005,
+        "2_val2": v[NEW]["frame_dice"] >= v[OLD]["frame_dice"] - 0.003 and errors(v[NEW]) <= errors(v[OLD]) + 0.005,
+        "3_pymust_val": q[NEW]["veins_found"] > q[OLD]["veins_found"] and masked_vein_free(q[NEW]) <= masked_vein_free(q[OLD]),
+        "4_pymust": p[NEW]["veins_found"] >= 4 and masked_vein_free(p[NEW]) == 0,
         "5_external": ext[NEW] >= ext[OLD] - 0.02,
     }  # fmt: skip
     report = {
-        name: {"multigrid_dice": g[name]["dice"], "multigrid_fail_plus_fp": _errors(g[name]),
-               "val2_frame_dice": v[name]["frame_dice"], "val2_fail_plus_fp": _errors(v[name]),
+        name: {"multigrid_dice": g[name]["dice"], "multigrid_fail_plus_fp": errors(g[name]),
+               "val2_frame_dice": v[name]["frame_dice"], "val2_fail_plus_fp": errors(v[name]),
                "pymust_found": p[name]["veins_found"], "pymust_val_found": q[name]["veins_found"],
-               "pymust_val_masked_free": _masked_free(q[name]), "external_mean_dice": ext[name]}
+               "pymust_val_masked_free": masked_vein_free(q[name]), "external_mean_dice": ext[name]}
         for name in (OLD, NEW)
     }  # fmt: skip
-    report["conditions"] = conditions
-    report["choice"] = NEW if all(conditions.values()) else OLD
-    print(json.dumps(report, indent=1))
-    with open(out, "w") as f:
-        json.dump(report, f, indent=1)
+    write_choice(report, conditions, OLD, NEW, out)
 
 
 if __name__ == "__main__":
