@@ -17,6 +17,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument("--frames", type=int, default=30, help="frames per volunteer (default 30)")
     s.add_argument("--labeled", type=int, default=10, help="the first N volunteers are labeled (default 10)")
     s.add_argument("--seed", type=int, default=0, help="population seed (default 0)")
+    s.add_argument(
+        "--min-lumen-mm",
+        type=float,
+        default=None,
+        help="thinnest open lumen labeled as a vein, full height in mm (default 0.8, a 21G needle; "
+        "0 labels every lumen the probe resolves, the rule before 2026-12-14)",
+    )
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=_simulate)
 
@@ -53,17 +60,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _simulate(args: argparse.Namespace) -> int:
+    import math
+
     from app.errors import ConfigError
     from app.imaging.dataset import simulate_dataset
+    from app.imaging.simulator import TARGET_LUMEN_MM
 
     if args.volunteers < 1 or args.frames < 1 or not 0 <= args.labeled <= args.volunteers:
         raise ConfigError(
             f"need --volunteers >= 1, --frames >= 1 and 0 <= --labeled <= --volunteers; got "
             f"{args.volunteers}, {args.frames}, {args.labeled}"
         )
+    min_lumen_mm = TARGET_LUMEN_MM if args.min_lumen_mm is None else args.min_lumen_mm
+    if not (math.isfinite(min_lumen_mm) and min_lumen_mm >= 0):
+        raise ConfigError(f"--min-lumen-mm must be a number >= 0 (mm), got {args.min_lumen_mm}")
     show = not args.no_progress and sys.stderr.isatty()
     path = simulate_dataset(
-        args.out, volunteers=args.volunteers, frames=args.frames, labeled=args.labeled, seed=args.seed, progress=show
+        args.out,
+        volunteers=args.volunteers,
+        frames=args.frames,
+        labeled=args.labeled,
+        seed=args.seed,
+        progress=show,
+        min_lumen_mm=min_lumen_mm,
     )
     print(f"wrote {path}: {args.volunteers * args.frames} frames, {args.labeled} labeled volunteers")
     return 0

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 import os
 import shutil
 import tempfile
@@ -39,7 +40,7 @@ import numpy as np
 
 from app.errors import SourceError
 from app.imaging.anatomy import Volunteer
-from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
+from app.imaging.simulator import TARGET_LUMEN_MM, ForearmSimulator, ProbeGeometry, ProbePose, ScanState
 from app.imaging.source import FRAME_SHAPE
 
 log = logging.getLogger(__name__)
@@ -289,6 +290,7 @@ def simulate_dataset(
     seed: int = 0,
     progress: bool = True,
     probe: ProbeGeometry | None = None,
+    min_lumen_mm: float = TARGET_LUMEN_MM,
 ) -> Path:
     """Simulate a dataset and stream it to ``out`` (``.npz``; see the module docstring).
 
@@ -304,14 +306,19 @@ def simulate_dataset(
         Population seed; the same arguments give a byte-identical ``frames`` member.
     progress : bool
         Show a tqdm progress bar on stderr.
+    min_lumen_mm : float
+        Thinnest open lumen labeled as a vein (``ForearmSimulator``); the frames do not
+        depend on it.
 
     Raises
     ------
     SourceError
         If the output cannot be written.
     ValueError
-        On impossible counts.
+        On impossible counts or a negative ``min_lumen_mm``.
     """
+    if not (math.isfinite(min_lumen_mm) and min_lumen_mm >= 0):
+        raise ValueError(f"min_lumen_mm must be a number >= 0, got {min_lumen_mm!r}")
     if volunteers < 1 or frames < 1:
         raise ValueError(f"need at least 1 volunteer and 1 frame, got {volunteers} x {frames}")
     if not 0 <= labeled <= volunteers:
@@ -326,7 +333,7 @@ def simulate_dataset(
         writer.append("condition_names", np.array([c.name.lower() for c in Condition]))
         writer.append("volunteer_names", np.array([f"sim-{i}" for i in range(volunteers)]))
         for vi in range(volunteers):
-            sim = ForearmSimulator(Volunteer.sample(seed, vi), probe)
+            sim = ForearmSimulator(Volunteer.sample(seed, vi), probe, min_lumen_mm=min_lumen_mm)
             imgs = np.empty((frames, h, w), np.uint8)
             masks = np.empty((frames, h, w), np.uint8)
             cents = np.full((frames, 2), np.nan, np.float32)

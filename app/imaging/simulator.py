@@ -45,6 +45,11 @@ from app.paths import resource
 #: Speed of sound assumed by the scanner, m/s.
 SOUND_SPEED_M_S = 1540.0
 
+#: Thinnest open lumen (full height, mm) labeled as a vein target by default: a 21G needle's
+#: 0.8 mm, and where this simulator's lumens turn darker than the tissue beside them (the
+#: mean contrast crosses zero at ~0.81 mm; docs/imaging-simulator.md, *Labels*).
+TARGET_LUMEN_MM = 0.8
+
 
 @dataclass(frozen=True, slots=True)
 class ProbeGeometry:
@@ -346,8 +351,8 @@ class SimFrame:
     collapsed : bool
         The walls touch (``vein`` is ``None``).
     resolved : bool
-        The lumen is tall enough to be seen (``ProbeGeometry.resolvable_lumen_mm``);
-        an open but unresolved lumen is drawn yet not labeled.
+        The lumen is tall enough to be labeled (``ForearmSimulator.label_lumen_mm``);
+        a thinner open lumen is drawn yet not labeled.
     """
 
     image: np.ndarray
@@ -408,6 +413,9 @@ class ForearmSimulator:
     volunteer : Volunteer
     probe : ProbeGeometry, optional
         Defaults to :meth:`ProbeGeometry.load` (``resources/probe.toml`` or built-in).
+    min_lumen_mm : float
+        Thinnest open lumen (full height) labeled as a vein; never below what the probe
+        resolves (``ProbeGeometry.resolvable_lumen_mm``). Only the labels depend on it.
 
     Examples
     --------
@@ -417,10 +425,16 @@ class ForearmSimulator:
     ((70, 70), dtype('uint8'))
     """
 
-    def __init__(self, volunteer: Volunteer, probe: ProbeGeometry | None = None):
+    def __init__(
+        self, volunteer: Volunteer, probe: ProbeGeometry | None = None, *, min_lumen_mm: float = TARGET_LUMEN_MM
+    ):
+        if not (math.isfinite(min_lumen_mm) and min_lumen_mm >= 0):
+            raise ValueError(f"min_lumen_mm must be a number >= 0, got {min_lumen_mm!r}")
         self.volunteer = volunteer
         self.probe = probe if probe is not None else ProbeGeometry.load()
         p = self.probe
+        #: Thinnest open lumen (full height, mm) that gets a label.
+        self.label_lumen_mm = max(p.resolvable_lumen_mm, float(min_lumen_mm))
         self._nz = p.rows * p.axial_oversample
         self._nx = max(p.cols // 2, int(round(p.width_mm / p.lateral_sample_mm)))
         self._dzs = p.depth_mm / self._nz
@@ -638,12 +652,12 @@ class ForearmSimulator:
         image = np.clip(grey, 0, 255).astype(np.uint8)
 
         # Ground truth at pixel resolution: the lumen where the probe couples well enough,
-        # when it is tall enough to show as a gap between its walls (a thinner one is drawn
-        # but, like a collapsed vein, not labeled: no annotator could delineate it).
+        # when it is tall enough to be a target (a thinner one is drawn but, like a
+        # collapsed vein, not labeled: its walls' blur fills it).
         bridge_px = (pose.indentation_mm - self.skin_sag_mm(pose.lateral_mm + self._xp * cos_yaw)) + state.gel_mm
         coupled_px = bridge_px > 0.0  # any signal at all
         contact_px = bridge_px >= LABEL_MIN_COUPLING * COUPLING_RAMP_MM  # coupled well enough to delineate the vein
-        resolved = vein is not None and 2.0 * vein.half_height_mm >= p.resolvable_lumen_mm
+        resolved = vein is not None and 2.0 * vein.half_height_mm >= self.label_lumen_mm
         mask = self._ellipse_mask(vein) & contact_px[None, :] if resolved else np.zeros((p.rows, p.cols), bool)
         amask = self._ellipse_mask(artery) & contact_px[None, :] if artery is not None else np.zeros_like(mask)
         mask &= ~amask
