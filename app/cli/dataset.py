@@ -20,9 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     s.add_argument(
         "--min-lumen-mm",
         type=float,
-        default=None,
-        help="thinnest open lumen labeled as a vein, full height in mm (default 0.8, a 21G needle; "
-        "0 labels every lumen the probe resolves, the rule before 2026-12-14)",
+        default=0.0,
+        help="thinnest open lumen labeled as a vein, full height in mm (default 0: every lumen "
+        "the probe resolves, 0.54 mm for the ST-1C; 0.8 = a 21G needle)",
     )
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=_simulate)
@@ -64,15 +64,13 @@ def _simulate(args: argparse.Namespace) -> int:
 
     from app.errors import ConfigError
     from app.imaging.dataset import simulate_dataset
-    from app.imaging.simulator import TARGET_LUMEN_MM
 
     if args.volunteers < 1 or args.frames < 1 or not 0 <= args.labeled <= args.volunteers:
         raise ConfigError(
             f"need --volunteers >= 1, --frames >= 1 and 0 <= --labeled <= --volunteers; got "
             f"{args.volunteers}, {args.frames}, {args.labeled}"
         )
-    min_lumen_mm = TARGET_LUMEN_MM if args.min_lumen_mm is None else args.min_lumen_mm
-    if not (math.isfinite(min_lumen_mm) and min_lumen_mm >= 0):
+    if not (math.isfinite(args.min_lumen_mm) and args.min_lumen_mm >= 0):
         raise ConfigError(f"--min-lumen-mm must be a number >= 0 (mm), got {args.min_lumen_mm}")
     show = not args.no_progress and sys.stderr.isatty()
     path = simulate_dataset(
@@ -82,7 +80,7 @@ def _simulate(args: argparse.Namespace) -> int:
         labeled=args.labeled,
         seed=args.seed,
         progress=show,
-        min_lumen_mm=min_lumen_mm,
+        min_lumen_mm=args.min_lumen_mm,
     )
     print(f"wrote {path}: {args.volunteers * args.frames} frames, {args.labeled} labeled volunteers")
     return 0

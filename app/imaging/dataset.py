@@ -40,7 +40,7 @@ import numpy as np
 
 from app.errors import SourceError
 from app.imaging.anatomy import Volunteer
-from app.imaging.simulator import TARGET_LUMEN_MM, ForearmSimulator, ProbeGeometry, ProbePose, ScanState
+from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
 from app.imaging.source import FRAME_SHAPE
 
 log = logging.getLogger(__name__)
@@ -290,7 +290,7 @@ def simulate_dataset(
     seed: int = 0,
     progress: bool = True,
     probe: ProbeGeometry | None = None,
-    min_lumen_mm: float = TARGET_LUMEN_MM,
+    min_lumen_mm: float = 0.0,
 ) -> Path:
     """Simulate a dataset and stream it to ``out`` (``.npz``; see the module docstring).
 
@@ -307,8 +307,8 @@ def simulate_dataset(
     progress : bool
         Show a tqdm progress bar on stderr.
     min_lumen_mm : float
-        Thinnest open lumen labeled as a vein (``ForearmSimulator``); the frames do not
-        depend on it.
+        Thinnest open lumen labeled as a vein, mm (``ForearmSimulator``; default 0: what
+        the probe resolves); the frames do not depend on it.
 
     Raises
     ------

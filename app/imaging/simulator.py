@@ -45,11 +45,6 @@ from app.paths import resource
 #: Speed of sound assumed by the scanner, m/s.
 SOUND_SPEED_M_S = 1540.0
 
-#: Thinnest open lumen (full height, mm) labeled as a vein target by default: a 21G needle's
-#: 0.8 mm, and where this simulator's lumens turn darker than the tissue beside them (the
-#: mean contrast crosses zero at ~0.81 mm; docs/imaging-simulator.md, *Labels*).
-TARGET_LUMEN_MM = 0.8
-
 
 @dataclass(frozen=True, slots=True)
 class ProbeGeometry:
@@ -414,8 +409,9 @@ class ForearmSimulator:
     probe : ProbeGeometry, optional
         Defaults to :meth:`ProbeGeometry.load` (``resources/probe.toml`` or built-in).
     min_lumen_mm : float
-        Thinnest open lumen (full height) labeled as a vein; never below what the probe
-        resolves (``ProbeGeometry.resolvable_lumen_mm``). Only the labels depend on it.
+        Thinnest open lumen (full height, mm) labeled as a vein; never below what the probe
+        resolves (``ProbeGeometry.resolvable_lumen_mm``), which the default 0 gives. Only
+        the labels depend on it (0.8, a 21G needle, was tried: docs/imaging-simulator.md).
 
     Examples
     --------
@@ -425,9 +421,7 @@ class ForearmSimulator:
     ((70, 70), dtype('uint8'))
     """
 
-    def __init__(
-        self, volunteer: Volunteer, probe: ProbeGeometry | None = None, *, min_lumen_mm: float = TARGET_LUMEN_MM
-    ):
+    def __init__(self, volunteer: Volunteer, probe: ProbeGeometry | None = None, *, min_lumen_mm: float = 0.0):
         if not (math.isfinite(min_lumen_mm) and min_lumen_mm >= 0):
             raise ValueError(f"min_lumen_mm must be a number >= 0, got {min_lumen_mm!r}")
         self.volunteer = volunteer

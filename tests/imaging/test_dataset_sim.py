@@ -248,3 +248,30 @@ def test_killed_run_leaves_no_file_that_looks_complete(tmp_path):
     assert all(p.name.startswith(".") for p in tmp_path.iterdir())
     with pytest.raises(SourceError, match="not found"):
         load_dataset(out)
+
+
+def test_cli_min_lumen_mm_moves_only_labels(tmp_path, capsys):
+    base = ["dataset", "simulate", "--volunteers", "3", "--frames", "30", "--labeled", "3", "--seed", "27"]
+    assert main([*base, "--out", str(tmp_path / "target.npz"), "--min-lumen-mm", "0.8", "--no-progress"]) == 0
+    assert main([*base, "--out", str(tmp_path / "every.npz"), "--no-progress"]) == 0
+    target, every = load_dataset(tmp_path / "target.npz"), load_dataset(tmp_path / "every.npz")
+    np.testing.assert_array_equal(target.frames, every.frames)
+    vein_t = target.masks.reshape(len(target), -1).any(1)
+    vein_e = every.masks.reshape(len(every), -1).any(1)
+    assert not (vein_t & ~vein_e).any()  # the 0.8 mm rule never adds a label
+    assert (vein_e & ~vein_t).any()  # and removes those of lumens 0.54-0.8 mm tall
+    np.testing.assert_array_equal(target.masks[vein_t], every.masks[vein_t])
+    np.testing.assert_array_equal(
+        target.masks,
+        load_dataset(
+            simulate_dataset(
+                tmp_path / "lib.npz", volunteers=3, frames=30, labeled=3, seed=27, progress=False, min_lumen_mm=0.8
+            )
+        ).masks,
+    )
+    capsys.readouterr()
+    assert main([*base, "--out", str(tmp_path / "bad.npz"), "--min-lumen-mm", "-1"]) == 2
+    assert "--min-lumen-mm" in capsys.readouterr().err
+    assert not (tmp_path / "bad.npz").exists()
+    with pytest.raises(ValueError, match="min_lumen_mm"):
+        simulate_dataset(tmp_path / "bad.npz", volunteers=1, frames=1, min_lumen_mm=float("nan"), progress=False)

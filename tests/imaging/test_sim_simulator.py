@@ -317,22 +317,56 @@ def test_posterior_acoustic_enhancement_comes_from_blood(monkeypatch):
     assert physical - control > 4.0, (physical, control)
 
 
-def test_a_lumen_thinner_than_the_probe_resolves_is_drawn_but_not_labeled():
-    sim = sim_for(2)
-    p = sim.probe
-    # One image row plus the axial FWHM: between one and two rows of the 70-row image.
-    assert p.dz_mm < p.resolvable_lumen_mm < 2 * p.dz_mm
+def _heights_under_pressure(sim: ForearmSimulator) -> tuple[np.ndarray, np.ndarray]:
     fracs = np.linspace(0.0, 1.0, 201)
     heights = []
     for frac in fracs:
         g, _ = sim.vein_geometry(over_vein(sim, float(frac)).pose)
         heights.append(2 * g.half_height_mm if g is not None else 0.0)
-    heights = np.array(heights)
-    thin = np.nonzero((heights > 0) & (heights < p.resolvable_lumen_mm))[0]
-    tall = np.nonzero(heights >= p.resolvable_lumen_mm)[0]
+    return fracs, np.array(heights)
+
+
+NEEDLE_21G_MM = 0.8
+
+
+def test_the_label_threshold_is_what_the_probe_resolves_or_a_larger_target_size():
+    p = sim_for(2).probe
+    # One image row plus the axial FWHM: between one and two rows of the 70-row image.
+    assert p.dz_mm < p.resolvable_lumen_mm < 2 * p.dz_mm
+    assert sim_for(2).label_lumen_mm == p.resolvable_lumen_mm
+    assert ForearmSimulator(sim_for(2).volunteer, p, min_lumen_mm=0.3).label_lumen_mm == p.resolvable_lumen_mm
+    needle = ForearmSimulator(sim_for(2).volunteer, p, min_lumen_mm=NEEDLE_21G_MM)
+    assert needle.label_lumen_mm == NEEDLE_21G_MM
+    for bad in (-0.1, math.nan, math.inf):
+        with pytest.raises(ValueError, match="min_lumen_mm"):
+            ForearmSimulator(sim_for(2).volunteer, p, min_lumen_mm=bad)
+
+
+@pytest.mark.parametrize("min_lumen_mm", [0.0, NEEDLE_21G_MM])
+def test_a_lumen_thinner_than_the_label_threshold_is_drawn_but_not_labeled(min_lumen_mm):
+    sim = ForearmSimulator(sim_for(2).volunteer, ProbeGeometry(), min_lumen_mm=min_lumen_mm)
+    fracs, heights = _heights_under_pressure(sim)
+    thin = np.nonzero((heights > 0) & (heights < sim.label_lumen_mm))[0]
+    tall = np.nonzero(heights >= sim.label_lumen_mm)[0]
     assert thin.size and tall.size
     f_thin = sim.render(over_vein(sim, float(fracs[thin[0]])))
     assert f_thin.vein is not None and not f_thin.collapsed and not f_thin.resolved
     assert f_thin.mask.sum() == 0 and f_thin.centroid_px is None
     f_tall = sim.render(over_vein(sim, float(fracs[tall[-1]])))
     assert f_tall.resolved and f_tall.mask.sum() > 0
+
+
+def test_the_label_rule_changes_labels_only():
+    every = sim_for(2)
+    target = ForearmSimulator(sim_for(2).volunteer, ProbeGeometry(), min_lumen_mm=NEEDLE_21G_MM)
+    fracs, heights = _heights_under_pressure(target)
+    between = np.nonzero((heights >= every.label_lumen_mm) & (heights < target.label_lumen_mm))[0]
+    assert between.size  # lumens 0.54-0.8 mm tall: labeled by the old rule only
+    for i in (int(between[0]), int(np.argmax(heights))):
+        state = over_vein(target, float(fracs[i]))
+        a, b = every.render(state), target.render(state)
+        assert np.array_equal(a.image, b.image)
+        if heights[i] >= target.label_lumen_mm:
+            assert np.array_equal(a.mask, b.mask) and a.mask.any()
+        else:
+            assert a.mask.any() and not b.mask.any() and b.vein is not None

@@ -7,9 +7,11 @@ states, ``ProbeGeometry(rows, cols)``), each scored against its own grid's label
 
 Both paths read the same .npz through ``open_source`` like the CLI; "mapped back" is the CLI's
 former path (``segment_stream()`` at 70 x 70, then ``_rescale`` to the file's size).
+``MIN_LUMEN_MM=0.8`` labels by the 0.8 mm rule of session 14 (default: the simulator's).
 """
 
 import json
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -29,7 +31,9 @@ def render(seed: int, volunteers: int, rows: int, cols: int) -> tuple[np.ndarray
     frames, masks = [], []
     for vi in range(volunteers):
         vol = Volunteer.sample(seed, vi)
-        sim = ForearmSimulator(vol, ProbeGeometry(rows=rows, cols=cols))
+        sim = ForearmSimulator(
+            vol, ProbeGeometry(rows=rows, cols=cols), min_lumen_mm=float(os.environ.get("MIN_LUMEN_MM", 0))
+        )
         for state, _ in session_states(ForearmSimulator(vol, ProbeGeometry()), 30, seed):
             f = sim.render(state)
             frames.append(f.image)

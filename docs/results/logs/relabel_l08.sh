@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Session 14 (2026-12-14): the label rule moves from "every lumen the probe resolves"
-# (full height >= 0.54 mm) to "a lumen at least as tall as a 21G needle" (0.8 mm,
-# app/imaging/simulator.py TARGET_LUMEN_MM). Chosen from model-free measurements only,
+# (full height >= 0.54 mm) to "a lumen at least as tall as a 21G needle" (0.8 mm; the
+# simulator's default during the experiment, `--min-lumen-mm 0.8` since: round 14 failed its
+# choice rule and the default went back to 0.54 mm, docs/imaging-simulator.md). Chosen from model-free measurements only,
 # before any network figure under it was read: the simulator's lumens turn darker than the
 # tissue beside them, on average, at ~0.81 mm (lumen_height_contrast.json, session 11: mean
 # contrast -7.0 at 0.66-0.77 mm, +1.2 at 0.77-0.88 mm; darker in 30 % and 53 % of the frames),
@@ -13,7 +14,7 @@ cd /work/main
 V=.venv/bin/venibot
 P=.venv/bin/python
 sim() {  # name volunteers labeled seed
-  $V dataset simulate --out data/$1_l08.npz --volunteers $2 --frames 30 --labeled $3 --seed $4 --no-progress
+  $V dataset simulate --out data/$1_l08.npz --volunteers $2 --frames 30 --labeled $3 --seed $4 --min-lumen-mm 0.8 --no-progress
   $P - data/$1.npz data/$1_l08.npz <<'PY'
 import sys, numpy as np
 a, b = np.load(sys.argv[1]), np.load(sys.argv[2])

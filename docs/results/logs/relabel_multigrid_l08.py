@@ -23,7 +23,7 @@ def main(src: str, out: str, seed: str) -> None:
     for vi in range(n_vol):
         vol = Volunteer.sample(seed_i, vi)
         ref_old = ForearmSimulator(vol, ProbeGeometry(), min_lumen_mm=0.0)
-        ref = ForearmSimulator(vol, ProbeGeometry())
+        ref = ForearmSimulator(vol, ProbeGeometry(), min_lumen_mm=0.8)
         for state, _ in session_states(ref, 30, seed_i):
             old.append(ref_old.render(state).mask)
             new.append(ref.render(state).mask)
