@@ -9,6 +9,7 @@ its failure + false-positive rate at most round 12's + 0.005, (3) on the pymust 
 frames (seed 13, 3 angles) it finds more veins and masks no more vein-free frames, (4) it
 passes the pymust regression test (>= 4 of 5 veins, no mask on the vein-free frame) and (5)
 its mean DSC over the three external phantom families is at least round 12's - 0.02.
+Round 15's rule is the same on a larger pymust validation set (``round15_choice.py``).
 """
 
 import json
@@ -20,7 +21,8 @@ from choice_checks import errors, external_mean, masked_vein_free, write_choice
 OLD, NEW = "round12", "round13"
 
 
-def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str, out: str) -> None:
+def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str, out: str, new: str = NEW) -> None:
+    OLD, NEW = "round12", new  # noqa: N806 - the rule reads as in the other rounds' scripts
     g, v, e, p, q = (json.loads(Path(f).read_text()) for f in (multigrid, val2, external, pymust, pymust_val))
     g = {n: r["mean"] for n, r in g["results"].items()}
     ext = external_mean(e)
