@@ -646,7 +646,7 @@ class ForearmSimulator:
         image = np.clip(grey, 0, 255).astype(np.uint8)
 
         # Ground truth at pixel resolution: the lumen where the probe couples well enough,
-        # when it is tall enough to be a target (a thinner one is drawn but, like a
+        # when it is at least ``label_lumen_mm`` tall (a thinner one is drawn but, like a
         # collapsed vein, not labeled: its walls' blur fills it).
         bridge_px = (pose.indentation_mm - self.skin_sag_mm(pose.lateral_mm + self._xp * cos_yaw)) + state.gel_mm
         coupled_px = bridge_px > 0.0  # any signal at all
