@@ -25,6 +25,17 @@ def masked_vein_free(r: dict) -> int:
     return sum(x for x in r["per_frame"] if isinstance(x, bool))
 
 
+def figures(g: dict, v: dict, p: dict, q: dict, ext: dict, names: tuple[str, ...], val2: str = "val2") -> dict:
+    """The figures a rule with a pymust validation set reads, per file (rounds 13-15)."""
+    return {
+        n: {"multigrid_dice": g[n]["dice"], "multigrid_fail_plus_fp": errors(g[n]),
+            f"{val2}_frame_dice": v[n]["frame_dice"], f"{val2}_fail_plus_fp": errors(v[n]),
+            "pymust_found": p[n]["veins_found"], "pymust_val_found": q[n]["veins_found"],
+            "pymust_val_masked_free": masked_vein_free(q[n]), "external_mean_dice": ext[n]}
+        for n in names
+    }  # fmt: skip
+
+
 def write_choice(report: dict, conditions: dict, old: str, new: str, out: str) -> None:
     """Add the conditions and the choice (``new`` only when all hold), print and write."""
     report["conditions"] = conditions

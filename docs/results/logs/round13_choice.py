@@ -16,7 +16,7 @@ import json
 import sys
 from pathlib import Path
 
-from choice_checks import errors, external_mean, masked_vein_free, write_choice
+from choice_checks import errors, external_mean, figures, masked_vein_free, write_choice
 
 OLD, NEW = "round12", "round13"
 
@@ -33,13 +33,7 @@ def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str,
         "4_pymust": p[NEW]["veins_found"] >= 4 and masked_vein_free(p[NEW]) == 0,
         "5_external": ext[NEW] >= ext[OLD] - 0.02,
     }  # fmt: skip
-    report = {
-        name: {"multigrid_dice": g[name]["dice"], "multigrid_fail_plus_fp": errors(g[name]),
-               "val2_frame_dice": v[name]["frame_dice"], "val2_fail_plus_fp": errors(v[name]),
-               "pymust_found": p[name]["veins_found"], "pymust_val_found": q[name]["veins_found"],
-               "pymust_val_masked_free": masked_vein_free(q[name]), "external_mean_dice": ext[name]}
-        for name in (OLD, NEW)
-    }  # fmt: skip
+    report = figures(g, v, p, q, ext, (OLD, NEW))
     write_choice(report, conditions, OLD, NEW, out)
 
 

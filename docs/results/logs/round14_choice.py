@@ -19,7 +19,7 @@ import json
 import sys
 from pathlib import Path
 
-from choice_checks import errors, external_mean, masked_vein_free, write_choice
+from choice_checks import errors, external_mean, figures, masked_vein_free, write_choice
 
 OLD, NEW = "round12", "round14"
 LOGS = Path(__file__).parent
@@ -32,7 +32,9 @@ def load(name: str) -> dict:
 def main(out: str) -> None:
     g = {n: load(f"l08_multigrid_val_s41_{n}.json")["results"][n]["mean"] for n in (OLD, NEW)}
     v = {n: load(f"l08_val2_choice_{n}.json")[n] for n in (OLD, NEW)}
-    e = external_mean({OLD: load("external_phantom_round12.json")[OLD], NEW: load("external_phantom_round14.json")[NEW]})
+    e = external_mean(
+        {OLD: load("external_phantom_round12.json")[OLD], NEW: load("external_phantom_round14.json")[NEW]}
+    )
     p = {OLD: load("pymust_round12.json")[OLD], NEW: load("pymust_round14.json")[NEW]}
     q = {OLD: load("pymust_s13_val_round13.json")[OLD], NEW: load("pymust_s13_val_round14.json")[NEW]}
     conditions = {
@@ -44,13 +46,7 @@ def main(out: str) -> None:
         "5_external": e[NEW] >= e[OLD] - 0.02,
         "6_pymust_val": q[NEW]["veins_found"] >= q[OLD]["veins_found"] - 1 and masked_vein_free(q[NEW]) <= masked_vein_free(q[OLD]),
     }  # fmt: skip
-    report = {
-        n: {"multigrid_dice": g[n]["dice"], "multigrid_fail_plus_fp": errors(g[n]),
-            "val2_l08_frame_dice": v[n]["frame_dice"], "val2_l08_fail_plus_fp": errors(v[n]),
-            "pymust_found": p[n]["veins_found"], "pymust_val_found": q[n]["veins_found"],
-            "pymust_val_masked_free": masked_vein_free(q[n]), "external_mean_dice": e[n]}
-        for n in (OLD, NEW)
-    }  # fmt: skip
+    report = figures(g, v, p, q, e, (OLD, NEW), val2="val2_l08")
     write_choice(report, conditions, OLD, NEW, out)
 
 
