@@ -21,6 +21,7 @@ centre depth 3-12 mm, over a 11.5 mm x 24 mm field of view. Fixed seed.
 
 import json
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -85,7 +86,9 @@ def main(out: str, *candidates: str) -> None:
         rng = np.random.default_rng(7)
         pairs = [phantom(rng, size, family) for _ in range(FRAMES_PER_FAMILY)]
         sets[name] = (np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs]))
-    np.savez_compressed(out.replace(".json", "_frames.npz"), **{k.replace(" ", "_"): v[0] for k, v in sets.items()})
+    frames_file = Path(out).with_name("external_phantom_frames.npz")  # fixed seed: the same frames every run
+    if not frames_file.exists():
+        np.savez_compressed(frames_file, **{k.replace(" ", "_"): v[0] for k, v in sets.items()})
     report = {}
     for c in candidates:
         cname, weights = c.split("=", 1)

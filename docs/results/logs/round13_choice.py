@@ -21,21 +21,27 @@ from choice_checks import errors, external_mean, figures, masked_vein_free, writ
 OLD, NEW = "round12", "round13"
 
 
-def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str, out: str, new: str = NEW) -> None:
-    OLD, NEW = "round12", new  # noqa: N806 - the rule reads as in the other rounds' scripts
-    g, v, e, p, q = (json.loads(Path(f).read_text()) for f in (multigrid, val2, external, pymust, pymust_val))
-    g = {n: r["mean"] for n, r in g["results"].items()}
-    ext = external_mean(e)
-    conditions = {
-        "1_multigrid": g[NEW]["dice"] >= g[OLD]["dice"] - 0.005 and errors(g[NEW]) <= errors(g[OLD]) + 0.005,
-        "2_val2": v[NEW]["frame_dice"] >= v[OLD]["frame_dice"] - 0.003 and errors(v[NEW]) <= errors(v[OLD]) + 0.005,
-        "3_pymust_val": q[NEW]["veins_found"] > q[OLD]["veins_found"] and masked_vein_free(q[NEW]) <= masked_vein_free(q[OLD]),
-        "4_pymust": p[NEW]["veins_found"] >= 4 and masked_vein_free(p[NEW]) == 0,
-        "5_external": ext[NEW] >= ext[OLD] - 0.02,
+def conditions(g: dict, v: dict, ext: dict, p: dict, q: dict, old: str, new: str) -> dict:
+    """The five conditions of the rule for candidate ``new`` against ``old`` (also round 16's)."""
+    return {
+        "1_multigrid": g[new]["dice"] >= g[old]["dice"] - 0.005 and errors(g[new]) <= errors(g[old]) + 0.005,
+        "2_val2": v[new]["frame_dice"] >= v[old]["frame_dice"] - 0.003 and errors(v[new]) <= errors(v[old]) + 0.005,
+        "3_pymust_val": q[new]["veins_found"] > q[old]["veins_found"] and masked_vein_free(q[new]) <= masked_vein_free(q[old]),
+        "4_pymust": p[new]["veins_found"] >= 4 and masked_vein_free(p[new]) == 0,
+        "5_external": ext[new] >= ext[old] - 0.02,
     }  # fmt: skip
-    report = figures(g, v, p, q, ext, (OLD, NEW))
-    write_choice(report, conditions, OLD, NEW, out)
 
+
+def read(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str) -> tuple[dict, ...]:
+    """The evaluation JSONs as (multi-grid means, val2, external means, pymust, pymust validation)."""
+    g, v, e, p, q = (json.loads(Path(f).read_text()) for f in (multigrid, val2, external, pymust, pymust_val))
+    return {n: r["mean"] for n, r in g["results"].items()}, v, external_mean(e), p, q
+
+
+def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str, out: str, new: str = NEW) -> None:
+    g, v, ext, p, q = read(multigrid, val2, external, pymust, pymust_val)
+    report = figures(g, v, p, q, ext, (OLD, new))
+    write_choice(report, conditions(g, v, ext, p, q, OLD, new), OLD, new, out)
 
 if __name__ == "__main__":
     main(*sys.argv[1:])
