@@ -36,7 +36,8 @@ All semi-supervised methods start from the same supervised model, use Adam at
 equal budget.
 
 Training uses ``torch.autocast("cpu", bfloat16)`` and ``channels_last`` when
-``TrainConfig.bf16`` (AMX on recent x86). Every random draw comes from one
+``TrainConfig.bf16`` and the CPU runs bf16 natively (AVX-512 BF16 / AMX; float32 on
+others, where emulated bf16 is many times slower). Every random draw comes from one
 ``torch.Generator`` per rank seeded from ``seed``; its state is in the checkpoint, so a
 resumed run takes the same next step as an uninterrupted one.
 
@@ -68,6 +69,7 @@ from torch import nn
 
 from app.errors import SegmentationError, WeightsError
 from app.segmentation import augment as aug
+from app.segmentation.cpu import native_bf16
 from app.segmentation.losses import bce_loss, combined_loss, consistency_mse, detection_loss, focal_loss
 from app.segmentation.model import SemiResNeXtUnet, build_model, vein_probability
 from app.segmentation.weights import save_weights
@@ -160,7 +162,8 @@ class TrainConfig:
         dominate). 0 (default) keeps the paper's constant ``λ2``.
     seed : int
     bf16 : bool
-        bfloat16 autocast and channels_last on the CPU.
+        bfloat16 autocast and channels_last on the CPU, where it runs bf16 natively
+        (:func:`app.segmentation.cpu.native_bf16`); elsewhere float32, with a log line.
     """
 
     method: Method
@@ -548,7 +551,9 @@ class Trainer:
         self.listeners = list(listeners or [])
         self.rank, self.world = (_dist().get_rank(), _dist().get_world_size()) if _dist() else (0, 1)
         self.progress = progress and self.rank == 0
-        self.autocast = config.bf16 and self.device.type == "cpu"
+        self.autocast = config.bf16 and self.device.type == "cpu" and native_bf16()
+        if config.bf16 and self.device.type == "cpu" and not self.autocast:
+            log.info("this CPU has no native bfloat16 (AVX-512 BF16 / AMX): training in float32")
         self.memory_format = torch.channels_last if self.autocast else torch.contiguous_format
         self.ranges = aug.AUGMENTATIONS[config.augment]
 

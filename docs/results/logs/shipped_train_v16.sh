@@ -6,9 +6,14 @@
 # data, command and seed; one thread, so not bit-identical), and the path between round 12
 # and where that fine-tuning ends is tried too: weights (1 - a) * round 12 + a * end, role by
 # role (wiseft.py; the end = the models of the last iteration, checkpoint_weights.py).
+# This session's machine is an AMD EPYC with AVX2 only (no AVX-512, no AMX): a first start
+# ran 47 s a step under emulated bf16 and was stopped at iteration 3 (no figure read); bf16
+# is now used only where native (app/segmentation/cpu.py), and at ~2.5 s a float32 step on
+# two threads the budget is 1000 iterations (cosine over 1000, validation every 250):
+# round 15 kept its teacher of iteration 500.
 # Candidates, fixed now:
 #   round16     the trainer's export (best validated by val2 frame DSC, as round 15's)
-#   end         the models of iteration 2000
+#   end         the models of the last iteration (1000)
 #   wise25, wise50, wise75   a = 0.25, 0.5, 0.75 between round 12 and `end`
 # Choice rule, fixed before any figure of this round was read: each candidate is held to
 # round 15's five conditions against round 12 (round13_choice.conditions; through the engine,
@@ -36,10 +41,10 @@ echo "start $(date -Is)"
 mkdir -p runs/shipped_v12 && cp -n $R12 runs/shipped_v12/venibot_semi_resnext_unet.safetensors
 $V train --data data/sim_train_s20.npz data/phantom_train_s30.npz data/multigrid_train_s40_v2.npz \
   data/phantom_train_s31_fill.npz data/phantom_train_s32_fill.npz \
-  --val data/sim_val2_s23.npz --threads 1 --no-progress \
+  --val data/sim_val2_s23.npz --threads 2 --no-progress \
   --method mean_teacher --augment robust --detect-weight 0.005 --select frame_dice \
   --init runs/shipped_v12/venibot_semi_resnext_unet.safetensors --init-role student \
-  --lr-focal 1e-4 --budget 2000 --anneal-iters 2000 --eval-every 500 --checkpoint-every 100 \
+  --lr-focal 1e-4 --budget 1000 --anneal-iters 1000 --eval-every 250 --checkpoint-every 100 \
   --out $R/mean_teacher --export $R/round16.safetensors --fp16
 echo "mean teacher done $(date -Is)"
 $P $L/checkpoint_weights.py $R/mean_teacher/checkpoint.pt $R/end.safetensors
