@@ -70,7 +70,7 @@ with tempfile.TemporaryDirectory() as out:
     for _ in range(steps):
         trainer.step()
 status = {k: int(v.split()[0]) for k, v in (l.split(":", 1) for l in open("/proc/self/status")) if k in ("VmRSS", "VmHWM")}
-print(json.dumps({"hwm_kb": status["VmHWM"], "bf16": cfg.bf16}))
+print(json.dumps({"hwm_kb": status["VmHWM"], "bf16": trainer.autocast}))
 """
 
 

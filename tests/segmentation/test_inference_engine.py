@@ -8,6 +8,7 @@ import torch
 
 from app.errors import SegmentationError, WeightsError
 from app.segmentation import runtime
+from app.segmentation.cpu import native_bf16
 from app.segmentation.inference import (
     SegmentationResult,
     Segmenter,
@@ -283,7 +284,7 @@ def test_teacher_student_uncertainty(pair_weights, fp32_segmenter, frames):
     assert fp32_segmenter.segment(frames[0]).uncertainty is None  # single-model file
 
 
-_TORCH_FALLBACK = "torch-bf16" if torch.backends.mkldnn.is_available() else "torch-fp32"
+_TORCH_FALLBACK = "torch-bf16" if native_bf16() else "torch-fp32"
 
 
 @pytest.mark.parametrize(
@@ -309,6 +310,23 @@ def test_auto_falls_back_when_a_runtime_is_missing(monkeypatch, missing, broken,
     named = "openvino-int8" if missing == "openvino" else "onnx-int8"
     with pytest.raises(SegmentationError, match=f"{named} cannot run here"):
         runtime.make_runner(m, named, calibration=probe)
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_auto_takes_torch_bf16_only_where_bf16_is_native(monkeypatch, native):
+    m = _model(8)
+    probe = np.random.default_rng(0).random((2, 1, 64, 64), dtype=np.float32)
+
+    def unavailable(*args, **kwargs):
+        raise ImportError("No module named 'onnxruntime'")
+
+    for name in ("openvino_runner", "onnx_runner"):
+        monkeypatch.setattr(runtime, name, unavailable)
+    monkeypatch.setattr(runtime, "native_bf16", lambda: native)
+    _, used = runtime.make_runner(m, "auto", calibration=probe)
+    assert used.value == ("torch-bf16" if native else "torch-fp32")
+    _, named = runtime.make_runner(m, "torch-bf16", probe=probe)  # asked for by name: it runs, emulated or not
+    assert named.value == "torch-bf16"
 
 
 def test_probe_rejects_a_backend_that_disagrees(monkeypatch):

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from app.errors import SegmentationError, WeightsError
 from app.segmentation import augment as aug
+from app.segmentation import training
 from app.segmentation.losses import bce_loss, combined_loss, consistency_mse, detection_loss, focal_loss
 from app.segmentation.model import build_model
 from app.segmentation.training import (
@@ -79,6 +80,16 @@ def test_run_writes_logs_weights_and_two_roles_for_mean_teacher(data, tmp_path):
         assert (out / name).is_file(), name
     rows = (out / "train_log.csv").read_text().strip().splitlines()
     assert rows[0].startswith("iteration,method") and len(rows) == 3
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_bf16_autocast_only_where_the_cpu_runs_it_natively(monkeypatch, native, data, tmp_path):
+    monkeypatch.setattr(training, "native_bf16", lambda: native)
+    trainer = Trainer(tiny(Method.SUPERVISED), data, tmp_path, progress=False)
+    assert trainer.autocast is native
+    assert trainer.memory_format is (torch.channels_last if native else torch.contiguous_format)
+    assert Trainer(tiny(Method.SUPERVISED, bf16=False), data, tmp_path / "off", progress=False).autocast is False
+    assert math.isfinite(trainer.step()["loss"])
 
 
 def test_semi_method_needs_unlabeled_frames(data, tmp_path):
