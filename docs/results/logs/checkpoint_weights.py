@@ -19,7 +19,8 @@ def main(ckpt: str, out: str) -> None:
     models = {"student": s["student"]}
     if "teacher" in s:
         models["teacher"] = s["teacher"]
-    info = {"from_checkpoint": ckpt, "iteration": int(s["iteration"])}
+    info = {"method": s["config"]["method"], "from_checkpoint": ckpt, "iteration": int(s["iteration"]),
+            "config": s["config"]}  # fmt: skip
     save_weights(out, models, primary="student", fp16=True, info=info)
     print(f"{out}: iteration {info['iteration']}, roles {sorted(models)}")
 

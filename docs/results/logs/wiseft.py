@@ -20,7 +20,7 @@ def main(base: str, tuned: str, alpha: str, out: str) -> None:
     if not 0.0 <= a <= 1.0:
         raise SystemExit(f"ALPHA must lie in [0, 1], got {alpha}")
     sd0, info0 = read_weights(base)
-    sd1, _ = read_weights(tuned)
+    sd1, info1 = read_weights(tuned)
     roles = [r for r in sd0 if r in sd1]
     if not roles:
         raise SystemExit(f"{base} and {tuned} share no role")
@@ -31,7 +31,10 @@ def main(base: str, tuned: str, alpha: str, out: str) -> None:
             for k, t0 in sd0[role].items()
         }
     primary = info0.primary if info0.primary in roles else roles[0]
-    info = {"wiseft": {"base": base, "tuned": tuned, "alpha": a, "roles": roles}}
+    info = {"wiseft": {"base": base, "tuned": tuned, "alpha": a, "roles": roles},
+            "base_info": info0.info, "tuned_info": info1.info}  # fmt: skip
+    if info0.info.get("method") == info1.info.get("method") is not None:
+        info["method"] = info0.info["method"]  # one training method on both ends
     save_weights(out, mixed, primary=primary, fp16=True, info=info)
     print(json.dumps({"out": out, **info["wiseft"], "primary": primary}))
 
