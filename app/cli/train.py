@@ -225,6 +225,7 @@ def run(args: argparse.Namespace) -> int:
         "train_wall_s": round(result.wall_s, 1),
         "world_size": world,
         "param_checksums": result.param_checksums,
+        "bf16": result.bf16,  # requested (no --no-bf16) and native on this CPU
         "step_time_s_median": _median_step_time(args.out, method.value, sup is not None),
         "peak_rss_mb": _peak_rss_mb(),
     }

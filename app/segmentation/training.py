@@ -318,7 +318,8 @@ class TrainResult:
     """Outcome of :meth:`Trainer.run`.
 
     ``models`` maps role to the kept state dict (``model``; or ``teacher`` and ``student``),
-    ``primary`` is the role chosen on validation, ``val`` the last validation per role.
+    ``primary`` is the role chosen on validation, ``val`` the last validation per role,
+    ``bf16`` whether bfloat16 autocast ran (requested and native on this CPU).
     """
 
     method: Method
@@ -329,6 +330,7 @@ class TrainResult:
     wall_s: float
     weights_path: str | None
     param_checksums: list
+    bf16: bool = False
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -969,7 +971,9 @@ class Trainer:
         cfg = self.config
         if not self.best:  # non-zero ranks never validate: use the final weights
             states = {"model": {k: v.detach().cpu().clone() for k, v in _bare(self.student).state_dict().items()}}
-            return TrainResult(cfg.method, states, "model", {}, self.iteration, self.wall_s, None, checksums)
+            return TrainResult(
+                cfg.method, states, "model", {}, self.iteration, self.wall_s, None, checksums, self.autocast
+            )
         models = {role: b[1] for role, b in self.best.items()}
         primary = max(self.best, key=lambda r: self.best[r][0])
         val = {role: b[2] for role, b in self.best.items()}
@@ -982,7 +986,9 @@ class Trainer:
             path = str(save_weights(self.out_dir / "final.safetensors", ordered, primary=primary, info=info))
             summary = {**info, "primary": primary, "param_checksums": checksums, "weights": path}
             (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
-        return TrainResult(cfg.method, models, primary, val, self.iteration, self.wall_s, path, checksums)
+        return TrainResult(
+            cfg.method, models, primary, val, self.iteration, self.wall_s, path, checksums, self.autocast
+        )
 
 
 def _truncate_log(path: Path, iteration: int) -> None:

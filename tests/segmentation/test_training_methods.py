@@ -89,7 +89,8 @@ def test_bf16_autocast_only_where_the_cpu_runs_it_natively(monkeypatch, native, 
     assert trainer.autocast is native
     assert trainer.memory_format is (torch.channels_last if native else torch.contiguous_format)
     assert Trainer(tiny(Method.SUPERVISED, bf16=False), data, tmp_path / "off", progress=False).autocast is False
-    assert math.isfinite(trainer.step()["loss"])
+    result = trainer.run(save_final=False)  # trains its two steps under the chosen precision
+    assert result.iterations == 2 and result.bf16 is native
 
 
 def test_semi_method_needs_unlabeled_frames(data, tmp_path):
