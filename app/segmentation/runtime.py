@@ -678,7 +678,7 @@ def make_runner(
                 raise SegmentationError("no calibration frames given")
             if candidate is Backend.TORCH_BF16 and not torch.backends.mkldnn.is_available():
                 raise SegmentationError("oneDNN is not available in this torch build")
-            if candidate is Backend.TORCH_BF16 and len(chain) > 1 and not native_bf16():
+            if candidate is Backend.TORCH_BF16 and backend == "auto" and not native_bf16():
                 raise SegmentationError("no native bfloat16 on this CPU (emulated bf16 is slower than fp32)")
             if candidate is Backend.OPENVINO_INT8:
                 runner = openvino_runner(model, calibration, cache_dir)

@@ -553,8 +553,9 @@ class Trainer:
         self.listeners = list(listeners or [])
         self.rank, self.world = (_dist().get_rank(), _dist().get_world_size()) if _dist() else (0, 1)
         self.progress = progress and self.rank == 0
-        self.autocast = config.bf16 and self.device.type == "cpu" and native_bf16()
-        if config.bf16 and self.device.type == "cpu" and not self.autocast:
+        wants_bf16 = config.bf16 and self.device.type == "cpu"
+        self.autocast = wants_bf16 and native_bf16()
+        if wants_bf16 and not self.autocast:
             log.info("this CPU has no native bfloat16 (AVX-512 BF16 / AMX): training in float32")
         self.memory_format = torch.channels_last if self.autocast else torch.contiguous_format
         self.ranges = aug.AUGMENTATIONS[config.augment]
