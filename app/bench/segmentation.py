@@ -14,6 +14,10 @@ Figures (issue 4, "Must show"):
 * ``dsc_change_fast_vs_eager`` - |mean DSC (fast) - mean DSC (eager)| on simulated
   frames with ground truth from volunteers never used for training or calibration
   (target <= 0.005).
+* ``network_gmac_per_s``, ``int8_conv_probe_gmac_per_s``, ``network_ms_at_probe_rate`` -
+  the network's multiply-accumulates over its time, against what OpenVINO's int8 kernels
+  reach on a dense layer of the network's own shape on this CPU (report only): on a CPU
+  without AVX-512 VNNI the p50 target is beyond that rate.
 * ``inference_rss_mb`` - peak resident memory (VmHWM) of a fresh process that loads the
   segmenter (quantised model from the cache) and segments 50 frames (target <= 600 MB).
 * ``train_step_rss_mb_batch8`` - peak resident memory of a fresh process running
@@ -123,6 +127,52 @@ def _subprocess_json(script: str, args: list[str], timeout_s: float) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def _compute_bound(network_p50_ms: float, p50_ms: float, threads: int, quick: bool) -> list[Measurement]:
+    """How the network's time compares with what this CPU's int8 kernels reach (report only).
+
+    The latency target is a compute bound on a slow CPU: the network's multiply-accumulates
+    over the rate OpenVINO's int8 kernels reach on a dense layer of its own shape is about
+    the least time any of these back-ends can take here.
+    """
+    from app.segmentation.model import SemiResNeXtUnet, multiply_accumulates
+    from app.segmentation.runtime import int8_conv_throughput_gmac_s
+
+    gmac = multiply_accumulates(SemiResNeXtUnet().eval()) / 1e9
+    budget_ms = 6.0 - (p50_ms - network_p50_ms)  # the p50 target less the pre/post-processing
+    needed = gmac / (budget_ms / 1e3) if budget_ms > 0 else float("inf")
+    out = [
+        Measurement(SUITE, "network_gmac_per_frame", gmac, "GMAC", note="multiply-accumulates of one 64x64 frame"),
+        Measurement(SUITE, "network_p50_ms", network_p50_ms, "ms", note="the network alone, same frames"),
+        Measurement(
+            SUITE,
+            "network_gmac_per_s",
+            gmac / (network_p50_ms / 1e3),
+            "GMAC/s",
+            note=f"reached; p50 <= 6 ms needs >= {needed:.0f} GMAC/s here (6 ms less pre/post-processing)",
+        ),
+    ]
+    try:
+        probe = int8_conv_throughput_gmac_s(threads=threads, repeats=50 if quick else 200)
+    except (ImportError, OSError, RuntimeError, ValueError) as exc:
+        return out + [Measurement(SUITE, "int8_conv_probe_gmac_per_s", float("nan"), "GMAC/s", note=f"failed: {exc}")]
+    return out + [
+        Measurement(
+            SUITE,
+            "int8_conv_probe_gmac_per_s",
+            probe,
+            "GMAC/s",
+            note=f"OpenVINO int8, two dense 3x3 256->256 convs at 16x16 (conv5/conv6), {threads} threads",
+        ),
+        Measurement(
+            SUITE,
+            "network_ms_at_probe_rate",
+            gmac / probe * 1e3,
+            "ms",
+            note="the network's MACs at the probe's rate: about the least these back-ends take on this CPU",
+        ),
+    ]
+
+
 def run(quick: bool) -> list[Measurement]:
     from app.segmentation.inference import Segmenter
     from app.segmentation.metrics import evaluate
@@ -149,14 +199,15 @@ def run(quick: bool) -> list[Measurement]:
         import torch
 
         threads = torch.get_num_threads()
-        t_fast, t_eager, t_eager1, cpu_fast, cpu_eager = [], [], [], [], []
+        t_fast, t_eager, t_eager1, cpu_fast, cpu_eager, t_net = [], [], [], [], [], []
         clock = time.perf_counter
         for i in range(reps):
             f = frames[i % len(frames)]
             c = time.process_time()
             t = clock()
-            fast.segment(f)
+            result = fast.segment(f)
             t_fast.append(clock() - t)
+            t_net.append(result.timings_ms["network"])
             cpu_fast.append(time.process_time() - c)
             if i % eager_every == 0:
                 c = time.process_time()
@@ -238,6 +289,7 @@ def run(quick: bool) -> list[Measurement]:
                 SUITE, "backend_build_s", build_s, "s", note="calibration + export + quantisation (cold cache)"
             ),
         ]
+        out += _compute_bound(float(np.percentile(t_net, 50)), p50_fast, threads, quick)
         try:
             rss = _subprocess_json(_RSS_SCRIPT, [str(weights), cache.name], timeout_s=300)
             out.append(

@@ -192,3 +192,30 @@ def build_model() -> SemiResNeXtUnet:
             if m.bias is not None:
                 nn.init.zeros_(m.bias)
     return model
+
+
+def multiply_accumulates(model: nn.Module, side_px: int = INPUT_SIZE_PX, in_channels: int = 1) -> int:
+    """Multiply-accumulates of the convolutions in one forward pass of a single image.
+
+    A convolution costs ``output pixels x out channels x k_h x k_w x in channels / groups``;
+    a transposed convolution ``input pixels x in channels x k_h x k_w x out channels /
+    groups``. Batch norms, activations and pooling are not counted (~0.1 % here).
+    """
+    total = 0
+
+    def count(module: nn.Module, inputs: tuple[torch.Tensor, ...], output: torch.Tensor) -> None:
+        nonlocal total
+        kernel = module.kernel_size[0] * module.kernel_size[1]
+        if isinstance(module, nn.ConvTranspose2d):
+            total += inputs[0].numel() * kernel * module.out_channels // module.groups
+        else:
+            total += output.numel() * kernel * module.in_channels // module.groups
+
+    hooks = [m.register_forward_hook(count) for m in model.modules() if isinstance(m, nn.Conv2d | nn.ConvTranspose2d)]
+    try:
+        with torch.no_grad():
+            model(torch.zeros(1, in_channels, side_px, side_px))
+    finally:
+        for h in hooks:
+            h.remove()
+    return total

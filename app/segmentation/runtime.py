@@ -375,9 +375,9 @@ def default_cache_dir() -> Path:
     return Path(base) / "venibot"
 
 
-def export_onnx(net: InferenceNet, path: Path) -> None:
-    """Write the folded graph as ONNX (opset 17, fixed batch of 1)."""
-    example = torch.zeros(1, 1, INPUT_SIZE_PX, INPUT_SIZE_PX)
+def export_onnx(net: nn.Module, path: Path, example: torch.Tensor | None = None) -> None:
+    """Write ``net`` as ONNX (opset 17, the fixed input shape of ``example``, default (1, 1, 64, 64))."""
+    example = torch.zeros(1, 1, INPUT_SIZE_PX, INPUT_SIZE_PX) if example is None else example
     with warnings.catch_warnings():
         # The TorchScript exporter is deprecated in favour of torch.export, but it is
         # ~5x faster and needs no onnxscript; fall back to the new one if it is gone.
@@ -392,7 +392,7 @@ def export_onnx(net: InferenceNet, path: Path) -> None:
 
 
 class _Calibration:
-    """ONNX Runtime calibration reader over (N, 1, 64, 64) float32 frames."""
+    """ONNX Runtime calibration reader over (N, ...) float32 inputs, one at a time."""
 
     def __init__(self, frames: np.ndarray, input_name: str):
         self._items = iter([{input_name: frames[i : i + 1]} for i in range(frames.shape[0])])
@@ -417,6 +417,40 @@ def _fp32_node_names(onnx_path: Path) -> list[str]:
     convs = [n.name for n in graph.node if n.op_type == "Conv"]
     sigmoids = [n.name for n in graph.node if n.op_type == "Sigmoid"]
     return (convs[:1] + convs[-1:] if convs else []) + sigmoids
+
+
+def quantize_qdq(
+    fp32: Path,
+    out: Path,
+    calibration: np.ndarray,
+    input_name: str,
+    exclude: Callable[[Path], list[str]] | None = None,
+) -> None:
+    """Static int8 quantisation of the ONNX file ``fp32`` into ``out`` (the recipe above).
+
+    ``exclude(pre_processed_path)`` names the nodes kept in float.
+    """
+    from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    pre = out.with_name(out.stem + "-pre.onnx")
+    quant_pre_process(str(fp32), str(pre), skip_symbolic_shape=True)
+    quantize_static(
+        str(pre),
+        str(out),
+        _Calibration(np.ascontiguousarray(calibration, np.float32), input_name),
+        # QDQ, not QOperator: QOperator ran ~3.5 % faster (one core) but flipped 0.40 %
+        # of binarised pixels against eager fp32 where QDQ flipped 0.28 %.
+        quant_format=QuantFormat.QDQ,
+        per_channel=True,
+        activation_type=QuantType.QUInt8,
+        weight_type=QuantType.QInt8,
+        nodes_to_exclude=exclude(pre) if exclude is not None else [],
+        # Moving average of the per-frame activation ranges (frames are fed one
+        # by one): on simulated validation frames it flipped 0.10 % of binarised
+        # pixels against eager fp32, plain min/max 0.34 %, 99.99th percentile 0.23 %.
+        extra_options={"CalibMovingAverage": True},
+    )
 
 
 def build_onnx_model(
@@ -455,28 +489,8 @@ def build_onnx_model(
         export_onnx(net, fp32)
         out = fp32
         if quantize:
-            from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
-            from onnxruntime.quantization.shape_inference import quant_pre_process
-
-            pre = Path(tmp) / "pre.onnx"
-            quant_pre_process(str(fp32), str(pre), skip_symbolic_shape=True)
             out = Path(tmp) / "int8.onnx"
-            quantize_static(
-                str(pre),
-                str(out),
-                _Calibration(np.ascontiguousarray(calibration, np.float32), "image"),
-                # QDQ, not QOperator: QOperator ran ~3.5 % faster (one core) but flipped 0.40 %
-                # of binarised pixels against eager fp32 where QDQ flipped 0.28 %.
-                quant_format=QuantFormat.QDQ,
-                per_channel=True,
-                activation_type=QuantType.QUInt8,
-                weight_type=QuantType.QInt8,
-                nodes_to_exclude=_fp32_node_names(pre),
-                # Moving average of the per-frame activation ranges (frames are fed one
-                # by one): on simulated validation frames it flipped 0.10 % of binarised
-                # pixels against eager fp32, plain min/max 0.34 %, 99.99th percentile 0.23 %.
-                extra_options={"CalibMovingAverage": True},
-            )
+            quantize_qdq(fp32, out, calibration, "image", exclude=_fp32_node_names)
         data = out.read_bytes()
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
@@ -595,18 +609,61 @@ def openvino_runner(
 
     data = build_onnx_model(model, True, calibration, cache_dir, transposed_deconv=True)
     core = ov.Core()
-    bf16 = "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
     ov_model = core.read_model(data)
     runners: dict[int, FrameRunner] = {}
     for n in sorted(_thread_counts(threads)):
-        config = {
-            "INFERENCE_NUM_THREADS": n,
-            "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32",
-            "PERFORMANCE_HINT": "LATENCY",
-            "NUM_STREAMS": 1,
-        }
-        runners[n] = _openvino_frame_runner(core.compile_model(ov_model, "CPU", config).create_infer_request())
+        compiled = core.compile_model(ov_model, "CPU", openvino_config(core, n))
+        runners[n] = _openvino_frame_runner(compiled.create_infer_request())
     return AdaptiveThreads(runners)
+
+
+def openvino_config(core, threads: int) -> dict:
+    """OpenVINO CPU settings of the live path: one stream, latency, ``threads`` threads."""
+    bf16 = "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
+    return {
+        "INFERENCE_NUM_THREADS": threads,
+        "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32",
+        "PERFORMANCE_HINT": "LATENCY",
+        "NUM_STREAMS": 1,
+    }
+
+
+def int8_conv_throughput_gmac_s(
+    channels: int = 256, side_px: int = 16, threads: int = 2, repeats: int = 200, seed: int = 0
+) -> float:
+    """Multiply-accumulates per second (1e9) of OpenVINO int8 on two dense 3 x 3 convolutions.
+
+    A probe of what this CPU's int8 kernels reach on the network's own kind of layer
+    (default: conv5/conv6's shape, ``channels`` in and out at ``side_px``), quantised with
+    :func:`quantize_qdq` and run with :func:`openvino_config`; p50 of ``repeats`` calls.
+    Divide :func:`~app.segmentation.model.multiply_accumulates` by it for the time the
+    network needs at that rate.
+    """
+    import openvino as ov
+
+    gen = torch.Generator().manual_seed(seed)
+    net = nn.Sequential(
+        nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU(), nn.Conv2d(channels, channels, 3, padding=1), nn.ReLU()
+    ).eval()
+    x = torch.rand(1, channels, side_px, side_px, generator=gen)
+    calib = torch.rand(8, channels, side_px, side_px, generator=gen).numpy()
+    with tempfile.TemporaryDirectory(prefix="venibot-int8-probe-") as tmp:
+        fp32, out = Path(tmp) / "fp32.onnx", Path(tmp) / "int8.onnx"
+        export_onnx(net, fp32, x)
+        quantize_qdq(fp32, out, calib, "image")
+        core = ov.Core()
+        request = core.compile_model(core.read_model(str(out)), "CPU", openvino_config(core, threads)).create_infer_request()
+    image = request.get_input_tensor().data
+    image[...] = x.numpy()
+    for _ in range(10):
+        request.infer()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        request.infer()
+        times.append(time.perf_counter() - t)
+    macs = 2 * side_px * side_px * channels * 9 * channels
+    return macs / float(np.median(times)) / 1e9
 
 
 def _openvino_frame_runner(request) -> FrameRunner:

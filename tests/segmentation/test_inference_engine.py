@@ -366,6 +366,23 @@ def test_adaptive_threads_moves_to_the_faster_session():
     assert set(np.unique(out)) <= {0.25, 0.75}
 
 
+def test_int8_throughput_probe_measures_a_quantised_conv(monkeypatch):
+    pytest.importorskip("openvino")
+    compiled = []
+    real = runtime.quantize_qdq
+
+    def spy(fp32, out, calibration, input_name, exclude=None):
+        real(fp32, out, calibration, input_name, exclude)
+        import onnx
+
+        compiled.append(sorted({n.op_type for n in onnx.load(str(out)).graph.node}))
+
+    monkeypatch.setattr(runtime, "quantize_qdq", spy)
+    rate = runtime.int8_conv_throughput_gmac_s(channels=16, side_px=8, threads=1, repeats=3)
+    assert np.isfinite(rate) and rate > 0
+    assert compiled and {"QuantizeLinear", "DequantizeLinear", "Conv"} <= set(compiled[0])
+
+
 def test_air_under_part_of_the_probe_is_not_accepted(oracle_segmenter):
     from app.segmentation.postprocess import contact_fraction
 

@@ -10,6 +10,7 @@ from app.segmentation.model import (
     ResNeXtBottleneck,
     SemiResNeXtUnet,
     build_model,
+    multiply_accumulates,
     vein_probability,
 )
 
@@ -67,3 +68,31 @@ def test_probability_in_unit_interval(model):
 def test_bad_cardinality_is_refused():
     with pytest.raises(ValueError, match="cardinality"):
         ResNeXtBottleneck(64, 100, 256, cardinality=32)
+
+
+def test_multiply_accumulates_of_single_layers():
+    conv = torch.nn.Conv2d(512, 256, 3, padding=1)
+    assert multiply_accumulates(conv, side_px=16, in_channels=512) == 16 * 16 * 256 * 9 * 512
+    grouped = torch.nn.Conv2d(128, 128, 3, padding=1, groups=32)
+    assert multiply_accumulates(grouped, side_px=16, in_channels=128) == 16 * 16 * 128 * 9 * 4
+    # A stride-2 transposed convolution: every input pixel meets every weight once.
+    deconv = torch.nn.ConvTranspose2d(512, 256, 3, stride=2, padding=1, output_padding=1)
+    assert multiply_accumulates(deconv, side_px=8, in_channels=512) == 8 * 8 * 512 * 9 * 256
+
+
+def test_multiply_accumulates_of_table_one(model):
+    def bottlenecks(side, cin, mid, out, in_side):
+        # The first block's 1x1 reduce runs at its input side; its 3x3 and shortcut stride.
+        first = in_side * in_side * cin * mid + side * side * (mid * 9 * mid // 32 + mid * out + cin * out)
+        rest = 2 * side * side * (out * mid + mid * 9 * mid // 32 + mid * out)
+        return first + rest
+
+    encoder = 32 * 32 * 64 * 9 + bottlenecks(16, 64, 128, 256, 16) + bottlenecks(8, 256, 256, 512, 16)
+    decoder = (
+        8 * 8 * 512 * 9 * 256 + 16 * 16 * 256 * 9 * (512 + 256)  # deconv4, conv5, conv6
+        + 16 * 16 * 256 * 9 * 128 + 32 * 32 * 128 * 9 * (192 + 128)  # deconv7, conv8, conv9
+        + 32 * 32 * 128 * 9 * 64 + 64 * 64 * 64 * 9 * (65 + 64)  # deconv10, conv11, conv12
+        + 64 * 64 * 2 * 9 * 64  # conv13
+    )  # fmt: skip
+    assert multiply_accumulates(model) == encoder + decoder
+    assert 1.4e9 < encoder + decoder < 1.6e9
