@@ -652,7 +652,9 @@ def int8_conv_throughput_gmac_s(
         export_onnx(net, fp32, x)
         quantize_qdq(fp32, out, calib, "image")
         core = ov.Core()
-        request = core.compile_model(core.read_model(str(out)), "CPU", openvino_config(core, threads)).create_infer_request()
+        request = core.compile_model(
+            core.read_model(str(out)), "CPU", openvino_config(core, threads)
+        ).create_infer_request()
     image = request.get_input_tensor().data
     image[...] = x.numpy()
     for _ in range(10):
