@@ -54,6 +54,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--uncertainty", action="store_true", help="also run teacher/student and lower confidence on disagreement"
     )
+    p.add_argument(
+        "--no-grain-matching",
+        action="store_true",
+        help="feed frames with speckle far finer than the simulator's to the network unsmoothed",
+    )
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for each frame (live sources)")
     p.set_defaults(func=run)
 
@@ -170,7 +175,9 @@ def run(args: argparse.Namespace) -> int:
     source = make_source(args.source, **({"fps": 0} if is_file else {}))
     if not is_file and args.frames is None:
         raise ConfigError(f"{args.source} is a live source with no end: give --frames N")
-    segmenter = Segmenter(args.weights, backend=args.backend, uncertainty=args.uncertainty)
+    segmenter = Segmenter(
+        args.weights, backend=args.backend, uncertainty=args.uncertainty, grain_matching=not args.no_grain_matching
+    )
     print(
         f"segment: weights {segmenter.weights_path} ({segmenter.role}), back-end {segmenter.backend.value}",
         file=sys.stderr,

@@ -7,7 +7,8 @@ a :class:`SegmentationResult`:
 1. **preprocess** - colour -> grey (one note per Segmenter), then exactly the training
    transform (:func:`app.segmentation.augment.resize_frames`: /255, bilinear anti-aliased
    resize to 64 x 64; per frame the same linear map as two matrix products,
-   :func:`~app.segmentation.augment.resize_frame`);
+   :func:`~app.segmentation.augment.resize_frame`); a frame whose speckle is far finer
+   than the simulator's is then smoothed to its grain (:mod:`app.segmentation.grain`);
 2. **network** -> vein probability at 64 x 64;
 3. **post-process** (:func:`app.segmentation.postprocess.postprocess`: binarize, opening,
    closing, largest component, mean-pixel centroid, confidence/reject) on the
@@ -42,6 +43,7 @@ import numpy as np
 
 from app.errors import SegmentationError, SourceError
 from app.observe import Listeners
+from app.segmentation.grain import match_grain
 from app.segmentation.postprocess import (
     DEFAULT_CONFIG,
     PostprocessConfig,
@@ -277,6 +279,10 @@ class Segmenter:
         Cache of quantised models (default ``~/.cache/venibot``).
     threads : int, optional
         Torch intra-op threads (default: torch's own choice).
+    grain_matching : bool
+        Smooth frames whose speckle is much finer than the simulator's before the network
+        (:mod:`app.segmentation.grain`; default on). Frames like the training frames pass
+        untouched either way.
 
     Raises
     ------
@@ -297,6 +303,7 @@ class Segmenter:
         calibration_frames: np.ndarray | None = None,
         cache_dir: str | Path | None = None,
         threads: int | None = None,
+        grain_matching: bool = True,
     ) -> None:
         import torch
 
@@ -324,6 +331,7 @@ class Segmenter:
         self.weights_info = info
         self.role = role
         self.config = config
+        self.grain_matching = bool(grain_matching)
         self._resize = resize_frames  # batches (calibration)
         self._resize_one = resize_frame  # the live path: the same map, no torch thread pool
         self._lock = threading.Lock()
@@ -444,6 +452,16 @@ class Segmenter:
             notes.append(resized)
             self._note("resize", resized)
         batch = self._resize_one(grey)
+        if self.grain_matching:
+            matched, grain = match_grain(batch[0, 0])
+            if grain.applied:
+                batch = matched[None, None]
+                fine = (
+                    f"speckle finer than the training frames (lateral lag-1 correlation {grain.rho_x:.2f}): "
+                    f"smoothed by {grain.sigma_x_px:.2f} x {grain.sigma_y_px:.2f} px (lateral x axial)"
+                )
+                notes.append(fine)
+                self._note("grain", "speckle finer than the training frames: smoothed to match")
         t1 = time.perf_counter()
         prob64 = self._runner(batch)[0]
         disagreement = None

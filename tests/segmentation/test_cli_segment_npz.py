@@ -141,3 +141,17 @@ def test_backend_choices_are_the_runtime_back_ends():
     sub = parser._subparsers._group_actions[0].choices["segment"]
     (action,) = [a for a in sub._actions if a.dest == "backend"]
     assert action.choices == ["auto", *(b.value for b in Backend)]
+
+
+@pytest.mark.parametrize("flag", [[], ["--no-grain-matching"]])
+def test_grain_matching_is_on_unless_switched_off(weights, tmp_path, monkeypatch, flag):
+    import app.segmentation.inference as inference
+
+    calls = []
+    real = inference.match_grain
+    monkeypatch.setattr(inference, "match_grain", lambda img: (calls.append(1), real(img))[1])
+    src = tmp_path / "in.npz"
+    np.savez(src, frames=np.random.default_rng(0).integers(0, 256, (3, 70, 70), dtype=np.uint8))
+    args = ["segment", "--source", str(src), "--output", str(tmp_path / "o.npz"), "--weights", str(weights)]
+    assert main([*args, "--backend", "torch-fp32", *flag]) == 0
+    assert len(calls) == (0 if flag else 3)

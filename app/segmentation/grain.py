@@ -1,0 +1,100 @@
+"""Speckle-grain matching: frames with much finer speckle than the simulator's are smoothed.
+
+The network learned its texture from this project's simulator, whose speckle is long
+laterally: on the 64 x 64 network input the lag-1 autocorrelation of the speckle (the slow
+trend removed) is 0.82-1.0 laterally (median 0.91) and 0.47 axially (median). Frames from
+other simulators can be nearly white: pymust's plane-wave frames have 0.30-0.41 laterally,
+and there the network missed most veins. Such frames are blurred, axis by axis, to the
+simulator's grain; every other frame reaches the network untouched.
+
+Model: speckle with a Gaussian autocorrelation ``exp(-d^2 / (4 s^2))`` has lag-1 value
+``rho = exp(-1 / (4 s^2))``; a Gaussian blur of ``sigma`` widens it to
+``s^2 + sigma^2``. So the blur that takes ``rho`` to ``rho_ref`` is
+``sigma = sqrt(max(0, s^2(rho_ref) - s^2(rho)))`` (``s^2 = 0`` for ``rho <= 0``). The
+model is approximate: measured after the trend removal, the result falls a little short of
+the reference (0.83 for a target of 0.86 at 1.3 px), more for sub-pixel blurs, whose
+sampled kernels correlate less than the continuous model says.
+
+Measured (``docs/results/logs/speckle_grain_stats.py``, rule fixed in
+``docs/results/logs/grain_matching_rule.md`` before its test figures): on the pymust
+validation frames 18 -> 27 of 42 veins found, no false mask; no simulator frame triggers it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+#: Lateral lag-1 correlation below which a frame is matched: under every simulator and
+#: multi-grid frame (minimum 0.82), over every pymust frame (maximum 0.41).
+TRIGGER_RHO_X = 0.5
+#: The simulator's median lag-1 correlations on the network input (lateral, axial).
+REFERENCE_RHO = (0.91, 0.47)
+#: Sigma of the Gaussian that removes the slow trend (anatomy, depth gain) before measuring, px.
+TREND_SIGMA_PX = 4.0
+
+
+@dataclass(frozen=True, slots=True)
+class GrainMatch:
+    """What :func:`match_grain` measured and did: lag-1 correlations and the blur (px)."""
+
+    rho_x: float
+    rho_y: float
+    sigma_x_px: float = 0.0
+    sigma_y_px: float = 0.0
+
+    @property
+    def applied(self) -> bool:
+        return self.sigma_x_px > 0.0 or self.sigma_y_px > 0.0
+
+
+def lag1_correlation(image: np.ndarray) -> tuple[float, float]:
+    """Lateral and axial lag-1 autocorrelation of ``image``'s texture (trend removed).
+
+    ``image`` is (H, W), H and W >= 2. A frame without texture gives (1.0, 1.0): it is
+    never blurred.
+    """
+    g = np.asarray(image, np.float32)
+    r = g - cv2.GaussianBlur(g, (0, 0), TREND_SIGMA_PX)
+    var = float(np.mean(r * r, dtype=np.float64))
+    if not var > 1e-12:
+        return 1.0, 1.0
+    rho_x = float(np.mean(r[:, 1:] * r[:, :-1], dtype=np.float64)) / var
+    rho_y = float(np.mean(r[1:] * r[:-1], dtype=np.float64)) / var
+    return rho_x, rho_y
+
+
+def _width_sq(rho: float) -> float:
+    if rho <= 0.0:
+        return 0.0
+    return -1.0 / (4.0 * math.log(min(rho, 1.0 - 1e-9)))
+
+
+def matching_sigma_px(rho: float, reference_rho: float) -> float:
+    """Gaussian blur (px) that takes a lag-1 correlation ``rho`` to ``reference_rho`` (0 if already coarser)."""
+    return math.sqrt(max(0.0, _width_sq(reference_rho) - _width_sq(rho)))
+
+
+def match_grain(
+    image: np.ndarray, trigger_rho_x: float = TRIGGER_RHO_X, reference: tuple[float, float] = REFERENCE_RHO
+) -> tuple[np.ndarray, GrainMatch]:
+    """``image`` (the network input, (H, W) float32) with its speckle matched, and what was done.
+
+    Returned unchanged (the same array) unless its lateral correlation is under
+    ``trigger_rho_x``; then blurred per axis by :func:`matching_sigma_px` to ``reference``.
+    """
+    rho_x, rho_y = lag1_correlation(image)
+    if not rho_x < trigger_rho_x:
+        return image, GrainMatch(rho_x, rho_y)
+    sx, sy = matching_sigma_px(rho_x, reference[0]), matching_sigma_px(rho_y, reference[1])
+    if sx == 0.0 and sy == 0.0:
+        return image, GrainMatch(rho_x, rho_y)
+    ksize = tuple(2 * math.ceil(3.0 * s) + 1 if s > 0.0 else 1 for s in (sx, sy))
+    out = cv2.GaussianBlur(
+        np.asarray(image, np.float32), ksize, sigmaX=max(sx, 1e-3), sigmaY=max(sy, 1e-3),
+        borderType=cv2.BORDER_REFLECT_101,
+    )  # fmt: skip
+    return out, GrainMatch(rho_x, rho_y, sx, sy)
