@@ -5,7 +5,8 @@ laterally: on the 64 x 64 network input the lag-1 autocorrelation of the speckle
 trend removed) is 0.82-1.0 laterally (median 0.91) and 0.47 axially (median). Frames from
 other simulators can be nearly white: pymust's plane-wave frames have 0.30-0.41 laterally,
 and there the network missed most veins. Such frames are blurred, axis by axis, to the
-simulator's grain; every other frame reaches the network untouched.
+simulator's grain, and their grey levels shifted to the simulator's median (smoothed, they
+are brighter and flatter than its frames); every other frame reaches the network untouched.
 
 Model: speckle with a Gaussian autocorrelation ``exp(-d^2 / (4 s^2))`` has lag-1 value
 ``rho = exp(-1 / (4 s^2))``; a Gaussian blur of ``sigma`` widens it to
@@ -33,18 +34,22 @@ import numpy as np
 TRIGGER_RHO_X = 0.5
 #: The simulator's median lag-1 correlations on the network input (lateral, axial).
 REFERENCE_RHO = (0.91, 0.47)
+#: The simulator's typical grey level (median over ``sim_train_s20`` of each input's median,
+#: 0-1 scale); a smoothed frame's median is moved here.
+REFERENCE_MEDIAN_GREY = 0.464
 #: Sigma of the Gaussian that removes the slow trend (anatomy, depth gain) before measuring, px.
 TREND_SIGMA_PX = 4.0
 
 
 @dataclass(frozen=True, slots=True)
 class GrainMatch:
-    """What :func:`match_grain` measured and did: lag-1 correlations and the blur (px)."""
+    """What :func:`match_grain` measured and did: lag-1 correlations, the blur (px), the grey shift."""
 
     rho_x: float
     rho_y: float
     sigma_x_px: float = 0.0
     sigma_y_px: float = 0.0
+    grey_shift: float = 0.0
 
     @property
     def applied(self) -> bool:
@@ -83,12 +88,16 @@ def matching_sigma_px(rho: float, reference_rho: float) -> float:
 
 
 def match_grain(
-    image: np.ndarray, trigger_rho_x: float = TRIGGER_RHO_X, reference: tuple[float, float] = REFERENCE_RHO
+    image: np.ndarray,
+    trigger_rho_x: float = TRIGGER_RHO_X,
+    reference: tuple[float, float] = REFERENCE_RHO,
+    reference_median: float = REFERENCE_MEDIAN_GREY,
 ) -> tuple[np.ndarray, GrainMatch]:
-    """``image`` (the network input, (H, W) float32) with its speckle matched, and what was done.
+    """``image`` (the network input, (H, W) float32 in [0, 1]) with its speckle matched, and what was done.
 
     Returned unchanged (the same array) unless its lateral correlation is under
-    ``trigger_rho_x``; then blurred per axis by :func:`matching_sigma_px` to ``reference``.
+    ``trigger_rho_x``; then blurred per axis by :func:`matching_sigma_px` to ``reference``
+    and its grey levels shifted so that its median is ``reference_median`` (clipped to [0, 1]).
     """
     rho_x, rho_y = lag1_correlation(image)
     if not rho_x < trigger_rho_x:
@@ -101,4 +110,6 @@ def match_grain(
         np.asarray(image, np.float32), ksize, sigmaX=max(sx, 1e-3), sigmaY=max(sy, 1e-3),
         borderType=cv2.BORDER_REFLECT_101,
     )  # fmt: skip
-    return out, GrainMatch(rho_x, rho_y, sx, sy)
+    shift = reference_median - float(np.median(out))
+    out = np.clip(out + np.float32(shift), 0.0, 1.0, dtype=np.float32)
+    return out, GrainMatch(rho_x, rho_y, sx, sy, shift)

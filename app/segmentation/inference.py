@@ -458,7 +458,8 @@ class Segmenter:
                 batch = matched[None, None]
                 fine = (
                     f"speckle finer than the training frames (lateral lag-1 correlation {grain.rho_x:.2f}): "
-                    f"smoothed by {grain.sigma_x_px:.2f} x {grain.sigma_y_px:.2f} px (lateral x axial)"
+                    f"smoothed by {grain.sigma_x_px:.2f} x {grain.sigma_y_px:.2f} px (lateral x axial), "
+                    f"grey levels shifted by {grain.grey_shift * 255:+.0f}"
                 )
                 notes.append(fine)
                 self._note("grain", "speckle finer than the training frames: smoothed to match")

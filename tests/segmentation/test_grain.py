@@ -9,6 +9,7 @@ import torch
 
 from app.segmentation.augment import resize_frame
 from app.segmentation.grain import (
+    REFERENCE_MEDIAN_GREY,
     REFERENCE_RHO,
     TRIGGER_RHO_X,
     lag1_correlation,
@@ -62,7 +63,10 @@ def test_fine_speckle_is_smoothed_to_the_simulator_grain():
     rx, ry = lag1_correlation(out)
     assert rx > 0.8 and rx > ry
     assert out.shape == img.shape and out.dtype == np.float32 and np.isfinite(out).all()
-    assert abs(float(out.mean()) - float(img.mean())) < 0.01  # a blur: brightness kept
+    # Grey levels: moved to the simulator's median by a shift, contrast left as blurred.
+    assert float(np.median(out)) == pytest.approx(REFERENCE_MEDIAN_GREY, abs=1e-3)
+    assert grain.grey_shift == pytest.approx(REFERENCE_MEDIAN_GREY - float(np.median(out - grain.grey_shift)), abs=1e-3)
+    assert 0 < float(out.std()) < float(img.std())
 
 
 def test_simulator_frames_pass_untouched():
