@@ -15,6 +15,8 @@ import sys
 import numpy as np
 import torch
 
+from app.segmentation.augment import resize_frame
+from app.segmentation.grain import match_grain
 from app.segmentation.inference import Segmenter
 from app.segmentation.metrics import dice
 
@@ -54,9 +56,6 @@ def main() -> None:
             dd = []
             for f, m in zip(frames, masks, strict=True):
                 # The grain rule's decision for this frame (same test the engine makes).
-                from app.segmentation.augment import resize_frame
-                from app.segmentation.grain import match_grain
-
                 state["smoothed"] = match_grain(resize_frame(f)[0, 0])[1].applied
                 r = segment(f)
                 if m.any():
