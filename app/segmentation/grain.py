@@ -91,13 +91,14 @@ def match_grain(
     image: np.ndarray,
     trigger_rho_x: float = TRIGGER_RHO_X,
     reference: tuple[float, float] = REFERENCE_RHO,
-    reference_median: float = REFERENCE_MEDIAN_GREY,
+    reference_median: float | None = REFERENCE_MEDIAN_GREY,
 ) -> tuple[np.ndarray, GrainMatch]:
     """``image`` (the network input, (H, W) float32 in [0, 1]) with its speckle matched, and what was done.
 
     Returned unchanged (the same array) unless its lateral correlation is under
     ``trigger_rho_x``; then blurred per axis by :func:`matching_sigma_px` to ``reference``
-    and its grey levels shifted so that its median is ``reference_median`` (clipped to [0, 1]).
+    and its grey levels shifted so that its median is ``reference_median`` (clipped to
+    [0, 1]; ``None``: no shift).
     """
     rho_x, rho_y = lag1_correlation(image)
     if not rho_x < trigger_rho_x:
@@ -110,6 +111,8 @@ def match_grain(
         np.asarray(image, np.float32), ksize, sigmaX=max(sx, 1e-3), sigmaY=max(sy, 1e-3),
         borderType=cv2.BORDER_REFLECT_101,
     )  # fmt: skip
+    if reference_median is None:
+        return out, GrainMatch(rho_x, rho_y, sx, sy)
     shift = reference_median - float(np.median(out))
     out = np.clip(out + np.float32(shift), 0.0, 1.0, dtype=np.float32)
     return out, GrainMatch(rho_x, rho_y, sx, sy, shift)

@@ -67,6 +67,8 @@ def test_fine_speckle_is_smoothed_to_the_simulator_grain():
     assert float(np.median(out)) == pytest.approx(REFERENCE_MEDIAN_GREY, abs=1e-3)
     assert grain.grey_shift == pytest.approx(REFERENCE_MEDIAN_GREY - float(np.median(out - grain.grey_shift)), abs=1e-3)
     assert 0 < float(out.std()) < float(img.std())
+    unshifted, g2 = match_grain(img, reference_median=None)
+    assert g2.grey_shift == 0.0 and np.allclose(unshifted + grain.grey_shift, out, atol=1e-6)
 
 
 def test_simulator_frames_pass_untouched():

@@ -4,6 +4,9 @@
 2. External phantoms (three families) and pymust s12 (test): figures with the rule on / off.
 
     .venv/bin/python docs/results/logs/grain_matching_eval.py OUT.json
+
+``grain_matching_eval.json`` was written at commit 3a95bec (the blur alone);
+``grain_level_matching_eval.json`` with the grey-level shift of the rule's addendum.
 """
 
 import json

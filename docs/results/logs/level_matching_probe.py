@@ -10,6 +10,7 @@ the grain rule touches), through the engine (default weights).
     .venv/bin/python docs/results/logs/level_matching_probe.py
 """
 
+import functools
 import sys
 
 import numpy as np
@@ -33,6 +34,10 @@ def main() -> None:
     rng = np.random.default_rng(7)
     pairs = [E.phantom(rng, 70, "fine") for _ in range(E.FRAMES_PER_FAMILY)]
     sets["ext fine 70x70"] = (np.stack([p[0] for p in pairs]), np.stack([p[1] for p in pairs]))
+    # The engine as it was when this probe ran: the blur of the grain rule, no grey shift.
+    import app.segmentation.inference as inference
+
+    inference.match_grain = functools.partial(match_grain, reference_median=None)
     seg = Segmenter()
     base = seg._runner
     state = {"smoothed": False}
