@@ -6,7 +6,8 @@
 # twice from it, 600 iterations each: the paper's constant λ2 and the ramp-up with T = 150
 # (the length fixed in session 11). Both rows share the start, so they compare with each
 # other; against run 4's rows they differ by the supervised start. One thread per fold,
-# folds 4 and 5 side by side.
+# folds 4 and 5 side by side. Stopped at 17:12 for fold 5 and replaced for fold 4's ramp-up by
+# crossval_v6_pi_fold4_ramp.sh (too slow to finish here; see there).
 set -euo pipefail
 cd /work/main
 V=.venv/bin/venibot
