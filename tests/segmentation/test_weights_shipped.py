@@ -95,15 +95,21 @@ def test_the_default_weights_find_veins_of_an_independent_simulator():
     from app.segmentation.metrics import dice
 
     d = np.load(Path(__file__).with_name("pymust_frames.npz"))
-    seg = Segmenter(DEFAULT_WEIGHTS, backend="torch-fp32")
-    found = []
-    for frame, mask in zip(d["frames"], d["masks"], strict=True):
-        result = seg.segment(frame)
-        if mask.any():
-            found.append(dice(result.mask, mask))
-        else:
-            assert not result.mask.any()
-    assert len(found) == 5
-    # Four of the five found (the fifth, a 2.9 x 2.6 mm lumen at 5.5 mm, is barely darker than
-    # the tissue: grey 151 against 179), with a mask that overlaps the truth well.
-    assert sum(s > 0.6 for s in found) >= 4 and np.mean(sorted(found)[1:]) > 0.8
+    scores = {}
+    for matching in (False, True):
+        seg = Segmenter(DEFAULT_WEIGHTS, backend="torch-fp32", grain_matching=matching)
+        found = []
+        for frame, mask in zip(d["frames"], d["masks"], strict=True):
+            result = seg.segment(frame)
+            if mask.any():
+                found.append(dice(result.mask, mask))
+            else:
+                assert not result.mask.any()
+        assert len(found) == 5
+        scores[matching] = sorted(found)
+    # Without grain matching four of the five are found (the fifth, a 2.9 x 2.6 mm lumen at
+    # 5.5 mm, is barely darker than the tissue: grey 151 against 179), with masks that
+    # overlap the truth well; smoothed to the simulator's grain (the default) all five.
+    plain, matched = scores[False], scores[True]
+    assert sum(s > 0.6 for s in plain) >= 4 and np.mean(plain[1:]) > 0.8
+    assert all(s > 0.3 for s in matched) and np.mean(matched) > 0.8 and np.mean(matched) > np.mean(plain)
