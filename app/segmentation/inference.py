@@ -8,7 +8,8 @@ a :class:`SegmentationResult`:
    transform (:func:`app.segmentation.augment.resize_frames`: /255, bilinear anti-aliased
    resize to 64 x 64; per frame the same linear map as two matrix products,
    :func:`~app.segmentation.augment.resize_frame`); a frame whose speckle is far finer
-   than the simulator's is then smoothed to its grain (:mod:`app.segmentation.grain`);
+   than the simulator's is then smoothed to its grain, its grey levels moved to the
+   simulator's median (:mod:`app.segmentation.grain`);
 2. **network** -> vein probability at 64 x 64;
 3. **post-process** (:func:`app.segmentation.postprocess.postprocess`: binarize, opening,
    closing, largest component, mean-pixel centroid, confidence/reject) on the
@@ -280,9 +281,9 @@ class Segmenter:
     threads : int, optional
         Torch intra-op threads (default: torch's own choice).
     grain_matching : bool
-        Smooth frames whose speckle is much finer than the simulator's before the network
-        (:mod:`app.segmentation.grain`; default on). Frames like the training frames pass
-        untouched either way.
+        Smooth frames whose speckle is much finer than the simulator's, and move their grey
+        levels to its median, before the network (:mod:`app.segmentation.grain`; default
+        on). Frames like the training frames pass untouched either way.
 
     Raises
     ------
