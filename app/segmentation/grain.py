@@ -29,9 +29,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-#: Lateral lag-1 correlation below which a frame is matched: under every simulator and
-#: multi-grid frame (minimum 0.82), over every pymust frame (maximum 0.41).
-TRIGGER_RHO_X = 0.5
+#: Lateral lag-1 correlation below which a frame is matched: 0.17 under the finest simulator
+#: frame (0.82; multi-grid 0.87), over every white-speckle frame seen (pymust 0.30-0.41 at
+#: 70 x 70; upsampled to 100-256 px and resized back by the engine, 0.48-0.62).
+TRIGGER_RHO_X = 0.65
 #: The simulator's median lag-1 correlations on the network input (lateral, axial).
 REFERENCE_RHO = (0.91, 0.47)
 #: The simulator's typical grey level (median over ``sim_train_s20`` of each input's median,
