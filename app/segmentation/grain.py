@@ -16,9 +16,9 @@ model is approximate: measured after the trend removal, the result falls a littl
 the reference (0.83 for a target of 0.86 at 1.3 px), more for sub-pixel blurs, whose
 sampled kernels correlate less than the continuous model says.
 
-Measured (``docs/results/logs/speckle_grain_stats.py``, rule fixed in
-``docs/results/logs/grain_matching_rule.md`` before its test figures): on the pymust
-validation frames 18 -> 27 of 42 veins found, no false mask; no simulator frame triggers it.
+Measured (``docs/results/logs/speckle_grain_stats.py``; the rule, its addendum and its
+revision in ``docs/results/logs/grain_matching_rule.md``): no simulator frame triggers it;
+pymust test frames 11 -> 18 of 30 veins found (as 160 x 140 PNGs 15 -> 21), no false mask.
 """
 
 from __future__ import annotations
