@@ -107,3 +107,13 @@ def test_engine_smooths_fine_frames_only_when_asked(weights, matching):
     res = seg.segment(sim)
     assert not [n for n in res.notes if n.startswith("speckle finer")]
     np.testing.assert_array_equal(seen[-1], resize_frame(sim))
+
+
+@pytest.mark.parametrize("size", [(160, 140), (256, 256)])
+def test_upsampled_white_speckle_is_still_matched(size):
+    # Interpolation correlates neighbours; after the engine's resize such frames measure
+    # ~0.5, still well under the finest simulator grain, so they are smoothed too.
+    frame = np.clip(np.random.default_rng(4).normal(128, 40, (70, 70)), 0, 255).astype(np.uint8)
+    big = cv2.resize(frame, size, interpolation=cv2.INTER_LINEAR)
+    _, grain = match_grain(resize_frame(big)[0, 0])
+    assert grain.applied and 0.3 < grain.rho_x < TRIGGER_RHO_X
