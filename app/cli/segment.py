@@ -189,8 +189,10 @@ def run(args: argparse.Namespace) -> int:
         length = getattr(source, "length", None)
         if isinstance(length, int):
             total = length if total is None else min(total, length)
-        elif args.frames is None:
+        elif args.frames is None and not is_file:
             raise ConfigError(f"{args.source} is a live source with no end: give --frames N")
+        # A file of unknown length (a video whose container gives no frame count) is
+        # read to its end, with an open-ended progress bar.
         bar = tqdm(total=total, desc="segment", unit="frame", file=sys.stderr, mininterval=0.5)
         try:
             frames = segmenter.segment_stream(source, max_frames=args.frames, timeout_s=args.timeout, native=True)

@@ -88,6 +88,36 @@ def test_segment_live_sim_source_needs_and_honours_frames(weights, tmp_path, cap
     assert d["indices"].tolist() == [0, 1, 2]
 
 
+def test_a_video_file_is_segmented_to_its_end_without_frames(weights, tmp_path, capsys):
+    # OpenCV learns a video's length only by reading it through: a file, not a live source.
+    import cv2
+
+    path = tmp_path / "clip.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (96, 80))
+    assert writer.isOpened()
+    for f in simulated_calibration_frames(6, seed=23):
+        writer.write(cv2.cvtColor(cv2.resize(f, (96, 80)), cv2.COLOR_GRAY2BGR))
+    writer.release()
+    out = tmp_path / "video.npz"
+    args = [
+        "segment",
+        "--source",
+        str(path),
+        "--output",
+        str(out),
+        "--weights",
+        str(weights),
+        "--backend",
+        "torch-fp32",
+    ]
+    assert main(args) == 0
+    d = np.load(out)
+    assert d["masks"].shape == (6, 80, 96) and d["indices"].tolist() == list(range(6))
+    assert "6 frames" in capsys.readouterr().err
+    assert main([*args, "--frames", "4"]) == 0
+    assert np.load(out)["masks"].shape[0] == 4
+
+
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
     """A teacher/student weights file (two different random networks)."""
