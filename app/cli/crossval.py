@@ -13,6 +13,7 @@ continue from their checkpoints.
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 SEMI_METHODS = ("pseudo_label", "pi_model", "temporal_ensemble", "mean_teacher")
@@ -35,6 +36,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=0,
         help="ramp the semi-supervised weight up over the first N iterations of each semi-supervised "
         "method (Laine & Aila; default 0: the paper's constant weight)",
+    )
+    p.add_argument(
+        "--lambda2",
+        type=float,
+        default=1.0,
+        help="weight of each semi-supervised method's unlabeled-data term (default 1, the paper's; "
+        "0 keeps everything else and drops that term: an ablation)",
     )
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -65,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.budget < 1 or args.sup_budget < 1:
         raise ConfigError(f"--budget and --sup-budget must be >= 1, got {args.budget} and {args.sup_budget}")
+    if not (math.isfinite(args.lambda2) and args.lambda2 >= 0):
+        raise ConfigError(f"--lambda2 must be a number >= 0, got {args.lambda2}")
     if args.threads is not None:
         torch.set_num_threads(max(1, args.threads))
     methods = None
@@ -80,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
         ds.frames, ds.masks, ds.volunteer, ds.labeled, args.out,
         budget_iters=args.budget, sup_budget_iters=args.sup_budget, folds=_int_list(args.folds, "folds"),
         methods=methods, seed=args.seed, device=args.device, progress=not args.no_progress,
-        config_overrides={"eval_every": args.eval_every, "rampup_iters": args.rampup_iters},
+        config_overrides={"eval_every": args.eval_every, "rampup_iters": args.rampup_iters,
+                          "lambda2": args.lambda2},
     )  # fmt: skip
     wall = time.perf_counter() - t0
     results = load_results(args.out)

@@ -131,7 +131,9 @@ class TrainConfig:
     ema_alpha : float
         Mean-teacher α of ``θ_T ← α θ_T + (1 − α) θ_S``.
     lambda1, lambda2 : float
-        Weights of the supervised and semi-supervised losses.
+        Weights of the supervised and semi-supervised losses. ``lambda2 = 0`` keeps every
+        other part of a semi-supervised method (the unlabeled batch through the network,
+        the teacher, the selection) and drops only its unlabeled-data term: an ablation.
     te_alpha : float
         Temporal-ensemble accumulation momentum (0.6 in Laine & Aila).
     pseudo_threshold : float
@@ -200,6 +202,10 @@ class TrainConfig:
             raise ValueError(f"augment must be one of {sorted(aug.AUGMENTATIONS)}, got {self.augment!r}")
         if not (math.isfinite(self.detect_weight) and self.detect_weight >= 0.0):
             raise ValueError(f"detect_weight must be a finite number >= 0, got {self.detect_weight}")
+        if not (math.isfinite(self.lambda1) and self.lambda1 > 0.0):
+            raise ValueError(f"lambda1 must be a finite number > 0, got {self.lambda1}")
+        if not (math.isfinite(self.lambda2) and self.lambda2 >= 0.0):
+            raise ValueError(f"lambda2 must be a finite number >= 0, got {self.lambda2}")
         if not (math.isfinite(self.hard_fraction) and 0.0 <= self.hard_fraction <= 1.0):
             raise ValueError(f"hard_fraction must lie in [0, 1], got {self.hard_fraction}")
         if self.select not in SELECT_CHOICES:
@@ -1033,7 +1039,7 @@ class _CsvLog:
 
 #: Settings of the semi-supervised loss only: a supervised run never takes them, so its
 #: checkpoint resumes whatever they are set to.
-SEMI_ONLY_SETTINGS = ("rampup_iters",)
+SEMI_ONLY_SETTINGS = ("rampup_iters", "lambda2")
 
 
 def supervised_overrides(overrides: dict) -> dict:

@@ -579,6 +579,37 @@ def test_rampup_weighs_the_semi_supervised_term_of_the_step(method, data, tmp_pa
         assert t["loss"] == pytest.approx((m * t["sup"] + w * n * t["semi"]) / (m + n), rel=1e-4)
 
 
+def test_loss_weights_are_checked():
+    for bad in ({"lambda2": -0.5}, {"lambda2": math.nan}, {"lambda1": 0.0}, {"lambda1": math.inf}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            TrainConfig(Method.MEAN_TEACHER, 10, **bad)
+    assert TrainConfig(Method.MEAN_TEACHER, 10, lambda2=0.0).semi_weight(3) == 0.0
+
+
+def test_lambda2_zero_drops_only_the_unlabeled_term(data, tmp_path):
+    # The ablation: the consistency term is still computed (and logged), but not in the loss.
+    torch.set_num_threads(1)
+    m, n = data.labeled_frames.shape[0], data.unlabeled_frames.shape[0]
+    t = Trainer(tiny(Method.MEAN_TEACHER, lambda2=0.0), data, tmp_path / "l0", progress=False).step()
+    assert t["semi"] > 0
+    assert t["loss"] == pytest.approx(m * t["sup"] / (m + n), rel=1e-5)
+
+
+def test_crossval_cli_lambda2_reaches_the_semi_supervised_trainer_only(tmp_path, trainer_configs, capsys):
+    from app.cli import main as cli_main
+
+    sim = tmp_path / "cv.npz"
+    assert cli_main(["dataset", "simulate", "--out", str(sim), "--volunteers", "11", "--frames", "2",
+                     "--labeled", "10", "--seed", "3", "--no-progress"]) in (0, None)  # fmt: skip
+    base = ["crossval", "--data", str(sim), "--sup-budget", "1", "--budget", "1", "--folds", "1",
+            "--methods", "mean_teacher", "--threads", "1", "--no-progress"]  # fmt: skip
+    assert cli_main([*base, "--out", str(tmp_path / "run"), "--lambda2", "0"]) in (0, None)
+    assert [(c.method, c.lambda2) for c in trainer_configs] == [(Method.SUPERVISED, 1.0), (Method.MEAN_TEACHER, 0.0)]
+    capsys.readouterr()
+    assert cli_main([*base, "--out", str(tmp_path / "bad"), "--lambda2", "-1"]) == 2
+    assert "--lambda2" in capsys.readouterr().err
+
+
 def test_cli_rampup_reaches_the_semi_supervised_trainer_only(tmp_path, trainer_configs):
     from app.cli import main as cli_main
 
