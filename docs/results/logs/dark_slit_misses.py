@@ -8,6 +8,7 @@ Writes docs/results/logs/dark_slit_misses.json.
 
 import json
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -51,7 +52,9 @@ def main() -> None:
         other_misses_found_by_simulator_file=sum(x["simulator_finds"] for x in misses if x not in dark),
         rule="dark slit: darkest lumen pixel <= 20 and lumen >= 20 grey levels darker than the tissue beside it",
     )  # fmt: skip
-    json.dump(dict(summary=summary, misses=misses), open("docs/results/logs/dark_slit_misses.json", "w"), indent=1)
+    Path("docs/results/logs/dark_slit_misses.json").write_text(
+        json.dumps(dict(summary=summary, misses=misses), indent=1)
+    )
     json.dump(summary, sys.stdout, indent=1)
 
 

@@ -1,0 +1,60 @@
+"""Mean teacher with and without its unlabeled term (λ2 = 1 vs 0), fold by fold, paired.
+
+Reads runs/crossval_v7_mt{,_l0}/foldK/results.json (same supervised model, same test frames)
+and writes docs/results/crossval_v7/ablation.json; prints a Markdown table.
+"""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROWS = ("supervised", "mean_teacher_student", "mean_teacher_teacher")
+
+
+def frame_dice(r: dict) -> np.ndarray:
+    # Per vein frame DSC, a missed vein frame counting 0 (the tables' convention).
+    d = np.array(r["_dice"], float)
+    has = np.array(r["_has_vein"], bool)
+    return np.nan_to_num(d[has], nan=0.0)
+
+
+def main(folds: list[int]) -> None:
+    out, rng = {}, np.random.default_rng(0)
+    print(
+        "| fold | row | λ2 = 1: DSC / failures / centroid (detected) | λ2 = 0: DSC / failures / centroid (detected) |"
+    )
+    print("|---|---|---|---|")
+    for k in folds:
+        arms = {a: json.loads(Path(f"runs/crossval_v7_{a}/fold{k}/results.json").read_text()) for a in ("mt", "mt_l0")}
+        out[k] = {}
+        for row in ROWS:
+            cells = []
+            for a in ("mt", "mt_l0"):
+                r = arms[a].get(row)
+                cells.append("—" if r is None else
+                             f"{r['dice_mean']:.3f} / {100 * r['failure_rate']:.1f} % / {r['centroid_error_detected_px_mean']:.2f} px")  # fmt: skip
+                if r is not None:
+                    out[k].setdefault(a, {})[row] = {
+                        key: r[key] for key in ("dice_mean", "failure_rate", "centroid_error_detected_px_mean",
+                                                "false_positive_rate", "iterations", "train_wall_s") if key in r
+                    }  # fmt: skip
+            print(f"| {k} | {row} | {cells[0]} | {cells[1]} |")
+        # Paired over the same vein frames: what the unlabeled term adds to each kept role.
+        for row in ROWS[1:]:
+            if row in arms["mt"] and row in arms["mt_l0"]:
+                d = frame_dice(arms["mt"][row]) - frame_dice(arms["mt_l0"][row])
+                boot = [rng.choice(d, d.size).mean() for _ in range(2000)]
+                out[k][f"paired_{row}"] = dict(mean_dsc_gain=float(d.mean()), ci95=[float(np.percentile(boot, 2.5)),
+                                               float(np.percentile(boot, 97.5))], n_frames=int(d.size),
+                                               better=int((d > 0.01).sum()), worse=int((d < -0.01).sum()))  # fmt: skip
+                print(f"\nfold {k}, {row}: λ2 = 1 minus λ2 = 0, mean per-frame DSC {d.mean():+.3f} "
+                      f"(bootstrap 95 % {np.percentile(boot, 2.5):+.3f} … {np.percentile(boot, 97.5):+.3f}, "
+                      f"{d.size} vein frames; better on {(d > 0.01).sum()}, worse on {(d < -0.01).sum()})")  # fmt: skip
+    Path("docs/results/crossval_v7").mkdir(parents=True, exist_ok=True)
+    Path("docs/results/crossval_v7/ablation.json").write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main([int(x) for x in (sys.argv[1:] or ["5"])])
