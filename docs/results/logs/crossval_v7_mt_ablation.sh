@@ -11,7 +11,9 @@
 # and teacher) against the supervised row of the same fold.
 # Fold 5 was started at 19:19 by this loop with the flag then named --semi-weight; the flag was
 # renamed --lambda2 (as in `venibot train`) at 19:27, the loop stopped and its two fold-5
-# processes left running; fold 4 follows them with the new name. Same setting, same code path.
+# processes left running (same setting, same code path). Fold 4 was queued behind them and
+# dropped at 19:36: at ~3.6 s a step on one thread each it would have ended after the session.
+# To run it: FOLDS=4 bash docs/results/logs/crossval_v7_mt_ablation.sh
 set -euo pipefail
 cd /work/main
 V=.venv/bin/venibot
