@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROWS = ("supervised", "mean_teacher_student", "mean_teacher_teacher")
+ROWS = ("supervised", "mt_student", "mt_teacher")
 
 
 def frame_dice(r: dict) -> np.ndarray:
