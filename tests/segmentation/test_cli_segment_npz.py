@@ -10,6 +10,21 @@ from app.segmentation.model import build_model
 from app.segmentation.weights import save_weights
 
 
+def _segment(source, out, weights) -> list[str]:
+    """``venibot segment`` arguments on the reference back-end."""
+    return [
+        "segment",
+        "--source",
+        str(source),
+        "--output",
+        str(out),
+        "--weights",
+        str(weights),
+        "--backend",
+        "torch-fp32",
+    ]
+
+
 @pytest.fixture(scope="module")
 def weights(tmp_path_factory):
     torch.manual_seed(0)
@@ -59,22 +74,7 @@ def test_frames_limit_and_bad_arguments(weights, tmp_path, capsys):
     assert main(["segment", "--source", str(src), "--output", str(out), "--weights", str(bad)]) == 2
     msg = capsys.readouterr().err.strip().splitlines()[-1]
     assert msg.startswith("venibot segment: error:") and "safetensors" in msg
-    assert (
-        main(
-            [
-                "segment",
-                "--source",
-                str(tmp_path / "missing.npz"),
-                "--output",
-                str(out),
-                "--weights",
-                str(weights),
-                "--backend",
-                "torch-fp32",
-            ]
-        )
-        == 2
-    )
+    assert main(_segment(tmp_path / "missing.npz", out, weights)) == 2
 
 
 def test_segment_live_sim_source_needs_and_honours_frames(weights, tmp_path, capsys):
@@ -99,17 +99,7 @@ def test_a_video_file_is_segmented_to_its_end_without_frames(weights, tmp_path, 
         writer.write(cv2.cvtColor(cv2.resize(f, (96, 80)), cv2.COLOR_GRAY2BGR))
     writer.release()
     out = tmp_path / "video.npz"
-    args = [
-        "segment",
-        "--source",
-        str(path),
-        "--output",
-        str(out),
-        "--weights",
-        str(weights),
-        "--backend",
-        "torch-fp32",
-    ]
+    args = _segment(path, out, weights)
     assert main(args) == 0
     d = np.load(out)
     assert d["masks"].shape == (6, 80, 96) and d["indices"].tolist() == list(range(6))
