@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Session 18: the λ2 = 1 / λ2 = 0 mean-teacher ablation (crossval_v7_mt_ablation.sh) on fold K
+# (the argument), at fold 4's budget (600 semi-supervised iterations), so that it ends inside
+# the session. Fold 3 ran first (21:42, the same steps as crossval_v7_mt_ablation_fold3.sh),
+# fold 2 queued behind it at 21:48, before any fold-3 figure. This checkout has no fold-K
+# supervised model, so one is trained first with the CLI's own schedule (1200 iterations,
+# seed 0, two threads) in a scratch folder whose only use is that model: runs/crossval_v7_supK
+# runs the mean teacher for one iteration to get there (the CLI always runs a semi-supervised
+# method after the supervised row); that folder's mean-teacher rows are discarded. Its
+# supervised folder is then copied into both arms, which resume it (no retraining) and run
+# side by side, one thread each.
+# Fixed before any figure of folds 3 and 2: the reading is the same as folds 5 and 4 — each
+# arm's test DSC / failures (student, teacher, the kept role) against the supervised row of the
+# same fold, paired over the fold's vein frames (crossval_v7_ablation_report.py).
+set -euo pipefail
+cd /work/main
+V=.venv/bin/venibot
+K=${1:?fold}
+md5sum data/sim_cv_s0.npz
+echo "start $(date -Is)"
+$V crossval --data data/sim_cv_s0.npz --sup-budget 1200 --budget 1 --methods mean_teacher \
+  --folds $K --out runs/crossval_v7_sup$K --threads 2 --no-progress > docs/results/logs/crossval_v7_sup_fold$K.log 2>&1
+echo "supervised done $(date -Is)"
+for a in mt mt_l0; do
+  mkdir -p runs/crossval_v7_$a/fold$K
+  cp -r runs/crossval_v7_sup$K/fold$K/supervised runs/crossval_v7_$a/fold$K/
+done
+$V crossval --data data/sim_cv_s0.npz --sup-budget 1200 --budget 600 --methods mean_teacher \
+  --folds $K --out runs/crossval_v7_mt --threads 1 --no-progress > docs/results/logs/crossval_v7_mt_fold$K.log 2>&1 &
+$V crossval --data data/sim_cv_s0.npz --sup-budget 1200 --budget 600 --methods mean_teacher --lambda2 0 \
+  --folds $K --out runs/crossval_v7_mt_l0 --threads 1 --no-progress > docs/results/logs/crossval_v7_mt_l0_fold$K.log 2>&1 &
+wait
+echo "done $(date -Is)"
