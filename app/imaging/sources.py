@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import SourceError, SourceTimeoutError
+from app.imaging.intensity import IntensityMap
 from app.imaging.source import FRAME_SHAPE, Frame, FrameSource, GroundTruth, SourceState, SourceStatus
 from app.observe import Listeners
 
@@ -108,8 +109,7 @@ class ImageNormalizer:
         self.uri = uri
         self.channel_order = channel_order
         self._noted: set[str] = set()
-        self._int_full_scale: float | None = None
-        self._float_range: tuple[float, float] | None = None
+        self._intensity = IntensityMap()
 
     def _note_once(self, key: str, message: str) -> None:
         if key not in self._noted:
@@ -118,70 +118,25 @@ class ImageNormalizer:
 
     def calibrate(self, array: np.ndarray) -> None:
         """Fix the intensity mapping from a whole stack of frames (any leading shape)."""
-        a = np.asarray(array)
-        if a.size == 0:
-            return
-        if np.issubdtype(a.dtype, np.floating):
-            finite = a[np.isfinite(a)]
-            if finite.size:
-                self._float_range = self._choose_float_range(float(finite.min()), float(finite.max()))
-        elif np.issubdtype(a.dtype, np.integer) and a.dtype.itemsize > 1:
-            self._int_full_scale = self._choose_full_scale(int(a.max()))
-
-    @staticmethod
-    def _choose_full_scale(max_value: int) -> float:
-        # A 12-bit scanner stored in uint16 must not come out 16x too dark: pick the
-        # smallest usual bit depth holding the data.
-        for bits in (8, 10, 12, 14, 16, 24, 32, 64):
-            if max_value < 2**bits:
-                return float(2**bits - 1)
-        return float(max_value)
-
-    @staticmethod
-    def _choose_float_range(lo: float, hi: float) -> tuple[float, float]:
-        if lo >= 0.0 and hi <= 1.0:
-            return 0.0, 1.0
-        if lo >= 0.0 and hi <= 255.0:
-            return 0.0, 255.0
-        return lo, hi if hi > lo else lo + 1.0
+        self._intensity.calibrate(array)
 
     def _scale(self, a: np.ndarray, meta: dict) -> np.ndarray:
         """Map any dtype to float32 0–255 (or return uint8 unchanged)."""
-        if a.dtype == np.uint8:
-            return a
-        if a.dtype == np.bool_:
-            return a.astype(np.uint8) * np.uint8(255)
-        if np.issubdtype(a.dtype, np.integer):
-            if a.dtype.itemsize == 1:  # int8: shift into 0..255
-                return (a.astype(np.int16) + 128).astype(np.uint8)
-            lo = int(a.min()) if a.size else 0
-            if lo < 0:
-                self._note_once("negative", f"negative pixel values (min {lo}) clipped to 0")
-            hi = int(a.max()) if a.size else 0
-            if self._int_full_scale is None or hi > self._int_full_scale:
-                self._int_full_scale = self._choose_full_scale(hi)
-                self._note_once(
-                    f"int{self._int_full_scale}",
-                    f"{a.dtype} pixels scaled to 8 bits with full scale {self._int_full_scale:g}",
-                )
-            meta["intensity_full_scale"] = self._int_full_scale
-            return np.clip(a.astype(np.float32) * (255.0 / self._int_full_scale), 0.0, 255.0)
         if np.issubdtype(a.dtype, np.floating):
             finite = np.isfinite(a)
             if not finite.all():
                 raise NonFiniteFrameError(f"{self.uri}: frame has {int((~finite).sum())} NaN/inf pixels")
-            lo, hi = float(a.min()), float(a.max())
-            if self._float_range is None:
-                self._float_range = self._choose_float_range(lo, hi)
-            elif lo < self._float_range[0] or hi > self._float_range[1]:
-                self._float_range = self._choose_float_range(
-                    min(lo, self._float_range[0]), max(hi, self._float_range[1])
-                )
-            r_lo, r_hi = self._float_range
-            self._note_once(f"float{self._float_range}", f"float pixels mapped from [{r_lo:g}, {r_hi:g}] to 0–255")
-            meta["intensity_range"] = self._float_range
-            return np.clip((a.astype(np.float32) - r_lo) * (255.0 / (r_hi - r_lo)), 0.0, 255.0)
-        raise SourceError(f"{self.uri}: unsupported pixel type {a.dtype}; expected an integer, float or bool image")
+        try:
+            out, notes = self._intensity(a)
+        except TypeError as exc:
+            raise SourceError(f"{self.uri}: {exc}") from None
+        for note in notes:
+            self._note_once(note.key, note.message)
+        if self._intensity.int_full_scale is not None and np.issubdtype(a.dtype, np.integer) and a.dtype.itemsize > 1:
+            meta["intensity_full_scale"] = self._intensity.int_full_scale
+        if self._intensity.float_range is not None and np.issubdtype(a.dtype, np.floating):
+            meta["intensity_range"] = self._intensity.float_range
+        return out
 
     def _to_planar(self, a: np.ndarray, meta: dict) -> np.ndarray:
         """Reduce to (rows, cols) or (rows, cols, channels)."""

@@ -43,6 +43,7 @@ import cv2
 import numpy as np
 
 from app.errors import SegmentationError, SourceError
+from app.imaging.intensity import IntensityMap
 from app.observe import Listeners
 from app.segmentation.grain import match_grain
 from app.segmentation.postprocess import (
@@ -338,6 +339,7 @@ class Segmenter:
         self._lock = threading.Lock()
         self._listeners: Listeners[SegmentationResult] = Listeners("segmentation")
         self._notes_logged: set[str] = set()
+        self._intensity = IntensityMap()
         self._frames = 0
         self._accepted = 0
         self._total_ms = 0.0
@@ -394,6 +396,20 @@ class Segmenter:
             self._notes_logged.add(kind)
             log.warning("segmentation: %s (noted once per kind)", note)
 
+    def _to_255(self, image: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        # Integer and float frames on other scales (uint16, an envelope in [0, 1], dB) onto
+        # the 0-255 scale the network was trained on, one stable mapping per Segmenter.
+        a = np.asarray(image)
+        if a.dtype == np.uint8 or a.dtype == bool or a.size == 0:
+            return a, []
+        try:
+            out, notes = self._intensity(a)
+        except TypeError as exc:
+            raise SegmentationError(f"frame must be a numeric image: {exc}") from None
+        for n in notes:
+            self._note(n.key, n.message)
+        return out, [n.message for n in notes]
+
     def _publish(self, result: SegmentationResult) -> None:
         with self._lock:
             self._frames += 1
@@ -410,7 +426,9 @@ class Segmenter:
         Parameters
         ----------
         image : ndarray, shape (H, W) or (H, W, 3|4)
-            Grey or RGB(A) ultrasound frame, 0-255 scale (uint8, or float in [0, 255]).
+            Grey or RGB(A) ultrasound frame: uint8, float in [0, 255] or [0, 1], wider
+            integers (scaled by their bit depth) or floats on any other range (mapped from
+            the range the frames seen so far span; :mod:`app.imaging.intensity`).
 
         Returns
         -------
@@ -423,8 +441,9 @@ class Segmenter:
             If ``image`` is not an image (wrong number of dimensions, non-numeric).
         """
         t0 = time.perf_counter()
-        grey, note = to_grey(image)
-        notes = [note] if note else []
+        scaled, notes = self._to_255(image)
+        grey, note = to_grey(scaled)
+        notes += [note] if note else []
         shape = (int(grey.shape[0]), int(grey.shape[1]))
         invalid = None
         if grey.size == 0:

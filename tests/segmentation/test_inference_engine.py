@@ -423,3 +423,27 @@ def test_shipped_weights_load_by_default_and_fast_path_matches_eager(tmp_path):
             # One boundary pixel flipping on a small vein moves the centroid ~0.5 px.
             shift = float(np.hypot(x.centroid_px[0] - y.centroid_px[0], x.centroid_px[1] - y.centroid_px[1]))
             assert shift < 1.0, f"centroid {x.centroid_px} vs eager {y.centroid_px}: {shift:.3f} px"
+
+
+@pytest.mark.parametrize(
+    ("encode", "note"),
+    [
+        (lambda g: g.astype(np.float32) / 255.0, "float pixels mapped from [0, 1]"),
+        (lambda g: np.rint(g.astype(np.float64) * 4095 / 255).astype(np.uint16), "full scale 4095"),
+        (lambda g: np.rint(g.astype(np.float64) * 257).astype(np.uint16), "full scale 65535"),
+        (lambda g: (g.astype(np.float64) - 255.0) * (60.0 / 255.0), "float pixels mapped from [-60, 0]"),
+    ],
+    ids=["float-0-1", "uint16-12-bit", "uint16-16-bit", "decibels"],
+)
+def test_frames_on_other_intensity_scales_are_mapped_to_0_255(weights, encode, note):
+    # A user's own simulator may hand the Python API an envelope in [0, 1], 12-bit or dB
+    # frames: they must segment as the same frame in uint8 does, not as a black frame.
+    seg = Segmenter(weights, backend="torch-fp32")
+    seg._runner = oracle
+    grey = dark_disk_frame((70, 70), (30, 40), 8)
+    grey[0, 0], grey[0, 1] = 0, 255  # span the full scale, so the dB range is [-60, 0]
+    ref = seg.segment(grey)
+    res = seg.segment(encode(grey))
+    assert any(note in n for n in res.notes)
+    assert res.centroid_px == pytest.approx(ref.centroid_px, abs=0.05)
+    assert (res.mask != ref.mask).sum() <= 2
