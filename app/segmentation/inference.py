@@ -146,6 +146,9 @@ class SegmenterStatus:
 def to_grey(image: np.ndarray) -> tuple[np.ndarray, str | None]:
     """A 2-D grey image from ``(H, W)``, ``(H, W, 1)``, ``(H, W, 3)`` (RGB) or ``(H, W, 4)`` (RGBA).
 
+    A leading axis of length 1 (``(1, H, W)``) is dropped and channel-first colour
+    (``(3, H, W)`` with ``W > 4``) is read as ``(H, W, 3)``, as the frame sources do.
+
     Returns
     -------
     grey : ndarray, shape (H, W), float32 on the 0-255 scale of the input dtype
@@ -160,8 +163,12 @@ def to_grey(image: np.ndarray) -> tuple[np.ndarray, str | None]:
     a = np.asarray(image)
     if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
         raise SegmentationError(f"frame must be a numeric image, got dtype {a.dtype}")
+    while a.ndim > 2 and a.shape[0] == 1:  # (1, H, W), (1, H, W, 3): one frame in a batch axis
+        a = a[0]
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[:, :, 0]
+    if a.ndim == 3 and a.shape[0] in (3, 4) and a.shape[2] > 4:  # channel-first colour
+        a = np.moveaxis(a, 0, -1)
     if a.ndim == 2:
         return a.astype(np.float32, copy=False), None
     if a.ndim == 3 and a.shape[2] in (3, 4):
@@ -425,7 +432,7 @@ class Segmenter:
 
         Parameters
         ----------
-        image : ndarray, shape (H, W) or (H, W, 3|4)
+        image : ndarray, shape (H, W), (H, W, 3|4), (1, H, W) or channel-first (3|4, H, W)
             Grey or RGB(A) ultrasound frame: uint8, float in [0, 255] or [0, 1], wider
             integers (scaled by their bit depth) or floats on any other range (mapped from
             the range the frames seen so far span; :mod:`app.imaging.intensity`).

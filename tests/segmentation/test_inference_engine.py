@@ -131,6 +131,14 @@ def test_colour_frames_converted_like_grey(oracle_segmenter, caplog):
     assert sum("converted to grey" in r.message for r in caplog.records) == 1  # noted once
 
 
+def test_batch_axis_and_channel_first_frames_read_as_one_frame(oracle_segmenter):
+    grey = dark_disk_frame((70, 80), (30, 40), 8)
+    ref = oracle_segmenter.segment(grey)
+    for image in (grey[None], np.stack([grey] * 3), np.stack([grey] * 3)[None]):
+        res = oracle_segmenter.segment(image)
+        assert res.mask.shape == (70, 80) and np.array_equal(res.mask, ref.mask), image.shape
+
+
 @pytest.mark.parametrize(
     "image",
     [
