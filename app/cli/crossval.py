@@ -26,6 +26,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--sup-budget", type=int, required=True, help="iterations of the fully supervised model")
     p.add_argument("--out", default="runs/crossval", help="working folder (checkpoints, per-fold results)")
     p.add_argument("--folds", default=None, help="comma-separated subset of folds, e.g. 1,3 (default all)")
+    p.add_argument(
+        "--n-folds", type=int, default=5,
+        help="groups the labeled volunteers are split into (default 5, the paper's: 5 folds of 2)",
+    )  # fmt: skip
     p.add_argument("--methods", default=None, help=f"comma-separated subset of {','.join(SEMI_METHODS)}")
     p.add_argument("--report", default=None, help="also write the Markdown tables here (CSV and PNG beside it)")
     p.add_argument("--seed", type=int, default=0)
@@ -75,6 +79,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--budget and --sup-budget must be >= 1, got {args.budget} and {args.sup_budget}")
     if not (math.isfinite(args.lambda2) and args.lambda2 >= 0):
         raise ConfigError(f"--lambda2 must be a number >= 0, got {args.lambda2}")
+    if args.n_folds < 2:
+        raise ConfigError(f"--n-folds must be >= 2, got {args.n_folds}")
     if args.threads is not None:
         torch.set_num_threads(max(1, args.threads))
     methods = None
@@ -92,19 +98,22 @@ def run(args: argparse.Namespace) -> int:
         methods=methods, seed=args.seed, device=args.device, progress=not args.no_progress,
         config_overrides={"eval_every": args.eval_every, "rampup_iters": args.rampup_iters,
                           "lambda2": args.lambda2},
+        n_folds=args.n_folds,
     )  # fmt: skip
     wall = time.perf_counter() - t0
     results = load_results(args.out)
     out = Path(args.out)
     md = write_tables(results, out / "crossval.csv", out / "crossval.md")
-    png = write_figure(out, ds.frames, ds.masks, ds.volunteer, ds.labeled, out / "crossval_examples.png")
+    png = write_figure(out, ds.frames, ds.masks, ds.volunteer, ds.labeled, out / "crossval_examples.png",
+                       n_folds=args.n_folds)  # fmt: skip
     verdict = ordering_verdict(results)
     if args.report:
         rep = Path(args.report)
         rep.parent.mkdir(parents=True, exist_ok=True)
         write_tables(results, rep.with_suffix(".csv"))
         if png is not None:
-            write_figure(out, ds.frames, ds.masks, ds.volunteer, ds.labeled, rep.with_name(rep.stem + "_examples.png"))
+            write_figure(out, ds.frames, ds.masks, ds.volunteer, ds.labeled, rep.with_name(rep.stem + "_examples.png"),
+                         n_folds=args.n_folds)  # fmt: skip
         rep.with_name(rep.stem + "_tables.md").write_text(md + "\n\nOrdering: " + verdict + "\n")
     print(md)
     print(f"\nordering: {verdict}\nwall time of this invocation: {wall:.0f} s")

@@ -87,7 +87,8 @@ def make_folds(volunteer: np.ndarray, labeled: np.ndarray, n_folds: int = N_FOLD
         )
     if lab_ids.size < n_folds:
         raise SegmentationError(
-            f"{lab_ids.size} labeled volunteers cannot make {n_folds} folds; label more or use fewer"
+            f"{lab_ids.size} labeled volunteers cannot make {n_folds} folds; label more volunteers "
+            f"or ask for fewer folds (--n-folds; the paper's protocol has {N_FOLDS})"
         )
     groups = np.array_split(lab_ids, n_folds)
     folds = []
@@ -134,6 +135,7 @@ def run_crossval(
     device: str = "cpu",
     progress: bool = True,
     config_overrides: dict | None = None,
+    n_folds: int = N_FOLDS,
 ) -> dict:
     """Run (or resume) the cross-validation; returns ``{fold: {row: metrics}}``.
 
@@ -150,11 +152,19 @@ def run_crossval(
         Subset for quick runs (default: all).
     methods : optional
         Subset of the semi-supervised methods (the supervised row always runs).
+    n_folds : int
+        How many groups the labeled volunteers are split into (the paper: 5 of 2).
+
+    Raises
+    ------
+    SegmentationError
+        If the folds cannot be made, a fold number does not exist, or ``out_dir`` holds a
+        fold recorded with other test volunteers (another dataset or ``n_folds``).
     """
     frames, masks = np.asarray(frames), np.asarray(masks)
     volunteer, labeled = np.asarray(volunteer), np.asarray(labeled, dtype=bool)
     out_dir = Path(out_dir)
-    all_folds = make_folds(volunteer, labeled)
+    all_folds = make_folds(volunteer, labeled, n_folds)
     chosen = list(range(1, len(all_folds) + 1)) if not folds else list(folds)
     bad = [f for f in chosen if not 1 <= f <= len(all_folds)]
     if bad:
@@ -168,6 +178,12 @@ def run_crossval(
         fdir.mkdir(parents=True, exist_ok=True)
         res_path = fdir / "results.json"
         fold_res = json.loads(res_path.read_text()) if res_path.is_file() else {}
+        recorded = {tuple(r.get("test_volunteers", fold.test_volunteers)) for r in fold_res.values()}
+        if recorded - {fold.test_volunteers}:
+            raise SegmentationError(
+                f"{res_path} was recorded with test volunteers {sorted(recorded)[0]}, this split tests "
+                f"{fold.test_volunteers} (another dataset or --n-folds): use another output folder"
+            )
         tr = labeled & np.isin(volunteer, fold.train_volunteers)
         te = labeled & np.isin(volunteer, fold.test_volunteers)
         data = TrainData(frames[tr], masks[tr], frames[~labeled])
@@ -323,7 +339,7 @@ def ordering_verdict(results: dict[int, dict]) -> str:
 
 def write_figure(
     out_dir: str | Path, frames: np.ndarray, masks: np.ndarray, volunteer: np.ndarray, labeled: np.ndarray,
-    png_path: str | Path, n_examples: int = 6, seed: int = 0,
+    png_path: str | Path, n_examples: int = 6, seed: int = 0, n_folds: int = N_FOLDS,
 ) -> Path | None:  # fmt: skip
     """A PNG grid: rows = example test frames, columns = input, truth and each method's mask.
 
@@ -333,7 +349,7 @@ def write_figure(
     import cv2
 
     out_dir = Path(out_dir)
-    folds = make_folds(volunteer, labeled)
+    folds = make_folds(volunteer, labeled, n_folds)
     picks = []  # (fold, local index, global index)
     for fold in folds:
         fdir = out_dir / f"fold{fold.index}"

@@ -31,8 +31,15 @@ def test_folds_refuse_partly_labeled_or_too_few():
     labeled[0] = False  # volunteer 0 now mixed
     with pytest.raises(SegmentationError, match="labeled and unlabeled"):
         make_folds(volunteer, labeled)
-    with pytest.raises(SegmentationError, match="cannot make"):
+    with pytest.raises(SegmentationError, match="cannot make 5 folds.*--n-folds"):
         make_folds(np.repeat(np.arange(4), 3), np.repeat(np.arange(4), 3) < 3)
+
+
+def test_other_numbers_of_folds():
+    volunteer = np.repeat(np.arange(12), 3)
+    folds = make_folds(volunteer, volunteer < 7, n_folds=3)
+    assert [f.test_volunteers for f in folds] == [(0, 1, 2), (3, 4), (5, 6)]
+    assert all(len(f.train_volunteers) + len(f.test_volunteers) == 7 for f in folds)
 
 
 def _fake_row(dice: list[float], detected: list[bool]) -> dict:
@@ -100,3 +107,7 @@ def test_one_fold_runs_records_resumes_and_ramps_only_the_semi_method(tmp_path, 
     assert seen() == [(training.Method.SUPERVISED, 0)]  # only the (finished) supervised trainer is rebuilt
     with pytest.raises(SegmentationError, match="folds"):
         run_crossval(frames, masks, volunteer, labeled, tmp_path, **{**kw, "folds": [6]})
+    trainer_configs.clear()
+    with pytest.raises(SegmentationError, match=r"test volunteers \(0, 1\).*use another output folder"):
+        run_crossval(frames, masks, volunteer, labeled, tmp_path, **kw, n_folds=2)  # fold 1 would test 0-4
+    assert trainer_configs == []  # refused before any training

@@ -610,6 +610,24 @@ def test_crossval_cli_lambda2_reaches_the_semi_supervised_trainer_only(tmp_path,
     assert "--lambda2" in capsys.readouterr().err
 
 
+def test_crossval_cli_n_folds_splits_fewer_labeled_volunteers(tmp_path, capsys):
+    import json
+
+    from app.cli import main as cli_main
+
+    sim = tmp_path / "cv.npz"
+    assert cli_main(["dataset", "simulate", "--out", str(sim), "--volunteers", "4", "--frames", "2",
+                     "--labeled", "3", "--seed", "3", "--no-progress"]) in (0, None)  # fmt: skip
+    base = ["crossval", "--data", str(sim), "--sup-budget", "1", "--budget", "1", "--methods", "mean_teacher",
+            "--threads", "1", "--no-progress", "--out", str(tmp_path / "run")]  # fmt: skip
+    assert cli_main(base) == 2  # 3 labeled volunteers cannot make the paper's 5 folds
+    assert "--n-folds" in capsys.readouterr().err
+    assert cli_main([*base, "--n-folds", "1"]) == 2
+    assert cli_main([*base, "--n-folds", "3", "--folds", "3"]) in (0, None)
+    rows = json.loads((tmp_path / "run" / "fold3" / "results.json").read_text())
+    assert {tuple(r["test_volunteers"]) for r in rows.values()} == {(2,)}
+
+
 def test_cli_rampup_reaches_the_semi_supervised_trainer_only(tmp_path, trainer_configs):
     from app.cli import main as cli_main
 
