@@ -250,6 +250,15 @@ def read_weights(path: str | Path) -> tuple[dict[str, dict[str, torch.Tensor]], 
             meta = dict(f.metadata() or {})
             tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 - safe_open has no iterator
     except Exception as exc:  # safetensors raises its own SafetensorError, OSError, ValueError...
+        with path.open("rb") as fh:
+            magic = fh.read(4)
+        if magic == b"PK\x03\x04" or (magic[:1] == b"\x80" and magic[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05")):
+            # a torch.save zip archive, or a bare pickle (protocols 2-5)
+            raise WeightsError(
+                f"{path}: a PyTorch pickle (a training checkpoint?), which is never loaded here: a pickle "
+                "can run code. Use the final.safetensors that `venibot train` writes beside its "
+                "checkpoint, or its --export file"
+            ) from None
         raise WeightsError(
             f"{path}: not a readable safetensors file ({type(exc).__name__}: {exc}); "
             "the file is truncated or corrupt: re-download or re-train it"

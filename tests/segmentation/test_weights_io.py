@@ -100,9 +100,18 @@ def test_truncated_file_is_refused(model, tmp_path):
 
 
 def test_not_safetensors_and_missing(tmp_path):
-    pickle_like = tmp_path / "w.pt"
-    torch.save({"a": torch.zeros(1)}, pickle_like)
-    with pytest.raises(WeightsError):
-        load_model(pickle_like)
+    import pickle
+
+    zipped = tmp_path / "w.pt"
+    torch.save({"a": torch.zeros(1)}, zipped)
+    bare = tmp_path / "w.pkl"
+    bare.write_bytes(pickle.dumps({"a": 1}, protocol=4))
+    for path in (zipped, bare):  # named as a pickle, never unpickled
+        with pytest.raises(WeightsError, match="PyTorch pickle.*never loaded.*final.safetensors"):
+            load_model(path)
+    noise = tmp_path / "w.bin"
+    noise.write_bytes(b"\x00\x01" * 50)
+    with pytest.raises(WeightsError, match="not a readable safetensors file"):
+        load_model(noise)
     with pytest.raises(WeightsError, match="not found"):
         load_model(tmp_path / "missing.safetensors")
