@@ -60,6 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="feed frames with speckle far finer than the simulator's to the network unsmoothed",
     )
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for each frame (live sources)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
@@ -193,7 +194,8 @@ def run(args: argparse.Namespace) -> int:
             raise ConfigError(f"{args.source} is a live source with no end: give --frames N")
         # A file of unknown length (a video whose container gives no frame count) is
         # read to its end, with an open-ended progress bar.
-        bar = tqdm(total=total, desc="segment", unit="frame", file=sys.stderr, mininterval=0.5)
+        bar = tqdm(total=total, desc="segment", unit="frame", file=sys.stderr, mininterval=0.5,
+                   disable=args.no_progress)  # fmt: skip
         try:
             frames = segmenter.segment_stream(source, max_frames=args.frames, timeout_s=args.timeout, native=True)
             for frame, result in frames:

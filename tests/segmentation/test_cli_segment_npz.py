@@ -66,7 +66,10 @@ def test_frames_limit_and_bad_arguments(weights, tmp_path, capsys):
     args = ["segment", "--source", str(src), "--output", str(out), "--weights", str(weights), "--backend", "torch-fp32"]
     assert main([*args, "--frames", "2"]) == 0
     assert np.load(out)["masks"].shape[0] == 2
-    capsys.readouterr()
+    assert "%|" in capsys.readouterr().err  # the progress bar
+    assert main([*args, "--frames", "2", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "segment: 2 frames" in err and "%|" not in err
     assert main([*args, "--frames", "0"]) == 2
     assert "--frames" in capsys.readouterr().err
     bad = tmp_path / "bad.safetensors"
