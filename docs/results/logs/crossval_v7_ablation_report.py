@@ -52,6 +52,32 @@ def main(folds: list[int]) -> None:
                 print(f"\nfold {k}, {row}: λ2 = 1 minus λ2 = 0, mean per-frame DSC {d.mean():+.3f} "
                       f"(bootstrap 95 % {np.percentile(boot, 2.5):+.3f} … {np.percentile(boot, 97.5):+.3f}, "
                       f"{d.size} vein frames; better on {(d > 0.01).sum()}, worse on {(d < -0.01).sum()})")  # fmt: skip
+        # The role each arm keeps (the better of teacher and student on validation).
+        kept = {}
+        for a in ("mt", "mt_l0"):
+            summary = Path(f"runs/crossval_v7_{a}/fold{k}/mean_teacher/summary.json")
+            if summary.is_file() and ("mt_" + json.loads(summary.read_text())["primary"]) in arms[a]:
+                kept[a] = "mt_" + json.loads(summary.read_text())["primary"]
+        if len(kept) == 2:
+            d = frame_dice(arms["mt"][kept["mt"]]) - frame_dice(arms["mt_l0"][kept["mt_l0"]])
+            out[k]["kept"] = {a: kept[a] for a in kept}
+            out[k]["paired_kept"] = dict(mean_dsc_gain=float(d.mean()), n_frames=int(d.size))
+            print(f"fold {k}, kept roles ({kept['mt']} / {kept['mt_l0']}): {d.mean():+.3f}")
+    # Pooled over the folds ablated: the kept role of each arm, and the supervised start.
+    done = [k for k in folds if "kept" in out.get(k, {})]
+    if done:
+        pooled = {}
+        for label, pick in (("supervised", lambda a, k: "supervised"), ("kept", lambda a, k: out[k]["kept"][a])):
+            for a in ("mt", "mt_l0"):
+                runs = [json.loads(Path(f"runs/crossval_v7_{a}/fold{k}/results.json").read_text()) for k in done]
+                fd = np.concatenate([frame_dice(r[pick(a, k)]) for r, k in zip(runs, done, strict=True)])
+                pooled[f"{label}_{a}"] = dict(dice_mean=float(fd.mean()), n_frames=int(fd.size))
+        gains = [out[k]["paired_kept"]["mean_dsc_gain"] for k in done]
+        out["pooled"] = dict(folds=done, **pooled, fold_gains_kept=gains)
+        print(f"\npooled over folds {done}: supervised {pooled['supervised_mt']['dice_mean']:.3f}, kept role "
+              f"λ2 = 1 {pooled['kept_mt']['dice_mean']:.3f}, λ2 = 0 {pooled['kept_mt_l0']['dice_mean']:.3f} "
+              f"({pooled['kept_mt']['n_frames']} vein frames); per-fold kept-role gains "
+              + ", ".join(f"{g:+.3f}" for g in gains))  # fmt: skip
     Path("docs/results/crossval_v7").mkdir(parents=True, exist_ok=True)
     Path("docs/results/crossval_v7/ablation.json").write_text(json.dumps(out, indent=1))
 
