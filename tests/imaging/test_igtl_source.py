@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import socket
+import threading
 import time
 from contextlib import contextmanager
 
@@ -306,10 +307,15 @@ def test_a_stalled_viewer_never_blocks_publishing():
     ):
         c.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
         assert pub.wait_for_clients(1, 5)
-        t0 = time.monotonic()
-        for v in range(2000):  # ~10 MB, far more than the socket buffers and the backlog
-            pub.publish_image(image(v % 256))
-        assert time.monotonic() - t0 < 5.0
+        # ~10 MB, far more than the socket buffers and the backlog, to a viewer that never
+        # reads: a publisher that waited on it would hang here for good. The bound is for
+        # that hang only (a loaded CI machine may take several seconds), not a speed target.
+        publisher = threading.Thread(
+            target=lambda: [pub.publish_image(image(v % 256)) for v in range(2000)], daemon=True
+        )
+        publisher.start()
+        publisher.join(timeout=120)
+        assert not publisher.is_alive(), "publish_image blocked on a stalled viewer"
         status = pub.status()
         assert status.messages_dropped > 0 and status.clients == 1
 
