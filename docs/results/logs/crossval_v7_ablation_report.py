@@ -22,6 +22,8 @@ def frame_dice(r: dict) -> np.ndarray:
 
 def main(folds: list[int]) -> None:
     out, rng = {}, np.random.default_rng(0)
+    with np.load("data/sim_cv_s0.npz") as d:
+        volunteer, labeled = d["volunteer"], d["labeled"]
     print(
         "| fold | row | λ2 = 1: DSC / failures / centroid (detected) | λ2 = 0: DSC / failures / centroid (detected) |"
     )
@@ -52,6 +54,15 @@ def main(folds: list[int]) -> None:
                 print(f"\nfold {k}, {row}: λ2 = 1 minus λ2 = 0, mean per-frame DSC {d.mean():+.3f} "
                       f"(bootstrap 95 % {np.percentile(boot, 2.5):+.3f} … {np.percentile(boot, 97.5):+.3f}, "
                       f"{d.size} vein frames; better on {(d > 0.01).sum()}, worse on {(d < -0.01).sum()})")  # fmt: skip
+        # Per test volunteer (the frames of results.json are the fold's test frames in file order).
+        tv = arms["mt"]["supervised"]["test_volunteers"]
+        g = volunteer[labeled & np.isin(volunteer, tv)]
+        for a in ("mt", "mt_l0"):
+            for row in ROWS:
+                if row in arms[a]:
+                    r = arms[a][row]
+                    dd, hv = np.nan_to_num(np.array(r["_dice"], float)), np.array(r["_has_vein"], bool)
+                    out[k][a][row]["dice_by_volunteer"] = {int(v): float(dd[(g == v) & hv].mean()) for v in tv}
         # The role each arm keeps (the better of teacher and student on validation).
         kept = {}
         for a in ("mt", "mt_l0"):
