@@ -1,7 +1,9 @@
 """Mean teacher with and without its unlabeled term (λ2 = 1 vs 0), fold by fold, paired.
 
 Reads runs/crossval_v7_mt{,_l0}/foldK/results.json (same supervised model, same test frames)
-and writes docs/results/crossval_v7/ablation.json; prints a Markdown table.
+and writes docs/results/crossval_v7/ablation.json; prints a Markdown table. A fold whose run
+folders are gone (runs/ is not in git; a new checkout starts without it) is taken as recorded
+in the previous ablation.json, and pooled from its per-fold means weighted by vein frames.
 """
 
 import json
@@ -22,6 +24,8 @@ def frame_dice(r: dict) -> np.ndarray:
 
 def main(folds: list[int]) -> None:
     out, rng = {}, np.random.default_rng(0)
+    record = Path("docs/results/crossval_v7/ablation.json")
+    recorded = json.loads(record.read_text()) if record.is_file() else {}
     with np.load("data/sim_cv_s0.npz") as d:
         volunteer, labeled = d["volunteer"], d["labeled"]
     print(
@@ -29,6 +33,10 @@ def main(folds: list[int]) -> None:
     )
     print("|---|---|---|---|")
     for k in folds:
+        if not Path(f"runs/crossval_v7_mt/fold{k}/results.json").is_file() and str(k) in recorded:
+            out[k] = dict(recorded[str(k)], source="recorded in an earlier ablation.json")
+            print(f"| {k} | (as recorded earlier: run folders not in this checkout) | | |")
+            continue
         arms = {a: json.loads(Path(f"runs/crossval_v7_{a}/fold{k}/results.json").read_text()) for a in ("mt", "mt_l0")}
         out[k] = {}
         for row in ROWS:
@@ -78,11 +86,12 @@ def main(folds: list[int]) -> None:
     done = [k for k in folds if "kept" in out.get(k, {})]
     if done:
         pooled = {}
+        # The per-fold mean over vein frames, weighted by their number, is the pooled frame mean.
+        n = np.array([out[k]["paired_kept"]["n_frames"] for k in done], float)
         for label, pick in (("supervised", lambda a, k: "supervised"), ("kept", lambda a, k: out[k]["kept"][a])):
             for a in ("mt", "mt_l0"):
-                runs = [json.loads(Path(f"runs/crossval_v7_{a}/fold{k}/results.json").read_text()) for k in done]
-                fd = np.concatenate([frame_dice(r[pick(a, k)]) for r, k in zip(runs, done, strict=True)])
-                pooled[f"{label}_{a}"] = dict(dice_mean=float(fd.mean()), n_frames=int(fd.size))
+                m = np.array([out[k][a][pick(a, k)]["dice_mean"] for k in done])
+                pooled[f"{label}_{a}"] = dict(dice_mean=float((m * n).sum() / n.sum()), n_frames=int(n.sum()))
         gains = [out[k]["paired_kept"]["mean_dsc_gain"] for k in done]
         out["pooled"] = dict(folds=done, **pooled, fold_gains_kept=gains)
         print(f"\npooled over folds {done}: supervised {pooled['supervised_mt']['dice_mean']:.3f}, kept role "
