@@ -34,4 +34,4 @@ echo "done $(date -Is)"
 # Session 19 (2026-12-18): runs/ was lost with session 18's machine before fold 2's arms ended,
 # so fold 2 ran again from the start at 15:04 (`bash crossval_v7_mt_ablation_foldk.sh 2`), and
 # fold 1 was queued behind it at 15:07, before any fold-2 figure, so that all five folds are
-# ablated: `while pgrep -f 'foldk.sh 2'; do sleep 30; done; bash crossval_v7_mt_ablation_foldk.sh 1`.
+# ablated: a waiter on fold 2's PID, then `bash crossval_v7_mt_ablation_foldk.sh 1`.
