@@ -35,3 +35,7 @@ echo "done $(date -Is)"
 # so fold 2 ran again from the start at 15:04 (`bash crossval_v7_mt_ablation_foldk.sh 2`), and
 # fold 1 was queued behind it at 15:07, before any fold-2 figure, so that all five folds are
 # ablated: a waiter on fold 2's PID, then `bash crossval_v7_mt_ablation_foldk.sh 1`.
+# 15:42: fold 1's waiter cancelled, before any fold-2 arm figure (only fold 2's supervised row,
+# 0.7292, equal to session 18's). This machine ran at about half session 18's speed (supervised
+# 32 min against 16; arms 5.8 s a step against 3.1), so fold 2's arms end about 16:37 and fold 1
+# could not end inside the session. Fold 1 stays un-ablated.
