@@ -230,6 +230,10 @@ class SimulatedAxes:
         self._listeners: Listeners[AxesStatus] = Listeners("axes")
         self._thread: threading.Thread | None = None
         self._stop_thread = threading.Event()
+        # A quick stop asked for from another thread, set without the lock: a fast
+        # wait() holds the lock in bursts and Python locks are not fair, so the
+        # stepping loop applies a pending request itself rather than starve it.
+        self._stop_request: str | None = None
 
         start = self._home.copy()
         if initial_positions is not None:
@@ -543,18 +547,30 @@ class SimulatedAxes:
             return self._snapshot()
 
     def quick_stop(self, reason: str = "quick stop") -> None:
-        """Decelerate every axis to rest at the quick-stop deceleration; never raises."""
+        """Decelerate every axis to rest at the quick-stop deceleration; never raises.
+
+        Safe from any thread: the request takes effect at the next simulation step
+        even while another thread is inside :meth:`wait`.
+        """
         try:
+            self._stop_request = reason
             with self._lock:
-                if self._state is BackendState.DISCONNECTED:
-                    self._message = f"{reason} (not connected: nothing to stop)"
-                    return
-                state = BackendState.FAULT if self._state is BackendState.FAULT else BackendState.QUICK_STOP
-                outcome = MotionOutcome.STOPPED if self._outcome is MotionOutcome.RUNNING else None
-                self._begin_quick_stop(reason, state, outcome)
+                self._apply_stop_request()
         except Exception:  # E-stop must never raise; log and keep going
             log.exception("quick stop failed in the simulator")
         self._notify()
+
+    def _apply_stop_request(self) -> None:
+        """Apply a pending :meth:`quick_stop` request (lock held)."""
+        reason, self._stop_request = self._stop_request, None
+        if reason is None:
+            return
+        if self._state is BackendState.DISCONNECTED:
+            self._message = f"{reason} (not connected: nothing to stop)"
+            return
+        state = BackendState.FAULT if self._state is BackendState.FAULT else BackendState.QUICK_STOP
+        outcome = MotionOutcome.STOPPED if self._outcome is MotionOutcome.RUNNING else None
+        self._begin_quick_stop(reason, state, outcome)
 
     def reset(self) -> None:
         """Clear faults, quick stop and injected faults; state DISABLED.
@@ -790,7 +806,11 @@ class SimulatedAxes:
         # A generous wall-clock guard so a pathological case can never hang a caller.
         wall_end = time.monotonic() + 10.0 * duration_s + 5.0
         k = 0
-        while not until() and self._time_s < end - 1e-12:
+        while True:
+            if self._stop_request is not None:
+                self._apply_stop_request()
+            if until() or self._time_s >= end - 1e-12:
+                break
             before = (self._state, self._outcome)
             self._step_once(min(step, end - self._time_s))
             k += 1

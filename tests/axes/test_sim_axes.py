@@ -357,7 +357,10 @@ def test_step_rejects_bad_dt(sim):
     assert np.isfinite(sim.status().time_s)
 
 
-def test_estop_from_another_thread_interrupts_a_fast_wait():
+@pytest.mark.parametrize("attempt", range(5))
+def test_estop_from_another_thread_interrupts_a_fast_wait(attempt):
+    # Python locks are not fair: a wait() that retakes its lock between bursts once
+    # starved the E-stop thread for the whole move (1 run in 3 failed). Repeated.
     import threading
 
     s = SimulatedAxes(AXES)
