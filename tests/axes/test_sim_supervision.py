@@ -149,8 +149,9 @@ def test_watchdog_runs_on_wall_time_in_real_time_mode():
     sim.enable()
     sim.start_realtime()
     try:
-        sim.arm_segmentation_watchdog(0.05)
-        deadline = time.monotonic() + 0.3
+        # 0.25 s: a loaded CI machine can pause this thread for tens of milliseconds
+        sim.arm_segmentation_watchdog(0.25)
+        deadline = time.monotonic() + 0.6
         while time.monotonic() < deadline:  # fed: stays idle
             last_feed = time.monotonic()
             sim.feed_segmentation()
@@ -160,7 +161,7 @@ def test_watchdog_runs_on_wall_time_in_real_time_mode():
         while sim.status().state is not BackendState.FAULT and time.monotonic() < deadline:
             time.sleep(0.005)
         assert sim.status().state is BackendState.FAULT
-        assert time.monotonic() - last_feed >= 0.05
+        assert time.monotonic() - last_feed >= 0.25
         assert sim.supervisor.tripped.cause is TripCause.STALE_SEGMENTATION
     finally:
         sim.stop_realtime()

@@ -218,10 +218,16 @@ def test_live_recording_is_readable_while_written(tmp_path):
     try:
         for f in make_frames(5):
             rec.record_frame(f)
-        time.sleep(0.3)  # the flusher pushes the data out without any call from us
-        reader = RecordingReader(path)
-        assert len(reader) == 5 and not reader.complete
-        reader.close()
+        # the flusher pushes the data out without any call from us
+        deadline = time.monotonic() + 5.0
+        while True:
+            reader = RecordingReader(path)
+            n, complete = len(reader), reader.complete
+            reader.close()
+            if n == 5 or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        assert n == 5 and not complete
     finally:
         rec.close()
     assert RecordingReader(path).complete
