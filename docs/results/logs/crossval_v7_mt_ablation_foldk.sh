@@ -39,3 +39,5 @@ echo "done $(date -Is)"
 # 0.7292, equal to session 18's). This machine ran at about half session 18's speed (supervised
 # 32 min against 16; arms 5.8 s a step against 3.1), so fold 2's arms end about 16:37 and fold 1
 # could not end inside the session. Fold 1 stays un-ablated.
+# Session 20 (2026-12-18 17:2x): fold 1 run (`bash crossval_v7_mt_ablation_foldk.sh 1`), the
+# same steps and reading as above, fixed before any fold-1 figure.
