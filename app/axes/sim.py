@@ -37,6 +37,7 @@ import os
 import tempfile
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -230,10 +231,10 @@ class SimulatedAxes:
         self._listeners: Listeners[AxesStatus] = Listeners("axes")
         self._thread: threading.Thread | None = None
         self._stop_thread = threading.Event()
-        # A quick stop asked for from another thread, set without the lock: a fast
-        # wait() holds the lock in bursts and Python locks are not fair, so the
-        # stepping loop applies a pending request itself rather than starve it.
-        self._stop_request: str | None = None
+        # Stops asked for from any thread (quick stop, supervisor trip), queued without
+        # the lock: a fast wait() retakes the lock between bursts and Python locks are
+        # not fair, so the stepping loop applies what is queued rather than starve it.
+        self._pending_stops: deque[Callable[[], None]] = deque()
 
         start = self._home.copy()
         if initial_positions is not None:
@@ -549,22 +550,33 @@ class SimulatedAxes:
     def quick_stop(self, reason: str = "quick stop") -> None:
         """Decelerate every axis to rest at the quick-stop deceleration; never raises.
 
-        Safe from any thread: the request takes effect at the next simulation step
-        even while another thread is inside :meth:`wait`.
+        Safe from any thread: the stop takes effect at the next simulation step even
+        while another thread is inside :meth:`wait`.
         """
         try:
-            self._stop_request = reason
-            with self._lock:
-                self._apply_stop_request()
+            self._request_stop(lambda: self._apply_quick_stop(reason))
         except Exception:  # E-stop must never raise; log and keep going
             log.exception("quick stop failed in the simulator")
         self._notify()
 
-    def _apply_stop_request(self) -> None:
-        """Apply a pending :meth:`quick_stop` request (lock held)."""
-        reason, self._stop_request = self._stop_request, None
-        if reason is None:
-            return
+    def _request_stop(self, apply: Callable[[], None]) -> None:
+        self._pending_stops.append(apply)
+        with self._lock:
+            self._apply_pending_stops()
+
+    def _apply_pending_stops(self) -> None:
+        """Apply the queued stops in order (lock held)."""
+        while self._pending_stops:
+            try:
+                apply = self._pending_stops.popleft()
+            except IndexError:
+                return
+            try:
+                apply()
+            except Exception:  # a stop must never raise into the stepping thread
+                log.exception("simulated axes: applying a stop failed")
+
+    def _apply_quick_stop(self, reason: str) -> None:
         if self._state is BackendState.DISCONNECTED:
             self._message = f"{reason} (not connected: nothing to stop)"
             return
@@ -617,26 +629,28 @@ class SimulatedAxes:
     def _on_trip(self, trip: Trip) -> None:
         """Supervisor trip: quick stop of every axis and a latched FAULT (any thread)."""
         try:
-            with self._lock:
-                if self._state is BackendState.DISCONNECTED:
-                    self._message = str(trip.error())
-                    return
-                if self._state is BackendState.FAULT:
-                    # An earlier fault already stopped the axes; it stays the reported cause.
-                    return
-                running = self._outcome is MotionOutcome.RUNNING
-                if trip.cause is TripCause.E_STOP:  # an operator stop, as in the CANopen backend
-                    state, outcome = BackendState.QUICK_STOP, MotionOutcome.STOPPED if running else None
-                else:
-                    state, outcome = BackendState.FAULT, MotionOutcome.FAULTED if running else None
-                self._begin_quick_stop(str(trip.error()), state, outcome)
-                if trip.axis is not None and trip.axis in self._index:
-                    self._faults[self._index[trip.axis]] = trip.cause.value
+            self._request_stop(lambda: self._apply_trip(trip))
         except Exception:  # a trip must always leave the axes stopping; never raise into the caller
             log.exception("simulated axes: handling the supervision trip failed")
         log.error("supervision trip: %s", trip.message)
         if not self._polling:  # tripped from outside a step (another thread, a direct call)
             self._notify()
+
+    def _apply_trip(self, trip: Trip) -> None:
+        if self._state is BackendState.DISCONNECTED:
+            self._message = str(trip.error())
+            return
+        if self._state is BackendState.FAULT:
+            # An earlier fault already stopped the axes; it stays the reported cause.
+            return
+        running = self._outcome is MotionOutcome.RUNNING
+        if trip.cause is TripCause.E_STOP:  # an operator stop, as in the CANopen backend
+            state, outcome = BackendState.QUICK_STOP, MotionOutcome.STOPPED if running else None
+        else:
+            state, outcome = BackendState.FAULT, MotionOutcome.FAULTED if running else None
+        self._begin_quick_stop(str(trip.error()), state, outcome)
+        if trip.axis is not None and trip.axis in self._index:
+            self._faults[self._index[trip.axis]] = trip.cause.value
 
     def arm_segmentation_watchdog(self, timeout_s: float) -> None:
         """Quick-stop every axis if :meth:`feed_segmentation` is not called for ``timeout_s`` s.
@@ -806,11 +820,7 @@ class SimulatedAxes:
         # A generous wall-clock guard so a pathological case can never hang a caller.
         wall_end = time.monotonic() + 10.0 * duration_s + 5.0
         k = 0
-        while True:
-            if self._stop_request is not None:
-                self._apply_stop_request()
-            if until() or self._time_s >= end - 1e-12:
-                break
+        while not until() and self._time_s < end - 1e-12:
             before = (self._state, self._outcome)
             self._step_once(min(step, end - self._time_s))
             k += 1
@@ -848,6 +858,8 @@ class SimulatedAxes:
 
     def _step_once(self, h: float) -> None:
         """One integration step of length ``h`` (lock held). Kept tight: the bench times it."""
+        if self._pending_stops:  # a stop from another thread while this one holds the lock
+            self._apply_pending_stops()
         if self._scheduled and self._scheduled[0][0] <= self._time_s + 1e-12:
             self._apply_scheduled()
         if self._state is BackendState.DISCONNECTED and not self._ramping:
