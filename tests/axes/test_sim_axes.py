@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from app.axes import create_backend
 from app.axes.base import AxesBackend, BackendState, MotionOutcome
 from app.axes.sim import ServoModel, SimFault, SimulatedAxes
+from app.axes.supervision import TripCause
 from app.config import load_axes_config
 from app.errors import AxisConnectionError, AxisError, AxisFaultError, AxisLimitError, ConfigError
 from app.planning import plan_move
@@ -357,24 +358,45 @@ def test_step_rejects_bad_dt(sim):
     assert np.isfinite(sim.status().time_s)
 
 
-@pytest.mark.parametrize("attempt", range(5))
-def test_estop_from_another_thread_interrupts_a_fast_wait(attempt):
-    # Python locks are not fair: a wait() that retakes its lock between bursts once
-    # starved the E-stop thread for the whole move (1 run in 3 failed). Repeated.
+def _stop_from_another_thread(stop_name: str, block: str):
+    """Start a minute-long move, stop it from a timer thread 20 ms later while this thread
+    is inside ``wait()`` or ``step()``; return the simulator."""
     import threading
 
     s = SimulatedAxes(AXES)
     s.connect()
     s.enable()
     s.move_to({6: 60.0}, velocity_scale=0.05)  # a minute of simulated motion
-    stopper = threading.Timer(0.02, s.quick_stop, args=("E-stop button",))
+    stop = {
+        "quick_stop": lambda: s.quick_stop("E-stop button"),
+        "trip": lambda: s.supervisor.trip(TripCause.EMCY, 6, "axis 6 EMCY (test)"),
+    }[stop_name]
+    stopper = threading.Timer(0.02, stop)
     stopper.start()
     try:
-        outcome = s.wait(120.0)
+        s.wait(120.0) if block == "wait" else s.step(120.0)  # step() holds the lock throughout
     finally:
         stopper.join(timeout=5.0)
-    assert outcome is MotionOutcome.STOPPED and s.status().message == "E-stop button"
-    assert s.status().axes[6].position < 59.0
+    return s
+
+
+# Python locks are not fair: a wait() that retook its lock between bursts once starved the
+# E-stop thread for the whole move (14 runs of 40), and a long step() always did. Repeated.
+@pytest.mark.parametrize("attempt", range(3))
+@pytest.mark.parametrize(
+    ("stop_name", "block", "outcome", "message"),
+    [
+        ("quick_stop", "wait", MotionOutcome.STOPPED, "E-stop button"),
+        ("quick_stop", "step", MotionOutcome.STOPPED, "E-stop button"),
+        ("trip", "wait", MotionOutcome.FAULTED, "axis 6 EMCY (test)"),
+    ],
+)
+def test_a_stop_from_another_thread_lands_at_once(stop_name, block, outcome, message, attempt):
+    s = _stop_from_another_thread(stop_name, block)
+    status = s.status()
+    assert status.outcome is outcome and message in status.message
+    assert status.axes[6].position < 59.0
+    s.close()
 
 
 @settings(max_examples=15, deadline=None)

@@ -186,42 +186,6 @@ def test_a_trip_from_outside_a_step_stops_the_axes_and_notifies_views():
     sim.close()
 
 
-@pytest.mark.parametrize("attempt", range(3))
-def test_a_trip_from_another_thread_stops_a_fast_wait(attempt):
-    import threading
-
-    sim = SimulatedAxes(AXES)
-    sim.connect()
-    sim.enable()
-    sim.move_to({6: 60.0}, velocity_scale=0.05)  # a minute of simulated motion
-    tripper = threading.Timer(0.02, sim.supervisor.trip, args=(TripCause.EMCY, 6, "axis 6 EMCY (test)"))
-    tripper.start()
-    try:
-        outcome = sim.wait(120.0)
-    finally:
-        tripper.join(timeout=5.0)
-    assert outcome is MotionOutcome.FAULTED and sim.status().axes[6].position < 59.0
-    sim.close()
-
-
-def test_a_quick_stop_from_another_thread_lands_inside_a_long_step():
-    import threading
-
-    sim = SimulatedAxes(AXES)
-    sim.connect()
-    sim.enable()
-    sim.move_to({6: 60.0}, velocity_scale=0.05)
-    stopper = threading.Timer(0.02, sim.quick_stop, args=("E-stop button",))
-    stopper.start()
-    try:
-        sim.step(120.0)  # holds the lock for the whole call
-    finally:
-        stopper.join(timeout=5.0)
-    status = sim.status()
-    assert status.outcome is MotionOutcome.STOPPED and status.axes[6].position < 59.0
-    sim.close()
-
-
 def test_an_e_stop_trip_is_a_quick_stop_and_reconnecting_restarts_the_watchdog_clock():
     sim = SimulatedAxes(AXES)
     sim.connect()
