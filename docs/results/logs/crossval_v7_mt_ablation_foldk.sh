@@ -41,3 +41,4 @@ echo "done $(date -Is)"
 # could not end inside the session. Fold 1 stays un-ablated.
 # Session 20 (2026-12-18 17:2x): fold 1 run (`bash crossval_v7_mt_ablation_foldk.sh 1`), the
 # same steps and reading as above, fixed before any fold-1 figure.
+# Fold 1 ran 17:19–19:14 (supervised 2561 s, arms 4162 / 4114 s); all five folds are now ablated.
