@@ -551,7 +551,7 @@ class SimulatedAxes:
         """Decelerate every axis to rest at the quick-stop deceleration; never raises.
 
         Safe from any thread: the stop takes effect at the next simulation step even
-        while another thread is inside :meth:`wait`.
+        while another thread is inside :meth:`wait` or :meth:`step`.
         """
         try:
             self._request_stop(lambda: self._apply_quick_stop(reason))
