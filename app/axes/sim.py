@@ -566,11 +566,8 @@ class SimulatedAxes:
 
     def _apply_pending_stops(self) -> None:
         """Apply the queued stops in order (lock held)."""
-        while self._pending_stops:
-            try:
-                apply = self._pending_stops.popleft()
-            except IndexError:
-                return
+        while self._pending_stops:  # only lock holders pop, so popleft cannot find it empty
+            apply = self._pending_stops.popleft()
             try:
                 apply()
             except Exception:  # a stop must never raise into the stepping thread
