@@ -18,8 +18,10 @@ Figures (issue 4, "Must show"):
   the network's multiply-accumulates over its time, against what OpenVINO's int8 kernels
   reach on a dense layer of the network's own shape on this CPU (report only): on a CPU
   without AVX-512 VNNI the p50 target is beyond that rate.
-* ``inference_rss_mb`` - peak resident memory (VmHWM) of a fresh process that loads the
-  segmenter (quantised model from the cache) and segments 50 frames (target <= 600 MB).
+* ``inference_rss_mb`` / ``inference_rss_cold_cache_mb`` - peak resident memory (VmHWM)
+  of a fresh process that loads the segmenter and segments 50 frames, with the quantised
+  model in the cache and with an empty cache (the first launch; the model is then built in
+  a child process, ``engine_build_child_rss_mb``) (target <= 600 MB each).
 * ``train_step_rss_mb_batch8`` - peak resident memory of a fresh process running
   mean-teacher training steps at batch 8 (target <= 4096 MB).
 """
@@ -51,8 +53,10 @@ frames = simulated_calibration_frames(50, seed=7)
 seg = Segmenter(sys.argv[1] or None, backend="auto", cache_dir=sys.argv[2])
 for f in frames:
     seg.segment(f)
+import resource
 status = {k: int(v.split()[0]) for k, v in (l.split(":", 1) for l in open("/proc/self/status")) if k in ("VmRSS", "VmHWM")}
-print(json.dumps({"rss_kb": status["VmRSS"], "hwm_kb": status["VmHWM"], "backend": seg.backend.value}))
+child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+print(json.dumps({"rss_kb": status["VmRSS"], "hwm_kb": status["VmHWM"], "child_kb": child_kb, "backend": seg.backend.value}))
 """
 
 _TRAIN_SCRIPT = r"""
@@ -173,6 +177,39 @@ def _compute_bound(network_p50_ms: float, p50_ms: float, threads: int, quick: bo
     ]
 
 
+def _inference_rss(weights: Path, warm_cache: str) -> list[Measurement]:
+    """Peak RSS of fresh processes that load the segmenter and segment 50 frames.
+
+    Warm: the quantised model is in the bench's cache (every launch after the first).
+    Cold: an empty cache (the first launch), where the model is exported and quantised in a
+    child process whose own peak is reported beside it.
+    """
+    out = []
+    with tempfile.TemporaryDirectory(prefix="venibot-bench-cold-") as cold:
+        for name, cache_dir, when in (
+            ("inference_rss_mb", warm_cache, "quantised model cached"),
+            ("inference_rss_cold_cache_mb", cold, "empty cache: the first launch"),
+        ):
+            try:
+                rss = _subprocess_json(_RSS_SCRIPT, [str(weights), cache_dir], timeout_s=600)
+            except (RuntimeError, subprocess.TimeoutExpired, ValueError, KeyError) as exc:
+                out.append(Measurement(SUITE, name, float("nan"), "MB", 600.0, note=f"failed: {exc}"))
+                continue
+            note = f"peak RSS of a fresh process, {rss['backend']}, 50 frames, {when} (steady {rss['rss_kb'] / 1024:.0f} MB)"
+            out.append(Measurement(SUITE, name, rss["hwm_kb"] / 1024, "MB", 600.0, note=note))
+            if cache_dir == cold:
+                out.append(
+                    Measurement(
+                        SUITE,
+                        "engine_build_child_rss_mb",
+                        rss["child_kb"] / 1024,
+                        "MB",
+                        note="peak RSS of the child process that exported and quantised the model (report only)",
+                    )
+                )
+    return out
+
+
 def run(quick: bool) -> list[Measurement]:
     from app.segmentation.inference import Segmenter
     from app.segmentation.metrics import evaluate
@@ -290,20 +327,7 @@ def run(quick: bool) -> list[Measurement]:
             ),
         ]
         out += _compute_bound(float(np.percentile(t_net, 50)), p50_fast, threads, quick)
-        try:
-            rss = _subprocess_json(_RSS_SCRIPT, [str(weights), cache.name], timeout_s=300)
-            out.append(
-                Measurement(
-                    SUITE,
-                    "inference_rss_mb",
-                    rss["hwm_kb"] / 1024,
-                    "MB",
-                    600.0,
-                    note=f"peak RSS of a fresh process, {rss['backend']}, 50 frames (steady {rss['rss_kb'] / 1024:.0f} MB)",
-                )
-            )
-        except (RuntimeError, subprocess.TimeoutExpired, ValueError, KeyError) as exc:
-            out.append(Measurement(SUITE, "inference_rss_mb", float("nan"), "MB", 600.0, note=f"failed: {exc}"))
+        out += _inference_rss(weights, cache.name)
         try:
             steps = 2 if quick else 3
             tr = _subprocess_json(_TRAIN_SCRIPT, [str(steps)], timeout_s=600)

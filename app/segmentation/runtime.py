@@ -43,6 +43,8 @@ import enum
 import hashlib
 import logging
 import os
+import subprocess
+import sys
 import tempfile
 import time
 import warnings
@@ -62,6 +64,9 @@ log = logging.getLogger(__name__)
 
 #: Version of the graph rewrite and quantisation recipe; part of the cache key.
 RECIPE_VERSION = "8"
+
+#: Seconds a child process may take to export and quantise the network (~10 s idle).
+BUILD_TIMEOUT_S = 600.0
 
 
 class Backend(enum.Enum):
@@ -483,15 +488,7 @@ def build_onnx_model(
             return cached.read_bytes()
         except OSError as exc:
             log.info("cannot read cached %s (%s); rebuilding", cached, exc)
-    net = inference_graph(model, transposed_deconv)
-    with tempfile.TemporaryDirectory(prefix="venibot-onnx-") as tmp:
-        fp32 = Path(tmp) / "fp32.onnx"
-        export_onnx(net, fp32)
-        out = fp32
-        if quantize:
-            out = Path(tmp) / "int8.onnx"
-            quantize_qdq(fp32, out, calibration, "image", exclude=_fp32_node_names)
-        data = out.read_bytes()
+    data = _build_in_child(model, quantize, calibration, transposed_deconv)
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
         tmp_path = cached.with_name(cached.name + f".{os.getpid()}.tmp")
@@ -500,6 +497,79 @@ def build_onnx_model(
     except OSError as exc:
         log.info("cannot write the model cache %s (%s); continuing without it", cache_dir, exc)
     return data
+
+
+def _build_onnx_bytes(
+    model: SemiResNeXtUnet, quantize: bool, calibration: np.ndarray | None, transposed_deconv: bool
+) -> bytes:
+    """Export (and quantise) the folded graph in this process; no cache."""
+    net = inference_graph(model, transposed_deconv)
+    with tempfile.TemporaryDirectory(prefix="venibot-onnx-") as tmp:
+        fp32 = Path(tmp) / "fp32.onnx"
+        export_onnx(net, fp32)
+        out = fp32
+        if quantize:
+            out = Path(tmp) / "int8.onnx"
+            quantize_qdq(fp32, out, calibration, "image", exclude=_fp32_node_names)
+        return out.read_bytes()
+
+
+def _build_in_child(
+    model: SemiResNeXtUnet, quantize: bool, calibration: np.ndarray | None, transposed_deconv: bool
+) -> bytes:
+    """:func:`_build_onnx_bytes` in a fresh Python process, else (it fails) in this one.
+
+    Export and calibration hold every activation of the calibration frames and the
+    exporter's own state: built in-process they raised the segmenter's peak resident memory
+    from 503 MB to 648 MB on a first run (empty cache; two AVX-512 cores, 2026-12-19), over
+    the 600 MB budget. The child takes the weights as safetensors and the frames as ``.npy``
+    (no pickle) and writes the ONNX file; the parent only reads it.
+    """
+    from safetensors.torch import save_file
+
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="venibot-build-") as tmp:
+        folder = Path(tmp)
+        try:
+            save_file(
+                {k: v.detach().contiguous() for k, v in model.state_dict().items()}, str(folder / "model.safetensors")
+            )
+            if quantize:
+                np.save(folder / "calibration.npy", np.ascontiguousarray(calibration, np.float32), allow_pickle=False)
+            root = str(Path(__file__).resolve().parents[2])
+            env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
+            cmd = [sys.executable, "-m", "app.segmentation.runtime", "build", str(folder)]
+            cmd += (["--quantize"] if quantize else []) + (["--transposed-deconv"] if transposed_deconv else [])
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=BUILD_TIMEOUT_S, env=env, cwd=root)
+            if proc.returncode == 0:
+                data = (folder / "model.onnx").read_bytes()
+                log.info("segmentation engine built in a child process in %.1f s", time.perf_counter() - t0)
+                return data
+            reason = f"exit {proc.returncode}: {proc.stderr.strip()[-300:]}"
+        except (OSError, subprocess.SubprocessError) as exc:
+            reason = str(exc)
+    log.warning("building the segmentation engine in a child process failed (%s); building in this one", reason)
+    return _build_onnx_bytes(model, quantize, calibration, transposed_deconv)
+
+
+def _child_main(argv: list[str]) -> int:
+    """``python -m app.segmentation.runtime build FOLDER [--quantize] [--transposed-deconv]``."""
+    import argparse
+
+    from safetensors.torch import load_file
+
+    parser = argparse.ArgumentParser(prog="python -m app.segmentation.runtime")
+    parser.add_argument("verb", choices=["build"])
+    parser.add_argument("folder", type=Path)
+    parser.add_argument("--quantize", action="store_true")
+    parser.add_argument("--transposed-deconv", action="store_true")
+    args = parser.parse_args(argv)
+    model = SemiResNeXtUnet()
+    model.load_state_dict(load_file(str(args.folder / "model.safetensors")), strict=True)
+    calibration = np.load(args.folder / "calibration.npy", allow_pickle=False) if args.quantize else None
+    data = _build_onnx_bytes(model.eval(), args.quantize, calibration, args.transposed_deconv)
+    (args.folder / "model.onnx").write_bytes(data)
+    return 0
 
 
 FrameRunner = Callable[[np.ndarray], np.ndarray]
@@ -513,28 +583,45 @@ class AdaptiveThreads:
     threads are fastest; when other processes load the cores, worker threads wait on each
     other and one thread wins (measured with ONNX Runtime at load ~5: p50 11.9 ms with one
     thread, 14.8 ms with two non-spinning, 18.3 ms with two spinning). Every
-    ``explore_every``-th frame runs on another model, so the choice follows the load;
-    outputs do not depend on the thread count beyond float rounding in the float layers.
+    ``explore_every``-th frame starts a probe of another model: two frames in a row on it,
+    of which only the second is timed, because the first run after a rest pays for waking
+    that model's threads and caches (measured on two AVX-512 cores: two threads 7.1 ms
+    steady, 7.3-9.5 ms on the first frame after 15 one-thread frames; timed cold, the
+    two-thread model could lose to one thread, 10.4-12.5 ms, and never win back).
+    Outputs do not depend on the thread count beyond float rounding in the float layers.
 
     Parameters
     ----------
     runners : dict of int to FrameRunner
         Thread count -> a one-frame runner.
+    explore_every : int
+        Frames between the starts of two probes (>= 3).
+    window : int
+        Timings per model whose median decides.
     """
 
     def __init__(self, runners: dict[int, FrameRunner], explore_every: int = 16, window: int = 8):
         if not runners:
             raise SegmentationError("AdaptiveThreads needs at least one runner")
+        if explore_every < 3:
+            raise SegmentationError(f"AdaptiveThreads explore_every must be >= 3, got {explore_every}")
         self.runners = dict(runners)
         self.threads = max(self.runners)  # start with the most threads
         self.explore_every = explore_every
         self._times: dict[int, list[float]] = {k: [] for k in self.runners}
         self._window = window
         self._count = 0
+        self._last: int | None = None  # the model of the previous frame
 
     def _median(self, k: int) -> float:
         t = self._times[k]
         return float(np.median(t)) if t else float("inf")
+
+    def _pick(self, keys: list[int]) -> int:
+        phase = self._count % self.explore_every  # frames are counted from 1
+        if len(keys) > 1 and phase in (self.explore_every - 1, 0):  # a probe: warm-up frame, timed frame
+            return keys[(keys.index(self.threads) + 1) % len(keys)]
+        return self.threads
 
     def __call__(self, batch: np.ndarray) -> np.ndarray:
         # The exported graph has a fixed batch of 1: run frame by frame (the live path is
@@ -543,13 +630,15 @@ class AdaptiveThreads:
         keys = sorted(self.runners)
         for i in range(batch.shape[0]):
             self._count += 1
-            use = self.threads
-            if len(keys) > 1 and self._count % self.explore_every == 0:
-                use = keys[(keys.index(self.threads) + 1) % len(keys)]
+            use = self._pick(keys)
             t0 = time.perf_counter()
             out[i] = self.runners[use](batch[i : i + 1])
+            elapsed = time.perf_counter() - t0
+            warm, self._last = self._last == use, use
+            if not warm:
+                continue  # the first frame after a switch: not a fair timing
             times = self._times[use]
-            times.append(time.perf_counter() - t0)
+            times.append(elapsed)
             del times[: -self._window]
             best = min(keys, key=self._median)
             if best != self.threads and self._median(best) < 0.9 * self._median(self.threads):
@@ -760,3 +849,7 @@ def make_runner(
                     f"segmentation back-end {candidate.value} cannot run here: {exc}; use --backend auto"
                 ) from None
     raise SegmentationError("no segmentation back-end works: " + "; ".join(failures))  # pragma: no cover
+
+
+if __name__ == "__main__":
+    sys.exit(_child_main(sys.argv[1:]))

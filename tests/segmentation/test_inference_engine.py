@@ -283,6 +283,26 @@ def test_fast_backend_agrees_with_eager_fp32(weights, frames, tmp_path, backend,
     assert any(tmp_path.glob(f"segmentation-{cached}-*.onnx"))
 
 
+def test_a_cache_miss_is_built_in_a_child_process(tmp_path, monkeypatch):
+    # The export's memory belongs to a child: the parent's own builder must not run, and
+    # the child's file is byte for byte what this process would have built.
+    m = _model(6)
+    expected = runtime._build_onnx_bytes(m, False, None, False)
+    calls = []
+    monkeypatch.setattr(runtime, "_build_onnx_bytes", lambda *a: calls.append(a) or b"")
+    data = runtime.build_onnx_model(m, quantize=False, cache_dir=tmp_path)
+    assert calls == [] and data == expected
+    assert [p.read_bytes() for p in tmp_path.glob("segmentation-onnx-fp32-*.onnx")] == [expected]
+
+
+def test_a_child_build_that_cannot_start_falls_back_to_this_process(tmp_path, monkeypatch, caplog):
+    monkeypatch.setattr(runtime.sys, "executable", str(tmp_path / "no-such-python"))
+    with caplog.at_level(logging.WARNING, logger="app.segmentation.runtime"):
+        data = runtime.build_onnx_model(_model(6), quantize=False, cache_dir=tmp_path)
+    assert data == runtime._build_onnx_bytes(_model(6), False, None, False)
+    assert "child process failed" in caplog.text
+
+
 def test_teacher_student_uncertainty(pair_weights, fp32_segmenter, frames):
     seg = Segmenter(pair_weights, backend="torch-fp32", uncertainty=True)
     assert seg.role == "teacher" and seg.partner_role == "student"
@@ -365,13 +385,59 @@ class _FakeRunner:
 
 def test_adaptive_threads_moves_to_the_faster_session():
     slow, fast = _FakeRunner(0.004, 0.25), _FakeRunner(0.0005, 0.75)
-    runner = runtime.AdaptiveThreads({2: slow, 1: fast}, explore_every=4, window=4)
+    runner = runtime.AdaptiveThreads({2: slow, 1: fast}, explore_every=6, window=4)
     assert runner.threads == 2
     out = runner(np.zeros((24, 1, 8, 8), np.float32))
     assert out.shape == (24, 8, 8)
     assert runner.threads == 1  # explored the one-thread session and kept it
     assert fast.calls > slow.calls
     assert set(np.unique(out)) <= {0.25, 0.75}
+
+
+class _ColdStartRunners:
+    """Runners sharing a clock: a call slower by ``cold_s`` whenever the previous call went elsewhere.
+
+    ``busy_calls`` first calls of runner 2 are slowed by ``busy_s`` (a burst of load from
+    another process), which drives the choice to one thread.
+    """
+
+    def __init__(self, warm_s, cold_s, busy_calls=0, busy_s=0.0):
+        self.warm_s, self.cold_s, self.busy_calls, self.busy_s = warm_s, cold_s, busy_calls, busy_s
+        self.last, self.calls = None, {1: 0, 2: 0}
+
+    def runner(self, key):
+        import time
+
+        def run(frame):
+            self.calls[key] += 1
+            delay = self.warm_s[key] + (self.cold_s if self.last not in (None, key) else 0.0)
+            if key == 2 and self.calls[2] <= self.busy_calls:
+                delay += self.busy_s
+            self.last = key
+            time.sleep(delay)
+            return np.full(frame.shape[2:], float(key), np.float32)
+
+        return run
+
+
+def test_adaptive_threads_times_a_probe_warm_and_wins_back_the_faster_session():
+    # Two threads 2 ms warm, one thread 6 ms; the first call after a switch costs 8 ms more.
+    # A burst of load makes two threads slow at first, so the runner moves to one thread;
+    # timed cold, two threads would look slower (10 ms) for ever after.
+    clock = _ColdStartRunners({2: 0.002, 1: 0.006}, cold_s=0.008, busy_calls=6, busy_s=0.03)
+    runner = runtime.AdaptiveThreads({2: clock.runner(2), 1: clock.runner(1)}, explore_every=5, window=3)
+    seen = []
+    for _ in range(60):
+        runner(np.zeros((1, 1, 4, 4), np.float32))
+        seen.append(runner.threads)
+    assert 1 in seen[:20]  # the burst moved it to one thread
+    assert seen[-1] == 2  # warm probes of two threads won it back
+    assert clock.calls[2] > clock.calls[1]
+
+
+def test_adaptive_threads_refuses_a_probe_interval_too_short_for_a_warm_up():
+    with pytest.raises(SegmentationError, match="explore_every"):
+        runtime.AdaptiveThreads({1: _FakeRunner(0, 0.0), 2: _FakeRunner(0, 0.0)}, explore_every=2)
 
 
 def test_int8_throughput_probe_measures_a_quantised_conv(monkeypatch):
