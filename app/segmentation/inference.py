@@ -45,6 +45,7 @@ import numpy as np
 from app.errors import SegmentationError, SourceError
 from app.imaging.intensity import IntensityMap
 from app.observe import Listeners
+from app.paths import resource
 from app.segmentation.grain import match_grain
 from app.segmentation.postprocess import (
     DEFAULT_CONFIG,
@@ -68,6 +69,11 @@ FRAME_SHAPE = (70, 70)
 CALIBRATION_FRAMES = 96
 #: Seed of the simulated calibration volunteers (kept apart from training / test seeds).
 CALIBRATION_SEED = 918_273
+#: The default calibration frames, ``simulated_calibration_frames()`` written once and
+#: shipped (``tests/segmentation/test_calibration_shipped.py --write``): every machine then
+#: quantises from the same frames (the simulator's floats, and so a few grey levels, differ
+#: between CPUs), and a launch need not run the simulator (~3 s and ~60 MB resident).
+CALIBRATION_FILE = resource("models", "calibration_frames.npz")
 
 
 @dataclass(frozen=True, slots=True)
@@ -263,6 +269,22 @@ def simulated_calibration_frames(n: int = CALIBRATION_FRAMES, seed: int = CALIBR
     return np.stack(frames[:n]).astype(np.uint8)
 
 
+def default_calibration_frames() -> np.ndarray:
+    """The shipped calibration frames (:data:`CALIBRATION_FILE`), (N, 70, 70) uint8.
+
+    A missing or unreadable file is logged and the same frames are simulated instead.
+    """
+    try:
+        with np.load(CALIBRATION_FILE, allow_pickle=False) as data:
+            frames = np.asarray(data["frames"])
+        if frames.ndim != 3 or frames.dtype != np.uint8 or frames.shape[0] < 1:
+            raise ValueError(f"'frames' is {frames.dtype} {frames.shape}, expected (N, H, W) uint8")
+        return frames
+    except (OSError, KeyError, ValueError) as exc:
+        log.warning("calibration frames %s unusable (%s); simulating them", CALIBRATION_FILE, exc)
+        return simulated_calibration_frames()
+
+
 class Segmenter:
     """Vein segmentation of single frames or a stream.
 
@@ -283,7 +305,8 @@ class Segmenter:
     config : PostprocessConfig
         Post-processing and reject thresholds.
     calibration_frames : ndarray, shape (N, H, W), optional
-        Frames for int8 calibration; default: :func:`simulated_calibration_frames`.
+        Frames for int8 calibration; default: the shipped ones
+        (:func:`default_calibration_frames`).
     cache_dir : str or Path, optional
         Cache of quantised models (default ``~/.cache/venibot``).
     threads : int, optional
@@ -354,7 +377,7 @@ class Segmenter:
 
         calib = None
         if runtime.needs_calibration(backend):
-            raw = calibration_frames if calibration_frames is not None else simulated_calibration_frames()
+            raw = calibration_frames if calibration_frames is not None else default_calibration_frames()
             calib = self._resize(np.asarray(raw, np.float32)).numpy()
         cache = Path(cache_dir) if cache_dir is not None else None
         self._runner, self.backend = runtime.make_runner(models[role], backend, calibration=calib, cache_dir=cache)

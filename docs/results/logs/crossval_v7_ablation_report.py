@@ -1,7 +1,9 @@
 """Mean teacher with and without its unlabeled term (λ2 = 1 vs 0), fold by fold, paired.
 
 Reads runs/crossval_v7_mt{,_l0}/foldK/results.json (same supervised model, same test frames)
-and writes docs/results/crossval_v7/ablation.json; prints a Markdown table. A fold whose run
+and writes docs/results/crossval_v7/ablation.json; prints a Markdown table. With
+``--prefix runs/crossval_v7_1200 --record docs/results/crossval_v7/ablation_1200.json`` (session
+21) it reads and writes the full-budget runs instead. A fold whose run
 folders are gone (runs/ is not in git; a new checkout starts without it) is taken as recorded
 in the previous ablation.json, and pooled from its per-fold means weighted by vein frames.
 """
@@ -22,9 +24,9 @@ def frame_dice(r: dict) -> np.ndarray:
     return np.nan_to_num(d[has], nan=0.0)
 
 
-def main(folds: list[int]) -> None:
+def main(folds: list[int], prefix: str = "runs/crossval_v7", record: str = "docs/results/crossval_v7/ablation.json") -> None:
     out, rng = {}, np.random.default_rng(0)
-    record = Path("docs/results/crossval_v7/ablation.json")
+    record = Path(record)
     recorded = json.loads(record.read_text()) if record.is_file() else {}
     with np.load("data/sim_cv_s0.npz") as d:
         volunteer, labeled = d["volunteer"], d["labeled"]
@@ -33,11 +35,11 @@ def main(folds: list[int]) -> None:
     )
     print("|---|---|---|---|")
     for k in folds:
-        if not Path(f"runs/crossval_v7_mt/fold{k}/results.json").is_file() and str(k) in recorded:
+        if not Path(f"{prefix}_mt/fold{k}/results.json").is_file() and str(k) in recorded:
             out[k] = dict(recorded[str(k)], source="recorded in an earlier ablation.json")
             print(f"| {k} | (as recorded earlier: run folders not in this checkout) | | |")
             continue
-        arms = {a: json.loads(Path(f"runs/crossval_v7_{a}/fold{k}/results.json").read_text()) for a in ("mt", "mt_l0")}
+        arms = {a: json.loads(Path(f"{prefix}_{a}/fold{k}/results.json").read_text()) for a in ("mt", "mt_l0")}
         out[k] = {}
         for row in ROWS:
             cells = []
@@ -74,7 +76,7 @@ def main(folds: list[int]) -> None:
         # The role each arm keeps (the better of teacher and student on validation).
         kept = {}
         for a in ("mt", "mt_l0"):
-            summary = Path(f"runs/crossval_v7_{a}/fold{k}/mean_teacher/summary.json")
+            summary = Path(f"{prefix}_{a}/fold{k}/mean_teacher/summary.json")
             if summary.is_file() and ("mt_" + json.loads(summary.read_text())["primary"]) in arms[a]:
                 kept[a] = "mt_" + json.loads(summary.read_text())["primary"]
         if len(kept) == 2:
@@ -98,9 +100,16 @@ def main(folds: list[int]) -> None:
               f"λ2 = 1 {pooled['kept_mt']['dice_mean']:.3f}, λ2 = 0 {pooled['kept_mt_l0']['dice_mean']:.3f} "
               f"({pooled['kept_mt']['n_frames']} vein frames); per-fold kept-role gains "
               + ", ".join(f"{g:+.3f}" for g in gains))  # fmt: skip
-    Path("docs/results/crossval_v7").mkdir(parents=True, exist_ok=True)
-    Path("docs/results/crossval_v7/ablation.json").write_text(json.dumps(out, indent=1))
+    record.parent.mkdir(parents=True, exist_ok=True)
+    record.write_text(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":
-    main([int(x) for x in (sys.argv[1:] or ["5"])])
+    args = sys.argv[1:]
+    opts = {}
+    for name in ("--prefix", "--record"):
+        if name in args:
+            i = args.index(name)
+            opts[name[2:]] = args[i + 1]
+            del args[i : i + 2]
+    main([int(x) for x in (args or ["5"])], **opts)
