@@ -527,6 +527,8 @@ def _build_in_child(
     """
     from safetensors.torch import save_file
 
+    if getattr(sys, "frozen", False) or not sys.executable:  # no Python interpreter to start
+        return _build_onnx_bytes(model, quantize, calibration, transposed_deconv)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="venibot-build-") as tmp:
         folder = Path(tmp)
