@@ -42,3 +42,7 @@ echo "done $(date -Is)"
 # 19:19, before any figure of folds 4, 3 or 2: fold 4's arms run at ~1.2 s a step (34 min), so
 # fold 3 ends ~20:35 and fold 2 could not end by 21:00: fold 2 cancelled (the waiter now runs
 # fold 3 only).
+# 20:37, after folds 4 and 3 (their figures read), before any figure of fold 2 at 1200: the
+# session had ~65 min left and a fold takes ~42 min here, so fold 2 was started after all
+# (`bash crossval_v7_mt_ablation_1200.sh 2`), the same steps and reading. Fold 2 is the fold
+# where the term cost DSC at 600 iterations.
