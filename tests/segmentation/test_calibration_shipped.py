@@ -23,11 +23,13 @@ from app.segmentation.inference import (
 def test_the_shipped_frames_are_the_simulators_calibration_set():
     shipped = default_calibration_frames()
     assert shipped.shape == (CALIBRATION_FRAMES, 70, 70) and shipped.dtype == np.uint8
-    # The simulator's floats differ a little between CPUs (AVX2 / AVX-512), so grey levels
-    # may differ by a level or two here and there; a changed simulator differs everywhere.
+    # The simulator's floats differ a little between CPUs (AVX2 / AVX-512): grey levels may
+    # differ by a level or two here and there, and a float near a threshold may change a
+    # frame or two outright; a changed simulator differs in every frame.
     fresh = simulated_calibration_frames()
-    close = np.abs(shipped.astype(int) - fresh.astype(int)) <= 2
-    assert close.mean() > 0.99, f"only {close.mean():.1%} of pixels within 2 grey levels: regenerate (--write)"
+    close = (np.abs(shipped.astype(int) - fresh.astype(int)) <= 2).mean(axis=(1, 2))
+    alike = float((close > 0.99).mean())
+    assert alike >= 0.9, f"only {alike:.0%} of the frames match a fresh simulation: regenerate (--write)"
 
 
 def test_a_segmenter_quantises_from_the_shipped_frames_without_simulating(monkeypatch, tmp_path):
