@@ -57,6 +57,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from app.errors import SegmentationError
+from app.paths import ROOT
 from app.segmentation.cpu import native_bf16
 from app.segmentation.model import INPUT_SIZE_PX, SemiResNeXtUnet
 
@@ -538,7 +539,7 @@ def _build_in_child(
             )
             if quantize:
                 np.save(folder / "calibration.npy", np.ascontiguousarray(calibration, np.float32), allow_pickle=False)
-            root = str(Path(__file__).resolve().parents[2])
+            root = str(ROOT)  # the checkout or install holding this `app` package
             env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
             cmd = [sys.executable, "-m", "app.segmentation.runtime", "build", str(folder)]
             cmd += (["--quantize"] if quantize else []) + (["--transposed-deconv"] if transposed_deconv else [])
