@@ -46,3 +46,6 @@ echo "done $(date -Is)"
 # session had ~65 min left and a fold takes ~42 min here, so fold 2 was started after all
 # (`bash crossval_v7_mt_ablation_1200.sh 2`), the same steps and reading. Fold 2 is the fold
 # where the term cost DSC at 600 iterations.
+# Session 22, 2026-12-19 21:18, before any figure of fold 1 at 1200: fold 1, the last fold not
+# ablated at the full budget, run with the same steps and reading
+# (`bash crossval_v7_mt_ablation_1200.sh 1`); the session has 180 min and a fold takes ~42 min.
