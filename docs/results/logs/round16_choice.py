@@ -4,16 +4,18 @@
 
 Each candidate is held to round 15's five conditions against round 12 (``round13_choice.conditions``);
 of those that meet all five, the one that finds the most pymust validation veins wins, ties
-to the higher val2 frame DSC. None: round 12 stays.
+to the higher val2 frame DSC. None: round 12 stays. ``INCUMBENT=round16`` in the environment
+applies the same rule against round 16 (round 17's, ``shipped_train_v17.sh``).
 """
 
 import json
+import os
 import sys
 
 import round13_choice
 from choice_checks import figures
 
-OLD = "round12"
+OLD = os.environ.get("INCUMBENT", "round12")
 
 
 def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str, out: str, *candidates: str) -> None:
