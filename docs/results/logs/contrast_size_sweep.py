@@ -15,7 +15,10 @@ grain matching on), one frame at a time as the GUI runs it:
 
 Reading, fixed before any figure: per cell the share of vein frames where a vein is found,
 the share accepted by the reject rule, mean DSC and centroid error over found frames; the
-vein-free frames masked and accepted. No threshold is tuned on it.
+vein-free frames masked and accepted. No threshold is tuned on it. Added after the first
+read of round 16 (the found masks at -10 dB were mostly wrong): the quality of the masks the
+reject rule *accepted* (mean DSC, how many under DSC 0.5, the largest centroid error), the
+figure that says whether the robot would have moved on a wrong mask.
 
     .venv/bin/python docs/results/logs/contrast_size_sweep.py OUT.json NAME=WEIGHTS [NAME=WEIGHTS ...]
 """
@@ -86,12 +89,16 @@ def score(seg: Segmenter, img: np.ndarray, truth: np.ndarray, centre: tuple[floa
 def summary(rows: list[dict]) -> dict:
     dsc = [r["dsc"] for r in rows if "dsc" in r]
     err = [r["error_px"] for r in rows if "error_px" in r]
+    acc = [r for r in rows if r["accepted"] and "dsc" in r]
     return {
         "frames": len(rows),
         "found": sum(r["found"] for r in rows),
         "accepted": sum(r["accepted"] for r in rows),
         "mean_dsc_found": float(np.mean(dsc)) if dsc else None,
         "mean_centroid_error_px_found": float(np.mean(err)) if err else None,
+        "mean_dsc_accepted": float(np.mean([r["dsc"] for r in acc])) if acc else None,
+        "accepted_dsc_under_0_5": sum(r["dsc"] < 0.5 for r in acc),
+        "max_centroid_error_px_accepted": max((r["error_px"] for r in acc), default=None),
     }
 
 
