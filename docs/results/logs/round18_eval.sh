@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Round-18 evaluation in the order of its choice rule (shipped_train_v18.sh): round 16 and the
+# Round-18 evaluation in the order of its choice rule (shipped_train_v18.sh): round 17 and the
 # five candidates on the validation sets; the choice; then the test figures and the faint-lumen
-# probe of round 16, the chosen file and `end`.
+# probe of round 17, the chosen file and `end`.
 set -euo pipefail
 cd /work/main
 P=.venv/bin/python
