@@ -43,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--weights",
         default=None,
-        help="weights .safetensors, or 'default' / 'simulator' / 'faint' for the shipped files (default: the shipped default)",
+        help="weights .safetensors, or 'default' / 'simulator' for the shipped files (default: the shipped default)",
     )
     p.add_argument(
         "--backend",

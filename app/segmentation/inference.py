@@ -292,7 +292,7 @@ class Segmenter:
     ----------
     weights : str or Path, optional
         Weights file (safetensors, :mod:`app.segmentation.weights`), or ``"default"`` /
-        ``"simulator"`` / ``"faint"`` for the shipped files (:data:`~app.segmentation.weights.SHIPPED_WEIGHTS`);
+        ``"simulator"`` for the shipped files (:data:`~app.segmentation.weights.SHIPPED_WEIGHTS`);
         default: the shipped ``resources/models/venibot_semi_resnext_unet.safetensors``.
     backend : str
         ``"auto"`` (fastest working, see :data:`app.segmentation.runtime.FALLBACK_CHAIN`) or

@@ -44,11 +44,8 @@ DEFAULT_WEIGHTS = resource("models", "venibot_semi_resnext_unet.safetensors")
 #: Shipped opt-in weights trained on the project's simulator alone: a little better on its
 #: frames, poor on anyone else's (see the model card).
 SIMULATOR_WEIGHTS = resource("models", "venibot_semi_resnext_unet_simulator.safetensors")
-#: Shipped opt-in weights fine-tuned further on filled (non-anechoic) lumens: finds more faint
-#: veins of other image models, misses more of the simulator's thin ones (see the model card).
-FAINT_WEIGHTS = resource("models", "venibot_semi_resnext_unet_faint.safetensors")
 #: Names that ``--weights`` and :class:`~app.segmentation.inference.Segmenter` accept for the shipped files.
-SHIPPED_WEIGHTS = {"default": DEFAULT_WEIGHTS, "simulator": SIMULATOR_WEIGHTS, "faint": FAINT_WEIGHTS}
+SHIPPED_WEIGHTS = {"default": DEFAULT_WEIGHTS, "simulator": SIMULATOR_WEIGHTS}
 #: Role used when a single model is saved.
 DEFAULT_ROLE = "model"
 
@@ -57,8 +54,8 @@ _ROLE_SEP = "/"
 
 def resolve_weights(weights: str | Path | None) -> Path:
     """The weights file for ``weights``: ``None`` or ``"default"`` gives the shipped default,
-    ``"simulator"`` the simulator-only file, ``"faint"`` the file for faint lumens; anything
-    else is a path (an existing file of that name wins over the shipped names)."""
+    ``"simulator"`` the simulator-only file; anything else is a path (an existing file of
+    that name wins over the shipped names)."""
     if weights is None:
         return DEFAULT_WEIGHTS
     if str(weights) in SHIPPED_WEIGHTS and not Path(weights).exists():

@@ -88,17 +88,14 @@ def test_shipped_names_resolve_and_a_real_file_of_that_name_wins(tmp_path, monke
     assert resolve_weights("elsewhere.safetensors") == Path("elsewhere.safetensors")
 
 
-def test_the_opt_in_faint_weights_find_filled_lumens(monkeypatch):
-    """Phantoms whose lumen is filled to 10-5 dB under the tissue around it, the family the
-    ``faint`` file was fine-tuned further on. Measured (torch-fp32, session 22): the faint file
-    finds 16 of these 24 (8 with DSC > 0.5), the default 9 (5)."""
+def test_the_default_weights_find_filled_lumens(monkeypatch):
+    """Phantoms whose lumen is filled to 10-5 dB under the tissue around it (the filled-lumen
+    family of the training data, an unused seed). Measured (torch-fp32, session 22): the
+    default (round 18) finds 16 of these 24, 9 with DSC > 0.5; round 17 found 9 (5)."""
     from app.imaging import phantom
     from app.segmentation.inference import Segmenter
     from app.segmentation.metrics import dice
-    from app.segmentation.weights import FAINT_WEIGHTS, resolve_weights
 
-    assert resolve_weights("faint") == FAINT_WEIGHTS and FAINT_WEIGHTS.is_file()
-    assert read_weights(FAINT_WEIGHTS)[1].roles == ("student", "teacher")
     fills, draw = [], phantom._draw_vessel
     monkeypatch.setattr(phantom, "_draw_vessel", lambda *a: fills.append(a[7]) or draw(*a))
     rng, frames = np.random.default_rng(515), []
@@ -107,7 +104,7 @@ def test_the_opt_in_faint_weights_find_filled_lumens(monkeypatch):
         image, mask = phantom.render_phantom(rng, lumen_fill=1.0)
         if fills and 10**-1.0 <= fills[0] < 10**-0.5:  # -10 ... -5 dB
             frames.append((image, mask))
-    seg = Segmenter("faint", backend="torch-fp32")
+    seg = Segmenter(DEFAULT_WEIGHTS, backend="torch-fp32")
     scores = [float(dice(seg.segment(image).mask, mask)) for image, mask in frames]
     assert sum(d > 0 for d in scores) >= 13 and sum(d > 0.5 for d in scores) >= 6, scores
 
