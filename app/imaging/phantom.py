@@ -132,6 +132,18 @@ def render_phantom(rng: np.random.Generator, lumen_fill: float = 0.0) -> tuple[n
     (``LUMEN_FILL_RANGE`` of the tissue echo) instead of anechoic; 0 draws exactly the
     random stream of earlier versions.
     """
+    image, mask, _ = render_phantom_with_fill(rng, lumen_fill)
+    return image, mask
+
+
+def render_phantom_with_fill(
+    rng: np.random.Generator, lumen_fill: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """:func:`render_phantom` (the same random stream), with the lumen's fill level.
+
+    The third value is the lumen's echo as a fraction of the tissue's around it (power;
+    0.0 for an anechoic lumen), ``None`` for a vein-free frame.
+    """
     rows, cols = FRAME_SHAPE
     depth_mm, width_mm = rng.uniform(16.0, 30.0), rng.uniform(10.0, 22.0)
     scale = rng.uniform(1.0, 2.0)  # render finer, then area-average: speckle size varies
@@ -144,6 +156,7 @@ def render_phantom(rng: np.random.Generator, lumen_fill: float = 0.0) -> tuple[n
         min_h = RESOLVE_MARGIN * (depth_mm / rows + _FWHM_PER_SIGMA * sigma_z_mm)
         min_w = RESOLVE_MARGIN * (width_mm / cols + _FWHM_PER_SIGMA * sigma_x_mm)
         vein = _place_vein(rng, depth_mm, width_mm, min_h, min_w)
+    fill = None
     if vein is not None:
         wall_mm = rng.uniform(0.08, 0.3) if rng.random() < 0.6 else 0.0
         wall = rng.uniform(1.3, 3.0)
@@ -171,7 +184,7 @@ def render_phantom(rng: np.random.Generator, lumen_fill: float = 0.0) -> tuple[n
     if vein is not None:
         xo, zo = _grid(rows, cols, depth_mm, width_mm)
         mask = (vein.radius(xo, zo) < 1.0).astype(np.uint8)
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8), mask
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8), mask, fill
 
 
 def phantom_dataset(

@@ -88,21 +88,18 @@ def test_shipped_names_resolve_and_a_real_file_of_that_name_wins(tmp_path, monke
     assert resolve_weights("elsewhere.safetensors") == Path("elsewhere.safetensors")
 
 
-def test_the_default_weights_find_filled_lumens(monkeypatch):
+def test_the_default_weights_find_filled_lumens():
     """Phantoms whose lumen is filled to 10-5 dB under the tissue around it (the filled-lumen
     family of the training data, an unused seed). Measured (torch-fp32, session 22): the
     default (round 18) finds 16 of these 24, 9 with DSC > 0.5; round 17 found 9 (5)."""
-    from app.imaging import phantom
+    from app.imaging.phantom import render_phantom_with_fill
     from app.segmentation.inference import Segmenter
     from app.segmentation.metrics import dice
 
-    fills, draw = [], phantom._draw_vessel
-    monkeypatch.setattr(phantom, "_draw_vessel", lambda *a: fills.append(a[7]) or draw(*a))
     rng, frames = np.random.default_rng(515), []
     while len(frames) < 24:
-        fills.clear()
-        image, mask = phantom.render_phantom(rng, lumen_fill=1.0)
-        if fills and 10**-1.0 <= fills[0] < 10**-0.5:  # -10 ... -5 dB
+        image, mask, fill = render_phantom_with_fill(rng, lumen_fill=1.0)
+        if fill is not None and 10**-1.0 <= fill < 10**-0.5:  # -10 ... -5 dB
             frames.append((image, mask))
     seg = Segmenter(DEFAULT_WEIGHTS, backend="torch-fp32")
     scores = [float(dice(seg.segment(image).mask, mask)) for image, mask in frames]

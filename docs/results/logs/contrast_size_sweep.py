@@ -59,19 +59,8 @@ def speckle_frame(rng: np.random.Generator, contrast_db: float | None, semi: flo
 
 def filled_phantom(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, float | None]:
     """A phantom with a filled lumen and its fill level (dB power), ``None`` when vein-free."""
-    drawn = []
-    draw = phantom._draw_vessel
-
-    def spy(*args, **kwargs):
-        drawn.append(kwargs.get("fill", args[7] if len(args) > 7 else 0.0))
-        return draw(*args, **kwargs)
-
-    phantom._draw_vessel = spy
-    try:
-        img, mask = phantom.render_phantom(rng, lumen_fill=1.0)
-    finally:
-        phantom._draw_vessel = draw
-    return img, mask.astype(bool), (10 * np.log10(drawn[0]) if drawn else None)
+    img, mask, fill = phantom.render_phantom_with_fill(rng, lumen_fill=1.0)
+    return img, mask.astype(bool), (10 * np.log10(fill) if fill is not None else None)
 
 
 def score(seg: Segmenter, img: np.ndarray, truth: np.ndarray, centre: tuple[float, float] | None = None) -> dict:
