@@ -1,0 +1,47 @@
+"""Apply the round-19 choice rule (shipped_train_v19.sh) to the evaluation JSONs.
+
+    .venv/bin/python docs/results/logs/round19_choice.py MULTIGRID.json VAL2.json EXTERNAL.json PYMUST.json PYMUST_VAL.json OUT.json CANDIDATE...
+
+Aimed at the in-domain targets: against round 18, a candidate passes when (1) its multi-grid
+validation mean DSC is at least round 18's - 0.005 and its failure + false-positive rate at most
+round 18's + 0.005, (2) its val2 frame DSC is above round 18's and its failure + false-positive
+rate no higher, (3) it finds at least round 18's pymust validation veins - 1 and masks no more
+vein-free ones, (4) it passes the pymust regression (>= 4 of 5 veins, no vein-free mask) and (5)
+its external phantom mean DSC is at least round 18's - 0.02. Of those passing, the highest val2
+frame DSC wins, ties to more pymust validation veins; none: round 18 stays.
+"""
+
+import json
+import sys
+
+import round13_choice
+from choice_checks import errors, figures, masked_vein_free
+
+OLD = "round18"
+
+
+def conditions(g: dict, v: dict, ext: dict, p: dict, q: dict, new: str) -> dict:
+    """The five conditions for candidate ``new`` against round 18."""
+    return {
+        "1_multigrid": g[new]["dice"] >= g[OLD]["dice"] - 0.005 and errors(g[new]) <= errors(g[OLD]) + 0.005,
+        "2_val2": v[new]["frame_dice"] > v[OLD]["frame_dice"] and errors(v[new]) <= errors(v[OLD]),
+        "3_pymust_val": q[new]["veins_found"] >= q[OLD]["veins_found"] - 1 and masked_vein_free(q[new]) <= masked_vein_free(q[OLD]),
+        "4_pymust": p[new]["veins_found"] >= 4 and masked_vein_free(p[new]) == 0,
+        "5_external": ext[new] >= ext[OLD] - 0.02,
+    }  # fmt: skip
+
+
+def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str, out: str, *candidates: str) -> None:
+    g, v, ext, p, q = round13_choice.read(multigrid, val2, external, pymust, pymust_val)
+    report = figures(g, v, p, q, ext, (OLD, *candidates))
+    report["conditions"] = {c: conditions(g, v, ext, p, q, c) for c in candidates}
+    passed = [c for c in candidates if all(report["conditions"][c].values())]
+    report["passed"] = passed
+    report["choice"] = max(passed, key=lambda c: (v[c]["frame_dice"], q[c]["veins_found"])) if passed else OLD
+    print(json.dumps(report, indent=1))
+    with open(out, "w") as f:
+        json.dump(report, f, indent=1)
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:7], *sys.argv[7:])
