@@ -29,6 +29,15 @@ THRESHOLDS = (0.5, 0.55, 0.6, 0.65, 0.7)
 PRESENCE = (0.5, 0.6, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95)
 
 
+def _score(masks: np.ndarray, truth: np.ndarray) -> dict:
+    s = summarize(score_frames(masks, truth)).to_dict()
+    return {
+        "dice": s["dice"]["mean"],
+        "failure_rate": s["failure_rate"],
+        "false_positive_rate": s["false_positive_rate"],
+    }
+
+
 def main(data: str, out: str, weights: str, role: str | None = None) -> None:
     torch.set_num_threads(2)
     d = np.load(data)
@@ -53,31 +62,12 @@ def main(data: str, out: str, weights: str, role: str | None = None) -> None:
                 m[i] = postprocess(np.clip(prob[k], 0, 1), config, contact=1.0).mask
                 if t == 0.5:
                     peak[k][i] = float(prob[k][m[i] > 0].max()) if m[i].any() else 0.0
-    report = {}
-    for (k, t), m in masks.items():
-        s = summarize(score_frames(m, truth)).to_dict()
-        r = {
-            "dice": s["dice"]["mean"],
-            "failure_rate": s["failure_rate"],
-            "false_positive_rate": s["false_positive_rate"],
-        }
-        report[f"{k} threshold {t}"] = r
-        print(
-            f"{k:9s} {t:.2f}  DSC {r['dice']:.4f}  failures {r['failure_rate']:.4f}  FP {r['false_positive_rate']:.4f}"
-        )
+    runs = {f"{k} threshold {t}": m for (k, t), m in masks.items()}
     for k in peak:
-        for t in PRESENCE:
-            m = masks[(k, 0.5)] * (peak[k] >= t)[:, None, None].astype(np.uint8)
-            s = summarize(score_frames(m, truth)).to_dict()
-            r = {
-                "dice": s["dice"]["mean"],
-                "failure_rate": s["failure_rate"],
-                "false_positive_rate": s["false_positive_rate"],
-            }
-            report[f"{k} presence {t}"] = r
-            print(
-                f"{k:9s} presence {t:.2f}  DSC {r['dice']:.4f}  failures {r['failure_rate']:.4f}  FP {r['false_positive_rate']:.4f}"
-            )
+        runs.update({f"{k} presence {t}": masks[(k, 0.5)] * (peak[k] >= t)[:, None, None] for t in PRESENCE})
+    report = {name: _score(m, truth) for name, m in runs.items()}
+    for name, r in report.items():
+        print(f"{name:27s} DSC {r['dice']:.4f}  failures {r['failure_rate']:.4f}  FP {r['false_positive_rate']:.4f}")
     with open(out, "w") as f:
         json.dump({"data": data, "weights": weights, "role": role, "results": report}, f, indent=1)
 
