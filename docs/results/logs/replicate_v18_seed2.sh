@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# A second replication of round 18 (session 23, 2026-12-20), written at 01:46 before any figure.
+# A second replication of round 18 (session 23, 2026-12-20), written at 01:44 before any figure.
 # Round 20 (seed 1) did not reproduce round 18 (seed 0); a third seed says how wide the spread
 # of this recipe is. Not a candidate: nothing is chosen from it. Round 18's command exactly,
 # from round 17, with --seed 2; read: its export on the six test sets and the pymust test set.
