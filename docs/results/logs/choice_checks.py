@@ -43,3 +43,15 @@ def write_choice(report: dict, conditions: dict, old: str, new: str, out: str) -
     print(json.dumps(report, indent=1))
     with open(out, "w") as f:
         json.dump(report, f, indent=1)
+
+
+def choose_best(report: dict, conditions: dict, old: str, key, out: str) -> None:
+    """Add the conditions, the candidates meeting all of them and the best of those by ``key``
+    (``old`` when none), print and write (the rules of rounds 16-20)."""
+    report["conditions"] = conditions
+    passed = [c for c in conditions if all(conditions[c].values())]
+    report["passed"] = passed
+    report["choice"] = max(passed, key=key) if passed else old
+    print(json.dumps(report, indent=1))
+    with open(out, "w") as f:
+        json.dump(report, f, indent=1)

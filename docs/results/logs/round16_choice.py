@@ -8,12 +8,11 @@ to the higher val2 frame DSC. None: round 12 stays. ``INCUMBENT=round16`` in the
 applies the same rule against round 16 (round 17's, ``shipped_train_v17.sh``).
 """
 
-import json
 import os
 import sys
 
 import round13_choice
-from choice_checks import figures
+from choice_checks import choose_best, figures
 
 OLD = os.environ.get("INCUMBENT", "round12")
 
@@ -21,13 +20,8 @@ OLD = os.environ.get("INCUMBENT", "round12")
 def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str, out: str, *candidates: str) -> None:
     g, v, ext, p, q = round13_choice.read(multigrid, val2, external, pymust, pymust_val)
     report = figures(g, v, p, q, ext, (OLD, *candidates))
-    report["conditions"] = {c: round13_choice.conditions(g, v, ext, p, q, OLD, c) for c in candidates}
-    passed = [c for c in candidates if all(report["conditions"][c].values())]
-    report["passed"] = passed
-    report["choice"] = max(passed, key=lambda c: (q[c]["veins_found"], v[c]["frame_dice"])) if passed else OLD
-    print(json.dumps(report, indent=1))
-    with open(out, "w") as f:
-        json.dump(report, f, indent=1)
+    conditions = {c: round13_choice.conditions(g, v, ext, p, q, OLD, c) for c in candidates}
+    choose_best(report, conditions, OLD, lambda c: (q[c]["veins_found"], v[c]["frame_dice"]), out)
 
 
 if __name__ == "__main__":

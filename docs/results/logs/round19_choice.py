@@ -11,11 +11,10 @@ its external phantom mean DSC is at least round 18's - 0.02. Of those passing, t
 frame DSC wins, ties to more pymust validation veins; none: round 18 stays.
 """
 
-import json
 import sys
 
 import round13_choice
-from choice_checks import errors, figures, masked_vein_free
+from choice_checks import choose_best, errors, figures, masked_vein_free
 
 OLD = "round18"
 
@@ -34,13 +33,8 @@ def conditions(g: dict, v: dict, ext: dict, p: dict, q: dict, new: str) -> dict:
 def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str, out: str, *candidates: str) -> None:
     g, v, ext, p, q = round13_choice.read(multigrid, val2, external, pymust, pymust_val)
     report = figures(g, v, p, q, ext, (OLD, *candidates))
-    report["conditions"] = {c: conditions(g, v, ext, p, q, c) for c in candidates}
-    passed = [c for c in candidates if all(report["conditions"][c].values())]
-    report["passed"] = passed
-    report["choice"] = max(passed, key=lambda c: (v[c]["frame_dice"], q[c]["veins_found"])) if passed else OLD
-    print(json.dumps(report, indent=1))
-    with open(out, "w") as f:
-        json.dump(report, f, indent=1)
+    rule = {c: conditions(g, v, ext, p, q, c) for c in candidates}
+    choose_best(report, rule, OLD, lambda c: (v[c]["frame_dice"], q[c]["veins_found"]), out)
 
 
 if __name__ == "__main__":
