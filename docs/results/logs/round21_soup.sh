@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Twenty-first round (session 24, 2026-12-20): no training, a weight average of round 18's three seeds.
-# Written at 02:40, before any figure of a soup.
+# Written at 02:27, before any figure of a soup.
 # Why: round 18's recipe run with seeds 0, 1 and 2 (round 18, round 20, replicate_v18_seed2)
 # gives test figures spread over 0.878-0.898 DSC and 63-112 missed veins; all three start
 # from round 17's student with lr <= 1e-4, so they lie in one basin, and a uniform average
