@@ -231,20 +231,51 @@ def intensity(x: torch.Tensor, params: IntensityParams, gen: torch.Generator) ->
     return v / 255.0
 
 
-def resize_frames(frames: np.ndarray | torch.Tensor, size_px: int = INPUT_SIZE_PX) -> torch.Tensor:
-    """Frames ``(N, H, W)`` uint8 (or float in [0, 255]) to a ``(N, 1, size, size)`` float32 batch in [0, 1].
+#: What of a frame the network sees. ``"full"``: the whole frame resized to 64 x 64 (the
+#: paper). ``"centre"``: the frame's centre ``64/70`` of each side, so a scanner frame of
+#: 70 x 70 reaches the network at its own scale, pixel for pixel, and a two-row lumen stays
+#: two rows (the outer 3 px of each side are not seen).
+FIELDS_OF_VIEW = ("full", "centre")
+#: Side of the scanner's frames (the probe's 70 x 70 grid), the scale ``"centre"`` keeps.
+SCANNER_SIDE_PX = 70
 
-    Bilinear with anti-aliasing; NaN/inf pixels become 0 (the post-processing rejects such
-    frames; training data is checked by the dataset reader).
+
+def view_window(shape_hw: tuple[int, int], view: str = "full", size_px: int = INPUT_SIZE_PX) -> tuple[slice, slice]:
+    """The rows and columns of a ``shape_hw`` frame that field of view ``view`` feeds the network.
 
     Raises
     ------
     SegmentationError
-        If ``frames`` is not 3-D.
+        If ``view`` is not one of :data:`FIELDS_OF_VIEW`.
+    """
+    h, w = int(shape_hw[0]), int(shape_hw[1])
+    if view == "full":
+        return slice(0, h), slice(0, w)
+    if view != "centre":
+        raise SegmentationError(f"field of view must be one of {FIELDS_OF_VIEW}, got {view!r}")
+    wh = min(h, max(1, round(h * size_px / SCANNER_SIDE_PX)))
+    ww = min(w, max(1, round(w * size_px / SCANNER_SIDE_PX)))
+    top, left = (h - wh) // 2, (w - ww) // 2
+    return slice(top, top + wh), slice(left, left + ww)
+
+
+def resize_frames(frames: np.ndarray | torch.Tensor, size_px: int = INPUT_SIZE_PX, view: str = "full") -> torch.Tensor:
+    """Frames ``(N, H, W)`` uint8 (or float in [0, 255]) to a ``(N, 1, size, size)`` float32 batch in [0, 1].
+
+    The field of view ``view`` (:data:`FIELDS_OF_VIEW`) of each frame, bilinear with
+    anti-aliasing; NaN/inf pixels become 0 (the post-processing rejects such frames;
+    training data is checked by the dataset reader).
+
+    Raises
+    ------
+    SegmentationError
+        If ``frames`` is not 3-D or ``view`` unknown.
     """
     t = torch.as_tensor(np.asarray(frames) if not isinstance(frames, torch.Tensor) else frames)
     if t.ndim != 3:
         raise SegmentationError(f"frames must be (N, H, W) grey images, got shape {tuple(t.shape)}")
+    rows, cols = view_window(tuple(t.shape[-2:]), view, size_px)
+    t = t[:, rows, cols]
     t = torch.nan_to_num(t.float(), nan=0.0, posinf=255.0, neginf=0.0).unsqueeze(1) / 255.0
     if t.shape[-2:] != (size_px, size_px):
         t = F.interpolate(t, size=(size_px, size_px), mode="bilinear", align_corners=False, antialias=True)
@@ -264,7 +295,7 @@ def _resize_matrix(n_in: int, n_out: int) -> np.ndarray:
     return np.ascontiguousarray(out[0, 0].numpy(), dtype=np.float32)
 
 
-def resize_frame(grey: np.ndarray, size_px: int = INPUT_SIZE_PX) -> np.ndarray:
+def resize_frame(grey: np.ndarray, size_px: int = INPUT_SIZE_PX, view: str = "full") -> np.ndarray:
     """One finite grey frame ``(H, W)`` (0-255) to a ``(1, 1, size, size)`` float32 batch in [0, 1].
 
     The same map as :func:`resize_frames` (anti-aliased bilinear is separable and linear,
@@ -273,6 +304,8 @@ def resize_frame(grey: np.ndarray, size_px: int = INPUT_SIZE_PX) -> np.ndarray:
     g = np.asarray(grey, np.float32)
     if g.ndim != 2:
         raise SegmentationError(f"frame must be an (H, W) grey image, got shape {g.shape}")
+    rows, cols = view_window(g.shape, view, size_px)
+    g = g[rows, cols]
     h, w = g.shape
     if max(h, w) > _MAX_MATRIX_SIDE_PX:  # the identity image would be large: resample in torch
         return resize_frames(g[None], size_px).numpy()
@@ -281,8 +314,10 @@ def resize_frame(grey: np.ndarray, size_px: int = INPUT_SIZE_PX) -> np.ndarray:
     return np.clip(g * np.float32(1.0 / 255.0), 0.0, 1.0, dtype=np.float32)[None, None]
 
 
-def resize_masks(masks: np.ndarray | torch.Tensor, size_px: int = INPUT_SIZE_PX, soft: bool = True) -> torch.Tensor:
-    """Masks ``(N, H, W)`` in {0, 1} to ``(N, 1, size, size)`` float32 targets.
+def resize_masks(
+    masks: np.ndarray | torch.Tensor, size_px: int = INPUT_SIZE_PX, soft: bool = True, view: str = "full"
+) -> torch.Tensor:
+    """Masks ``(N, H, W)`` in {0, 1} to ``(N, 1, size, size)`` float32 targets (field of view ``view``).
 
     ``soft=True`` (default) resamples exactly like the images (bilinear, anti-aliased), so
     a boundary pixel of the 64×64 target holds the vein's share of it. Trained on such
@@ -293,7 +328,8 @@ def resize_masks(masks: np.ndarray | torch.Tensor, size_px: int = INPUT_SIZE_PX,
     t = torch.as_tensor(np.asarray(masks) if not isinstance(masks, torch.Tensor) else masks)
     if t.ndim != 3:
         raise SegmentationError(f"masks must be (N, H, W), got shape {tuple(t.shape)}")
-    t = (t > 0).float().unsqueeze(1)
+    rows, cols = view_window(tuple(t.shape[-2:]), view, size_px)
+    t = (t[:, rows, cols] > 0).float().unsqueeze(1)
     if t.shape[-2:] != (size_px, size_px):
         t = F.interpolate(t, size=(size_px, size_px), mode="bilinear", align_corners=False, antialias=True)
         t = t.clamp(0.0, 1.0) if soft else (t >= 0.5).float()

@@ -4,7 +4,9 @@
 
 Eager fp32, each file's primary role, the frame resized to GRID x GRID exactly as in
 training (``resize_frames``), the probability resized back to the frame and the shipped
-post-processing at the frame's size. Reported per file, pooled over the DATA sets: DSC,
+post-processing at the frame's size. GRID ``crop64`` (added after the grid-72 figures were
+read) feeds the centre 64 x 64 of the frame at its own scale instead, the probability
+outside the crop 0. Reported per file, pooled over the DATA sets: DSC,
 failure and false-positive rates at the shipped threshold, then with a presence threshold
 (the kept mask dropped unless its peak probability reaches t): the trade each file offers
 between missed veins and false positives, so files are compared along it, not at one point.
@@ -25,7 +27,16 @@ from app.segmentation.weights import load_models
 PRESENCE = (0.5, 0.55, 0.6, 0.65, 0.7, 0.75, 0.8, 0.85, 0.9)
 
 
-def probabilities(model: torch.nn.Module, frames: np.ndarray, grid_px: int, batch: int = 50) -> np.ndarray:
+def probabilities(model: torch.nn.Module, frames: np.ndarray, grid: str, batch: int = 50) -> np.ndarray:
+    if grid == "crop64":
+        n, h, w = frames.shape
+        top, left = (h - 64) // 2, (w - 64) // 2
+        out = np.zeros(frames.shape, np.float32)
+        out[:, top : top + 64, left : left + 64] = probabilities(
+            model, frames[:, top : top + 64, left : left + 64], "64"
+        )
+        return out
+    grid_px = int(grid)
     out = []
     with torch.inference_mode():
         for i in range(0, frames.shape[0], batch):
@@ -63,14 +74,14 @@ def main(out: str, *args: str) -> None:
         path, _, grid = rest.partition("@")
         models = load_models(path)
         model = models[next(iter(models))].eval()
-        prob = probabilities(model, frames, int(grid))
+        prob = probabilities(model, frames, grid)
         masks = np.zeros_like(truth)
         peak = np.zeros(frames.shape[0])
         for i in range(frames.shape[0]):
             masks[i] = postprocess(prob[i], DEFAULT_CONFIG, contact=1.0).mask
             peak[i] = float(prob[i][masks[i] > 0].max()) if masks[i].any() else 0.0
         rows = {f"presence {t}": score(masks * (peak >= t)[:, None, None], truth) for t in PRESENCE}
-        report["files"][name] = {"weights": path, "grid_px": int(grid), "results": rows}
+        report["files"][name] = {"weights": path, "grid": grid, "results": rows}
         for k, r in rows.items():
             print(
                 f"{name:10s} @{grid} {k:13s} DSC {r['dice']:.4f}  failures {r['failure_rate']:.4f}  FP {r['false_positive_rate']:.4f}",

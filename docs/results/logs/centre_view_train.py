@@ -1,0 +1,31 @@
+"""``venibot train`` with the network fed the frame's centre at its own scale (session 24).
+
+    .venv/bin/python docs/results/logs/centre_view_train.py TRAIN-ARGS...
+
+The trainer unchanged except that frames and targets reach the network through field of
+view ``"centre"`` (:func:`app.segmentation.augment.view_window`: the centre 64 x 64 of a
+70 x 70 frame, pixel for pixel) instead of the paper's resize of the whole frame; its own
+validation runs the same way. The exported file records ``field_of_view: centre``
+(``mark_view.py``) so the engine feeds it the same way.
+"""
+
+import functools
+import sys
+import types
+
+from app.cli import main as cli_main
+from app.segmentation import augment, training
+
+
+def view_module(view: str) -> types.ModuleType:
+    """``app.segmentation.augment`` with its resizing functions bound to field of view ``view``."""
+    shim = types.ModuleType("augment_view")
+    shim.__dict__.update(vars(augment))
+    shim.resize_frames = functools.partial(augment.resize_frames, view=view)
+    shim.resize_masks = functools.partial(augment.resize_masks, view=view)
+    return shim
+
+
+if __name__ == "__main__":
+    training.aug = view_module("centre")
+    sys.exit(cli_main(["train", *sys.argv[1:]]))
