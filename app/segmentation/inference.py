@@ -31,6 +31,8 @@ Views observe a Segmenter with :meth:`Segmenter.subscribe` (called with every re
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 import logging
 import math
 import threading
@@ -285,6 +287,34 @@ def default_calibration_frames() -> np.ndarray:
         return simulated_calibration_frames()
 
 
+def file_config(info: dict, path: object = "weights") -> PostprocessConfig:
+    """:data:`DEFAULT_CONFIG` with a weights file's validated post-processing values.
+
+    Raises
+    ------
+    WeightsError
+        If the file's ``info["postprocess"]`` is not a mapping of known, valid fields.
+    """
+    from app.errors import WeightsError
+
+    values = info.get("postprocess", {})
+    known = {f.name for f in dataclasses.fields(PostprocessConfig)}
+    if not isinstance(values, dict) or not set(values) <= known:
+        raise WeightsError(f"{path}: info postprocess must map fields of PostprocessConfig, got {values!r}")
+    try:
+        return dataclasses.replace(DEFAULT_CONFIG, **values)
+    except (TypeError, ValueError) as exc:
+        raise WeightsError(f"{path}: info postprocess is invalid: {exc}") from None
+
+
+def _place(a: np.ndarray, window: tuple[slice, slice], shape_hw: tuple[int, int]) -> np.ndarray:
+    """A map of the network's field of view into a frame of ``shape_hw``, 0 outside the window."""
+    rows, cols = window
+    out = np.zeros(shape_hw, a.dtype)
+    out[rows, cols] = a
+    return out
+
+
 class Segmenter:
     """Vein segmentation of single frames or a stream.
 
@@ -302,8 +332,13 @@ class Segmenter:
     uncertainty : bool
         Also run the other of teacher/student and report their disagreement (doubles the
         network time). Ignored, with a log line, when the file has one model.
-    config : PostprocessConfig
-        Post-processing and reject thresholds.
+    config : PostprocessConfig, optional
+        Post-processing and reject thresholds; default :data:`DEFAULT_CONFIG` with the
+        values the weights file was validated with (its ``info["postprocess"]``, e.g.
+        ``presence_threshold``) in place.
+    field_of_view : str, optional
+        What of each frame the network sees (:data:`app.segmentation.augment.FIELDS_OF_VIEW`);
+        default: the file's ``info["field_of_view"]``, else ``"full"`` (the paper's resize).
     calibration_frames : ndarray, shape (N, H, W), optional
         Frames for int8 calibration; default: the shipped ones
         (:func:`default_calibration_frames`).
@@ -331,7 +366,8 @@ class Segmenter:
         backend: str = "auto",
         role: str | None = None,
         uncertainty: bool = False,
-        config: PostprocessConfig = DEFAULT_CONFIG,
+        config: PostprocessConfig | None = None,
+        field_of_view: str | None = None,
         calibration_frames: np.ndarray | None = None,
         cache_dir: str | Path | None = None,
         threads: int | None = None,
@@ -341,7 +377,7 @@ class Segmenter:
 
         from app.errors import WeightsError
         from app.segmentation import runtime
-        from app.segmentation.augment import resize_frame, resize_frames
+        from app.segmentation.augment import FIELDS_OF_VIEW, resize_frame, resize_frames, view_window
         from app.segmentation.model import SemiResNeXtUnet
         from app.segmentation.weights import read_weights, resolve_weights
 
@@ -359,13 +395,19 @@ class Segmenter:
             model.load_state_dict(state_dicts[name], strict=True)
             models[name] = model.eval()
         del state_dicts
+        view = field_of_view if field_of_view is not None else info.info.get("field_of_view", "full")
+        if view not in FIELDS_OF_VIEW:
+            source = "field_of_view" if field_of_view is not None else f"{path}: info field_of_view"
+            raise SegmentationError(f"{source} must be one of {FIELDS_OF_VIEW}, got {view!r}")
         self.weights_path = str(path)
         self.weights_info = info
         self.role = role
-        self.config = config
+        self.field_of_view = view
+        self.config = config if config is not None else file_config(info.info, path)
         self.grain_matching = bool(grain_matching)
-        self._resize = resize_frames  # batches (calibration)
-        self._resize_one = resize_frame  # the live path: the same map, no torch thread pool
+        self._resize = functools.partial(resize_frames, view=view)  # batches (calibration)
+        self._resize_one = functools.partial(resize_frame, view=view)  # the live path: no torch thread pool
+        self._window = functools.partial(view_window, view=view, size_px=NET_SIZE_PX)
         self._lock = threading.Lock()
         self._listeners: Listeners[SegmentationResult] = Listeners("segmentation")
         self._notes_logged: set[str] = set()
@@ -450,6 +492,14 @@ class Segmenter:
 
     # -- segmentation ----------------------------------------------------------------
 
+    def _to_frame(self, a64: np.ndarray, shape_hw: tuple[int, int]) -> np.ndarray:
+        """A network-grid map onto a frame of ``shape_hw`` through the field of view, in [0, 1]."""
+        if self.field_of_view == "full":
+            return np.clip(_to_input_size(a64, shape_hw), 0.0, 1.0)
+        window = self._window(shape_hw)
+        win_hw = (window[0].stop - window[0].start, window[1].stop - window[1].start)
+        return _place(np.clip(_to_input_size(a64, win_hw), 0.0, 1.0), window, shape_hw)
+
     def segment(self, image: np.ndarray) -> SegmentationResult:
         """Segment one frame.
 
@@ -520,8 +570,8 @@ class Segmenter:
             disagreement = np.abs(prob64 - self._partner(batch)[0])
         t2 = time.perf_counter()
         contact = contact_fraction(grey, self.config.dark_column_grey)
-        prob = np.clip(_to_input_size(prob64, shape), 0.0, 1.0)
-        unc = None if disagreement is None else np.clip(_to_input_size(disagreement, shape), 0.0, 1.0)
+        prob = self._to_frame(prob64, shape)
+        unc = None if disagreement is None else self._to_frame(disagreement, shape)
         work = delineation_shape(shape)
         pp = None
         if work != (NET_SIZE_PX, NET_SIZE_PX):
@@ -529,14 +579,23 @@ class Segmenter:
             # chain on the upsampled probabilities draws the boundary between the network's
             # pixels instead of resampling a 64 x 64 mask. Where it finds nothing, a vein
             # found at 64 x 64 still counts.
-            prob_w = prob if work == shape else np.clip(_to_input_size(prob64, work), 0.0, 1.0)
-            unc_w = unc if work == shape or unc is None else np.clip(_to_input_size(disagreement, work), 0.0, 1.0)
+            prob_w = prob if work == shape else self._to_frame(prob64, work)
+            unc_w = unc if work == shape or unc is None else self._to_frame(disagreement, work)
             pp = postprocess(prob_w, self.config, disagreement=unc_w, contact=contact)
             mask, centroid = pp.mask, pp.centroid_px
         if pp is None or pp.centroid_px is None:
             coarse = postprocess(prob64, self.config, disagreement=disagreement, contact=contact)
-            if pp is None or coarse.centroid_px is not None:
+            if (pp is None or coarse.centroid_px is not None) and self.field_of_view == "full":
                 pp, work, mask, centroid = coarse, (NET_SIZE_PX, NET_SIZE_PX), coarse.mask, coarse.centroid_px
+            elif pp is None or coarse.centroid_px is not None:  # the window's grid, placed in the frame
+                window = self._window(shape)
+                win_hw = (window[0].stop - window[0].start, window[1].stop - window[1].start)
+                pp, work = coarse, shape
+                mask = _place(_mask_to_input_size(coarse.mask, win_hw), window, shape)
+                centroid = None
+                if coarse.centroid_px is not None:
+                    cx, cy = _map_centroid(coarse.centroid_px, win_hw)
+                    centroid = (cx + window[1].start, cy + window[0].start)
         if work != shape:
             grid_px = max(work)
             mask = _mask_to_input_size(mask, shape)

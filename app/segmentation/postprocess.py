@@ -107,6 +107,10 @@ class PostprocessConfig:
         Column mean grey level (0-255) below which a column counts as air.
     max_disagreement : float
         Mean teacher/student disagreement inside the mask at which ``agreement`` is 0.
+    presence_threshold : float
+        Peak vein probability the kept component must reach to count as a vein at all; one
+        that stays under it is dropped (``NO_VEIN``). 0 (default) disables the check; a
+        weights file may carry the value it was validated with (``Segmenter``).
     """
 
     threshold: float = 0.5
@@ -123,8 +127,13 @@ class PostprocessConfig:
     max_disagreement: float = 0.5
     min_contact_fraction: float = 0.85
     dark_column_grey: float = 12.0
+    presence_threshold: float = 0.0
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.presence_threshold, int | float) and 0.0 <= self.presence_threshold < 1.0):
+            raise ValueError(
+                f"PostprocessConfig.presence_threshold must lie in [0, 1), got {self.presence_threshold!r}"
+            )
         if not (0.0 <= self.min_contact_fraction <= 1.0):
             raise ValueError(
                 f"PostprocessConfig.min_contact_fraction must lie in [0, 1], got {self.min_contact_fraction!r}"
@@ -384,6 +393,8 @@ def postprocess(
     if area_px == 0:
         return _empty(shape, Verdict.NO_VEIN)
     inside = mask.astype(bool)
+    if config.presence_threshold > 0.0 and float(prob[inside].max()) < config.presence_threshold:
+        return _empty(shape, Verdict.NO_VEIN)
 
     mean_in = float(prob[inside].mean())
     margin = min(max((mean_in - config.threshold) / (1.0 - config.threshold), 0.0), 1.0)

@@ -1126,11 +1126,9 @@ def evaluate_weights(
     from app.imaging.dataset import load_dataset
     from app.segmentation.inference import Segmenter
     from app.segmentation.metrics import evaluate
-    from app.segmentation.postprocess import DEFAULT_CONFIG
-
-    cfg = DEFAULT_CONFIG if postprocess_config is None else postprocess_config
     ds = load_dataset(dataset)
-    seg = Segmenter(weights, backend=backend, role=role, config=cfg)
+    seg = Segmenter(weights, backend=backend, role=role, config=postprocess_config)
+    cfg = seg.config  # the file's validated values unless one was given
     n = len(ds)
     pred = np.zeros(ds.masks.shape, np.uint8)
     cent = np.full((n, 2), np.nan)
@@ -1145,7 +1143,9 @@ def evaluate_weights(
     o = evaluate(pred, ds.masks, ds.volunteer, pred_centroids_px=cent, true_centroids_px=true_c, accepted=acc).overall
     return {
         "weights": str(weights), "dataset": str(dataset), "role": seg.role, "backend": seg.backend.value,
-        "postprocess": {"open_kernel_px": cfg.open_kernel_px, "close_kernel_px": cfg.close_kernel_px},
+        "postprocess": {"open_kernel_px": cfg.open_kernel_px, "close_kernel_px": cfg.close_kernel_px,
+                        "presence_threshold": cfg.presence_threshold},
+        "field_of_view": seg.field_of_view,
         "dice": o.dice.mean, "dice_std": o.dice.std, "failure_rate": o.failure_rate,
         "centroid_error_px": o.centroid_error_px.mean, "centroid_error_detected_px": o.centroid_error_detected_px.mean,
         "false_positive_rate": o.false_positive_rate, "acceptance_rate": o.acceptance_rate,
