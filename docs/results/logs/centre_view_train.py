@@ -5,7 +5,7 @@
 The trainer unchanged except that frames and targets reach the network through field of
 view ``"centre"`` (:func:`app.segmentation.augment.view_window`: the centre 64 x 64 of a
 70 x 70 frame, pixel for pixel) instead of the paper's resize of the whole frame; its own
-validation runs the same way. The exported file records ``field_of_view: centre``
+validation runs the same way, its probabilities placed back in the frame's window. The exported file records ``field_of_view: centre``
 (``mark_view.py``) so the engine feeds it the same way.
 """
 
@@ -23,6 +23,16 @@ def view_module(view: str) -> types.ModuleType:
     shim.__dict__.update(vars(augment))
     shim.resize_frames = functools.partial(augment.resize_frames, view=view)
     shim.resize_masks = functools.partial(augment.resize_masks, view=view)
+
+    def upsample_probabilities(prob, shape_px):
+        # The view's probabilities onto the whole frame: resized to the window, 0 outside it.
+        rows, cols = augment.view_window(shape_px, view)
+        inner = augment.upsample_probabilities(prob, (rows.stop - rows.start, cols.stop - cols.start))
+        out = inner.new_zeros((inner.shape[0], *shape_px))
+        out[:, rows, cols] = inner
+        return out
+
+    shim.upsample_probabilities = upsample_probabilities
     return shim
 
 
