@@ -5,14 +5,17 @@ that agrees with eager fp32 (:mod:`app.segmentation.runtime`), and turns each fr
 a :class:`SegmentationResult`:
 
 1. **preprocess** - colour -> grey (one note per Segmenter), then exactly the training
-   transform (:func:`app.segmentation.augment.resize_frames`: /255, bilinear anti-aliased
-   resize to 64 x 64; per frame the same linear map as two matrix products,
+   transform (:func:`app.segmentation.augment.resize_frames`: /255, the file's field of
+   view - the whole frame (the paper) or its centre at the scanner's scale, see
+   :func:`~app.segmentation.augment.view_window` - bilinear anti-aliased resize to 64 x 64;
+   per frame the same linear map as two matrix products,
    :func:`~app.segmentation.augment.resize_frame`); a frame whose speckle is far finer
    than the simulator's is then smoothed to its grain, its grey levels moved to the
    simulator's median (:mod:`app.segmentation.grain`);
 2. **network** -> vein probability at 64 x 64;
 3. **post-process** (:func:`app.segmentation.postprocess.postprocess`: binarize, opening,
-   closing, largest component, mean-pixel centroid, confidence/reject) on the
+   closing, largest component, the file's presence threshold, mean-pixel centroid,
+   confidence/reject) on the
    probabilities upsampled to the frame's own size, for frames up to 128 px a side; where
    that finds no vein, and for larger frames, at 64 x 64, with the mask resampled to the
    frame and the centroid mapped through pixel centres, ``x_in = (x_64 + 0.5) * W / 64 - 0.5``.

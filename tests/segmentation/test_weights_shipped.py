@@ -36,8 +36,9 @@ def probe_frames() -> np.ndarray:
 
 def pooled_probabilities(role: str | None = None) -> np.ndarray:
     model = load_model(DEFAULT_WEIGHTS, role=role)
+    view = read_weights(DEFAULT_WEIGHTS)[1].info.get("field_of_view", "full")
     with torch.no_grad():
-        p = vein_probability(model(aug.resize_frames(probe_frames())))
+        p = vein_probability(model(aug.resize_frames(probe_frames(), view=view)))
     return torch.nn.functional.avg_pool2d(p.unsqueeze(1), 8)[:, 0].numpy().astype(np.float64)
 
 
@@ -131,3 +132,4 @@ def test_the_default_weights_find_veins_of_an_independent_simulator():
     plain, matched = scores[False], scores[True]
     assert sum(s > 0.6 for s in plain) >= 4 and np.mean(plain[1:]) > 0.8
     assert all(s > 0.3 for s in matched) and np.mean(matched) > 0.8 and np.mean(matched) > np.mean(plain)
+
