@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from test_inference_engine import dark_disk_frame, oracle  # the same frames and oracle network
 
 from app.errors import SegmentationError, WeightsError
 from app.segmentation.augment import resize_frame, resize_frames, resize_masks, view_window
@@ -11,18 +12,6 @@ from app.segmentation.inference import Segmenter, file_config
 from app.segmentation.model import build_model
 from app.segmentation.postprocess import DEFAULT_CONFIG, PostprocessConfig, Verdict, postprocess
 from app.segmentation.weights import save_weights
-
-
-def dark_disk_frame(shape, center_xy, radius):
-    yy, xx = np.mgrid[: shape[0], : shape[1]]
-    img = np.full(shape, 200, np.uint8)
-    img[(xx - center_xy[0]) ** 2 + (yy - center_xy[1]) ** 2 <= radius**2] = 10
-    return img
-
-
-def oracle(batch):
-    """Probability = darkness, so the mapping around the network is checked exactly."""
-    return (1.0 - batch[:, 0]).astype(np.float32)
 
 
 @pytest.fixture(scope="module")

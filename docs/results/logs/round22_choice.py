@@ -15,20 +15,17 @@ ties to the higher val2 frame DSC; none: round 18 stays.
 import sys
 
 import round13_choice
-from choice_checks import choose_best, errors, figures, masked_vein_free
+import round19_choice
+from choice_checks import choose_best, figures
 
-OLD = "round18"
+OLD = round19_choice.OLD
 
 
 def conditions(g: dict, v: dict, ext: dict, p: dict, q: dict, new: str) -> dict:
-    """The five conditions for candidate ``new`` against round 18."""
-    return {
-        "1_multigrid": g[new]["dice"] >= g[OLD]["dice"] - 0.005 and errors(g[new]) <= errors(g[OLD]) + 0.005,
-        "2_val2_targets": v[new]["targets_met"] > v[OLD]["targets_met"],
-        "3_pymust_val": q[new]["veins_found"] >= q[OLD]["veins_found"] - 1 and masked_vein_free(q[new]) <= masked_vein_free(q[OLD]),
-        "4_pymust": p[new]["veins_found"] >= 4 and masked_vein_free(p[new]) == 0,
-        "5_external": ext[new] >= ext[OLD] - 0.02,
-    }  # fmt: skip
+    """The five conditions for candidate ``new`` against round 18: round 19's, with (2) on val2 targets."""
+    base = round19_choice.conditions(g, v, ext, p, q, new)
+    targets = v[new]["targets_met"] > v[OLD]["targets_met"]
+    return {("2_val2_targets" if k == "2_val2" else k): (targets if k == "2_val2" else x) for k, x in base.items()}
 
 
 def main(multigrid: str, val2: str, external: str, pymust: str, pymust_val: str, out: str, *candidates: str) -> None:
