@@ -47,7 +47,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from app.errors import SegmentationError, SourceError
+from app.errors import SegmentationError, SourceError, WeightsError
 from app.imaging.intensity import IntensityMap
 from app.observe import Listeners
 from app.paths import resource
@@ -298,8 +298,6 @@ def file_config(info: dict, path: object = "weights") -> PostprocessConfig:
     WeightsError
         If the file's ``info["postprocess"]`` is not a mapping of known, valid fields.
     """
-    from app.errors import WeightsError
-
     values = info.get("postprocess", {})
     known = {f.name for f in dataclasses.fields(PostprocessConfig)}
     if not isinstance(values, dict) or not set(values) <= known:
@@ -310,11 +308,14 @@ def file_config(info: dict, path: object = "weights") -> PostprocessConfig:
         raise WeightsError(f"{path}: info postprocess is invalid: {exc}") from None
 
 
+def _window_hw(window: tuple[slice, slice]) -> tuple[int, int]:
+    return window[0].stop - window[0].start, window[1].stop - window[1].start
+
+
 def _place(a: np.ndarray, window: tuple[slice, slice], shape_hw: tuple[int, int]) -> np.ndarray:
     """A map of the network's field of view into a frame of ``shape_hw``, 0 outside the window."""
-    rows, cols = window
     out = np.zeros(shape_hw, a.dtype)
-    out[rows, cols] = a
+    out[window] = a
     return out
 
 
@@ -378,7 +379,6 @@ class Segmenter:
     ) -> None:
         import torch
 
-        from app.errors import WeightsError
         from app.segmentation import runtime
         from app.segmentation.augment import FIELDS_OF_VIEW, resize_frame, resize_frames, view_window
         from app.segmentation.model import SemiResNeXtUnet
@@ -500,8 +500,7 @@ class Segmenter:
         if self.field_of_view == "full":
             return np.clip(_to_input_size(a64, shape_hw), 0.0, 1.0)
         window = self._window(shape_hw)
-        win_hw = (window[0].stop - window[0].start, window[1].stop - window[1].start)
-        return _place(np.clip(_to_input_size(a64, win_hw), 0.0, 1.0), window, shape_hw)
+        return _place(np.clip(_to_input_size(a64, _window_hw(window)), 0.0, 1.0), window, shape_hw)
 
     def segment(self, image: np.ndarray) -> SegmentationResult:
         """Segment one frame.
@@ -592,7 +591,7 @@ class Segmenter:
                 pp, work, mask, centroid = coarse, (NET_SIZE_PX, NET_SIZE_PX), coarse.mask, coarse.centroid_px
             elif pp is None or coarse.centroid_px is not None:  # the window's grid, placed in the frame
                 window = self._window(shape)
-                win_hw = (window[0].stop - window[0].start, window[1].stop - window[1].start)
+                win_hw = _window_hw(window)
                 pp, work = coarse, shape
                 mask = _place(_mask_to_input_size(coarse.mask, win_hw), window, shape)
                 centroid = None

@@ -9,9 +9,10 @@ validation runs the same way, its probabilities placed back in the frame's windo
 (``mark_view.py``) so the engine feeds it the same way.
 """
 
-import functools
 import sys
 import types
+
+from grid72_train import bound_augment
 
 from app.cli import main as cli_main
 from app.segmentation import augment, training
@@ -19,10 +20,7 @@ from app.segmentation import augment, training
 
 def view_module(view: str) -> types.ModuleType:
     """``app.segmentation.augment`` with its resizing functions bound to field of view ``view``."""
-    shim = types.ModuleType("augment_view")
-    shim.__dict__.update(vars(augment))
-    shim.resize_frames = functools.partial(augment.resize_frames, view=view)
-    shim.resize_masks = functools.partial(augment.resize_masks, view=view)
+    shim = bound_augment(view=view)
 
     def upsample_probabilities(prob, shape_px):
         # The view's probabilities onto the whole frame: resized to the window, 0 outside it.

@@ -22,15 +22,15 @@ from app.segmentation import augment, training
 GRID_PX = 72
 
 
-def grid_module(size_px: int) -> types.ModuleType:
-    """``app.segmentation.augment`` with its resizing functions bound to ``size_px``."""
-    shim = types.ModuleType("augment_grid")
+def bound_augment(**resize_kwargs) -> types.ModuleType:
+    """``app.segmentation.augment`` with ``resize_frames`` / ``resize_masks`` bound to ``resize_kwargs``."""
+    shim = types.ModuleType("augment_bound")
     shim.__dict__.update(vars(augment))
-    shim.resize_frames = functools.partial(augment.resize_frames, size_px=size_px)
-    shim.resize_masks = functools.partial(augment.resize_masks, size_px=size_px)
+    shim.resize_frames = functools.partial(augment.resize_frames, **resize_kwargs)
+    shim.resize_masks = functools.partial(augment.resize_masks, **resize_kwargs)
     return shim
 
 
 if __name__ == "__main__":
-    training.aug = grid_module(GRID_PX)
+    training.aug = bound_augment(size_px=GRID_PX)
     sys.exit(cli_main(["train", *sys.argv[1:]]))
