@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# The CI's tests of the default weights file run with each candidate in its place (session 25).
+#   bash docs/results/logs/ci_tests_as_default.sh OUT.json NAME=WEIGHTS ...
+# Writes {name: {"passed": bool, "summary": pytest's last line}} (default_as.py rebinds the default).
+set -uo pipefail
+cd /work/main
+out=$1; shift
+TESTS="tests/segmentation/test_weights_shipped.py tests/segmentation/test_inference_engine.py tests/segmentation/test_frames_from_elsewhere.py tests/segmentation/test_cli_segment_npz.py tests/test_e2e_puncture.py"
+echo "{" > "$out.tmp"; sep=""
+for spec in "$@"; do
+  name=${spec%%=*}; path=${spec#*=}
+  log=$(mktemp)
+  VENIBOT_DEFAULT_AS=$path PYTHONPATH=docs/results/logs QT_QPA_PLATFORM=offscreen \
+    .venv/bin/pytest -q -p default_as $TESTS -k "not golden and not names_resolve" -p no:cacheprovider >"$log" 2>&1
+  rc=$?
+  summary=$(tail -1 "$log")
+  grep -E "^(FAILED|ERROR)" "$log" | sed "s/^/$name: /"
+  echo "$name rc=$rc $summary"
+  passed=false; [ $rc -eq 0 ] && passed=true
+  printf '%s "%s": {"passed": %s, "summary": "%s"}' "$sep" "$name" "$passed" "$(echo "$summary" | tr -d '"=')" >> "$out.tmp"; sep=$',\n'
+  rm -f "$log"
+done
+printf '\n}\n' >> "$out.tmp" && mv "$out.tmp" "$out"
