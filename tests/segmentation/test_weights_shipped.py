@@ -14,7 +14,7 @@ import torch
 
 from app.segmentation import augment as aug
 from app.segmentation.model import vein_probability
-from app.segmentation.weights import DEFAULT_WEIGHTS, load_model, read_weights
+from app.segmentation.weights import DEFAULT_WEIGHTS, SIMULATOR_WEIGHTS, load_model, read_weights
 
 GOLDEN = Path(__file__).with_name("test_weights_shipped_golden.json")
 #: Max allowed difference of the pooled vein probabilities (float32 CPU kernels differ slightly).
@@ -51,7 +51,7 @@ def test_shipped_weights_load_with_both_roles():
 
 
 def test_the_opt_in_simulator_weights_load_and_find_a_dark_ellipse():
-    path = DEFAULT_WEIGHTS.with_name("venibot_semi_resnext_unet_simulator.safetensors")
+    path = SIMULATOR_WEIGHTS
     _, info = read_weights(path)
     assert set(info.roles) == {"teacher", "student"} and info.info.get("method") == "mean_teacher"
     model = load_model(path)
@@ -78,7 +78,7 @@ if __name__ == "__main__" and "--write" in sys.argv:
 
 def test_shipped_names_resolve_and_a_real_file_of_that_name_wins(tmp_path, monkeypatch):
     from app.segmentation.inference import Segmenter
-    from app.segmentation.weights import SIMULATOR_WEIGHTS, resolve_weights
+    from app.segmentation.weights import resolve_weights
 
     assert resolve_weights(None) == resolve_weights("default") == DEFAULT_WEIGHTS
     assert resolve_weights("simulator") == SIMULATOR_WEIGHTS and SIMULATOR_WEIGHTS.is_file()
