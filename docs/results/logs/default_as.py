@@ -12,9 +12,14 @@ golden-output test and the shipped-names test are about the file itself and are 
 import os
 from pathlib import Path
 
+import pytest
+
 
 def pytest_configure(config) -> None:
-    path = Path(os.environ["VENIBOT_DEFAULT_AS"]).resolve(strict=True)
+    candidate = os.environ.get("VENIBOT_DEFAULT_AS")
+    if not candidate or not Path(candidate).is_file():
+        raise pytest.UsageError(f"VENIBOT_DEFAULT_AS must name a weights file, got {candidate!r}")
+    path = Path(candidate).resolve()
     from app.segmentation import weights
 
     weights.DEFAULT_WEIGHTS = path
