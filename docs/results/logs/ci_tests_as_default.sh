@@ -6,18 +6,24 @@ set -uo pipefail
 cd /work/main
 out=$1; shift
 TESTS="tests/segmentation/test_weights_shipped.py tests/segmentation/test_inference_engine.py tests/segmentation/test_frames_from_elsewhere.py tests/segmentation/test_cli_segment_npz.py tests/test_e2e_puncture.py"
-echo "{" > "$out.tmp"; sep=""
+rows=$(mktemp)
 for spec in "$@"; do
   name=${spec%%=*}; path=${spec#*=}
   log=$(mktemp)
   VENIBOT_DEFAULT_AS=$path PYTHONPATH=docs/results/logs QT_QPA_PLATFORM=offscreen \
     .venv/bin/pytest -q -p default_as $TESTS -k "not golden and not names_resolve" -p no:cacheprovider >"$log" 2>&1
   rc=$?
-  summary=$(tail -1 "$log")
+  summary=$(grep -v "^$" "$log" | tail -1)
   grep -E "^(FAILED|ERROR)" "$log" | sed "s/^/$name: /"
   echo "$name rc=$rc $summary"
-  passed=false; [ $rc -eq 0 ] && passed=true
-  printf '%s "%s": {"passed": %s, "summary": "%s"}' "$sep" "$name" "$passed" "$(echo "$summary" | tr -d '"=')" >> "$out.tmp"; sep=$',\n'
+  printf '%s\t%s\t%s\n' "$name" "$rc" "$summary" >> "$rows"
   rm -f "$log"
 done
-printf '\n}\n' >> "$out.tmp" && mv "$out.tmp" "$out"
+.venv/bin/python - "$rows" "$out" <<'PY'
+import json, sys
+rows = [line.rstrip("\n").split("\t", 2) for line in open(sys.argv[1])]
+report = {name: {"passed": rc == "0", "summary": summary} for name, rc, summary in rows}
+with open(sys.argv[2], "w") as f:
+    json.dump(report, f, indent=1)
+PY
+rm -f "$rows"
