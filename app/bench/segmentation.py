@@ -56,7 +56,8 @@ for f in frames:
 import resource
 status = {k: int(v.split()[0]) for k, v in (l.split(":", 1) for l in open("/proc/self/status")) if k in ("VmRSS", "VmHWM")}
 child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-print(json.dumps({"rss_kb": status["VmRSS"], "hwm_kb": status["VmHWM"], "child_kb": child_kb, "backend": seg.backend.value}))
+print(json.dumps({"rss_kb": status["VmRSS"], "hwm_kb": status["VmHWM"], "child_kb": child_kb, "backend": seg.backend.value,
+                  "warm_start": seg.warm_start, "torch": "torch" in sys.modules}))
 """
 
 _TRAIN_SCRIPT = r"""
@@ -180,7 +181,8 @@ def _compute_bound(network_p50_ms: float, p50_ms: float, threads: int, quick: bo
 def _inference_rss(weights: Path, warm_cache: str) -> list[Measurement]:
     """Peak RSS of fresh processes that load the segmenter and segment 50 frames.
 
-    Warm: the quantised model is in the bench's cache (every launch after the first).
+    Warm: the validated engine is in the bench's cache (every launch after the first): the
+    process opens it without importing torch (:mod:`app.segmentation.engines`).
     Cold: an empty cache (the first launch), where the model is exported and quantised in a
     child process whose own peak is reported beside it.
     """
@@ -195,7 +197,11 @@ def _inference_rss(weights: Path, warm_cache: str) -> list[Measurement]:
             except (RuntimeError, subprocess.TimeoutExpired, ValueError, KeyError) as exc:
                 out.append(Measurement(SUITE, name, float("nan"), "MB", 600.0, note=f"failed: {exc}"))
                 continue
-            note = f"peak RSS of a fresh process, {rss['backend']}, 50 frames, {when} (steady {rss['rss_kb'] / 1024:.0f} MB)"
+            start = "warm start, torch not imported" if rss.get("warm_start") and not rss.get("torch") else "built"
+            note = (
+                f"peak RSS of a fresh process, {rss['backend']}, 50 frames, {when}, engine {start} "
+                f"(steady {rss['rss_kb'] / 1024:.0f} MB)"
+            )
             out.append(Measurement(SUITE, name, rss["hwm_kb"] / 1024, "MB", 600.0, note=note))
             if cache_dir == cold:
                 out.append(

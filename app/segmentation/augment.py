@@ -37,7 +37,6 @@ are written here.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
@@ -46,7 +45,13 @@ import torch
 import torch.nn.functional as F
 
 from app.errors import SegmentationError
-from app.segmentation.model import INPUT_SIZE_PX
+from app.segmentation.architecture import INPUT_SIZE_PX
+from app.segmentation.view import (  # noqa: F401 - the field of view and the live resize, re-exported
+    FIELDS_OF_VIEW,
+    SCANNER_SIDE_PX,
+    resize_frame,
+    view_window,
+)
 
 #: Largest blur sigma of the intensity augmentation, px (the kernel spans +-3 sigma).
 MAX_BLUR_SIGMA_PX = 3.0
@@ -231,34 +236,6 @@ def intensity(x: torch.Tensor, params: IntensityParams, gen: torch.Generator) ->
     return v / 255.0
 
 
-#: What of a frame the network sees. ``"full"``: the whole frame resized to 64 x 64 (the
-#: paper). ``"centre"``: the frame's centre ``64/70`` of each side, so a scanner frame of
-#: 70 x 70 reaches the network at its own scale, pixel for pixel, and a two-row lumen stays
-#: two rows (the outer 3 px of each side are not seen).
-FIELDS_OF_VIEW = ("full", "centre")
-#: Side of the scanner's frames (the probe's 70 x 70 grid), the scale ``"centre"`` keeps.
-SCANNER_SIDE_PX = 70
-
-
-def view_window(shape_hw: tuple[int, int], view: str = "full", size_px: int = INPUT_SIZE_PX) -> tuple[slice, slice]:
-    """The rows and columns of a ``shape_hw`` frame that field of view ``view`` feeds the network.
-
-    Raises
-    ------
-    SegmentationError
-        If ``view`` is not one of :data:`FIELDS_OF_VIEW`.
-    """
-    h, w = int(shape_hw[0]), int(shape_hw[1])
-    if view == "full":
-        return slice(0, h), slice(0, w)
-    if view != "centre":
-        raise SegmentationError(f"field of view must be one of {FIELDS_OF_VIEW}, got {view!r}")
-    wh = min(h, max(1, round(h * size_px / SCANNER_SIDE_PX)))
-    ww = min(w, max(1, round(w * size_px / SCANNER_SIDE_PX)))
-    top, left = (h - wh) // 2, (w - ww) // 2
-    return slice(top, top + wh), slice(left, left + ww)
-
-
 def resize_frames(frames: np.ndarray | torch.Tensor, size_px: int = INPUT_SIZE_PX, view: str = "full") -> torch.Tensor:
     """Frames ``(N, H, W)`` uint8 (or float in [0, 255]) to a ``(N, 1, size, size)`` float32 batch in [0, 1].
 
@@ -280,38 +257,6 @@ def resize_frames(frames: np.ndarray | torch.Tensor, size_px: int = INPUT_SIZE_P
     if t.shape[-2:] != (size_px, size_px):
         t = F.interpolate(t, size=(size_px, size_px), mode="bilinear", align_corners=False, antialias=True)
     return t.clamp(0.0, 1.0).contiguous()
-
-
-#: Largest frame side resampled by matrix products (its identity image is side² floats).
-_MAX_MATRIX_SIDE_PX = 2048
-
-
-@functools.lru_cache(maxsize=16)
-def _resize_matrix(n_in: int, n_out: int) -> np.ndarray:
-    # The (n_out, n_in) matrix R with resize(X) = R_h X R_w^T: F.interpolate of an identity
-    # image along its rows only gives R itself.
-    eye = torch.eye(n_in, dtype=torch.float64)[None, None]
-    out = F.interpolate(eye, size=(n_out, n_in), mode="bilinear", align_corners=False, antialias=True)
-    return np.ascontiguousarray(out[0, 0].numpy(), dtype=np.float32)
-
-
-def resize_frame(grey: np.ndarray, size_px: int = INPUT_SIZE_PX, view: str = "full") -> np.ndarray:
-    """One finite grey frame ``(H, W)`` (0-255) to a ``(1, 1, size, size)`` float32 batch in [0, 1].
-
-    The same map as :func:`resize_frames` (anti-aliased bilinear is separable and linear,
-    so it is two small matrix products), without torch's thread pool on the live path.
-    """
-    g = np.asarray(grey, np.float32)
-    if g.ndim != 2:
-        raise SegmentationError(f"frame must be an (H, W) grey image, got shape {g.shape}")
-    rows, cols = view_window(g.shape, view, size_px)
-    g = g[rows, cols]
-    h, w = g.shape
-    if max(h, w) > _MAX_MATRIX_SIDE_PX:  # the identity image would be large: resample in torch
-        return resize_frames(g[None], size_px).numpy()
-    if (h, w) != (size_px, size_px):
-        g = _resize_matrix(h, size_px) @ g @ _resize_matrix(w, size_px).T
-    return np.clip(g * np.float32(1.0 / 255.0), 0.0, 1.0, dtype=np.float32)[None, None]
 
 
 def resize_masks(

@@ -51,6 +51,7 @@ from app.errors import SegmentationError, SourceError, WeightsError
 from app.imaging.intensity import IntensityMap
 from app.observe import Listeners
 from app.paths import resource
+from app.segmentation import engines
 from app.segmentation.grain import match_grain
 from app.segmentation.postprocess import (
     DEFAULT_CONFIG,
@@ -319,6 +320,150 @@ def _place(a: np.ndarray, window: tuple[slice, slice], shape_hw: tuple[int, int]
     return out
 
 
+@dataclass(frozen=True)
+class _Opened:
+    """The engines a :class:`Segmenter` runs, and what they were opened for."""
+
+    info: object  # WeightsInfo
+    role: str
+    field_of_view: str
+    runner: engines.Runner
+    backend: engines.Backend
+    partner_role: str | None
+    partner: engines.Runner | None
+    warm: bool
+
+
+@dataclass
+class _EngineStart:
+    """Open a segmenter's engines: from the warm-start records if they hold, else by building.
+
+    :meth:`warm` needs no torch (:mod:`app.segmentation.engines`); :meth:`build` verifies
+    the weights file tensor by tensor, builds and validates the engines against eager fp32
+    (:mod:`app.segmentation.runtime`) and records both for the next start.
+    """
+
+    path: Path
+    backend: object  # "auto", a Backend or its value
+    role: str | None
+    uncertainty: bool
+    field_of_view: str | None
+    calibration: np.ndarray | None  # raw frames (N, H, W) float32, for int8 back-ends
+    threads: int | None
+    cache: Path
+
+    def __post_init__(self) -> None:
+        b = self.backend
+        self._requested = b.value if isinstance(b, engines.Backend) else str(b)
+        self._sha256 = engines.file_sha256(self.path) if self.path.is_file() else None
+        self._calibration_sha256 = "none" if self.calibration is None else engines.array_sha256(self.calibration)
+
+    def _key(self, role: str, backend: str, view: str) -> str:
+        threads = engines.thread_setting(self.threads)
+        return engines.engine_key(self._sha256, role, backend, view, self._calibration_sha256, threads)
+
+    def _view(self, info) -> str:
+        from app.segmentation.view import FIELDS_OF_VIEW
+
+        view = self.field_of_view if self.field_of_view is not None else info.info.get("field_of_view", "full")
+        if view not in FIELDS_OF_VIEW:
+            source = "field_of_view" if self.field_of_view is not None else f"{self.path}: info field_of_view"
+            raise SegmentationError(f"{source} must be one of {FIELDS_OF_VIEW}, got {view!r}")
+        return view
+
+    def _role(self, info) -> str:
+        role = self.role or info.primary
+        if role not in info.roles:
+            raise WeightsError(f"{self.path}: no role {role!r}; the file holds {list(info.roles)}")
+        return role
+
+    def _partner_role(self, info, role: str) -> str | None:
+        if not self.uncertainty:
+            return None
+        others = [r for r in ("teacher", "student") if r in info.roles and r != role]
+        if not others:
+            log.info("weights %s hold only %s: no teacher/student uncertainty", self.path, list(info.roles))
+            return None
+        return others[0]
+
+    def _warm_capable(self) -> bool:
+        return self._sha256 is not None and self._requested in ("auto", *(b.value for b in engines.ONNX_BACKENDS))
+
+    def warm(self) -> _Opened | None:
+        """The recorded engines, checked on their probes; None where any is missing or fails."""
+        if not self._warm_capable():
+            return None
+        info = engines.load_weights_info(self.cache, self._sha256, self.path)
+        if info is None:
+            return None
+        role, view = self._role(info), self._view(info)
+        partner_role = self._partner_role(info, role)
+        opened: dict[str, tuple[engines.Runner, engines.Backend]] = {}
+        requested = self._requested
+        for r in (role, partner_role):
+            if r is None:
+                continue
+            record = engines.load_engine(self.cache, self._key(r, requested, view))
+            if record is None:
+                return None
+            try:
+                runner = engines.open_engine(record.backend, record.onnx, record.thread_counts)
+                diff = engines.probe_difference(runner, record.probe, record.reference)
+            except (ImportError, OSError, RuntimeError, ValueError, SegmentationError) as exc:
+                log.warning("recorded %s engine does not open (%s); building it again", record.backend.value, exc)
+                return None
+            if not diff <= engines.MAX_PROBE_DIFF[record.backend]:
+                log.warning(
+                    "recorded %s engine disagrees with its reference by mean |Δp| %.4f; building it again",
+                    record.backend.value,
+                    diff,
+                )
+                return None
+            opened[r] = (runner, record.backend)
+            requested = record.backend.value  # the partner runs on the primary's back-end
+        runner, backend = opened[role]
+        partner = opened[partner_role][0] if partner_role is not None else None
+        return _Opened(info, role, view, runner, backend, partner_role, partner, warm=True)
+
+    def build(self) -> _Opened:
+        """Verify the file, build and validate the engines, and record them."""
+        import torch
+
+        from app.segmentation import runtime
+        from app.segmentation.augment import resize_frames
+        from app.segmentation.model import SemiResNeXtUnet
+        from app.segmentation.weights import read_weights
+
+        if self.threads is not None:
+            torch.set_num_threads(int(self.threads))
+        state_dicts, info = read_weights(self.path)  # verifies hashes and architecture; raises WeightsError
+        role, view = self._role(info), self._view(info)
+        partner_role = self._partner_role(info, role)
+        models = {}
+        for name in filter(None, (role, partner_role)):
+            model = SemiResNeXtUnet()
+            model.load_state_dict(state_dicts[name], strict=True)
+            models[name] = model.eval()
+        del state_dicts
+        calib = None
+        if self.calibration is not None:
+            calib = resize_frames(self.calibration, view=view).numpy()
+        runner, backend, record = runtime.build_engine(
+            models[role], self.backend, calibration=calib, cache_dir=self.cache
+        )
+        partner = partner_record = None
+        if partner_role is not None:
+            partner, _, partner_record = runtime.build_engine(
+                models[partner_role], backend, calibration=calib, cache_dir=self.cache
+            )
+        if self._warm_capable() and record is not None and (partner_role is None or partner_record is not None):
+            engines.save_weights_info(self.cache, self._sha256, info)
+            engines.save_engine(self.cache, self._key(role, self._requested, view), record)
+            if partner_record is not None:
+                engines.save_engine(self.cache, self._key(partner_role, backend.value, view), partner_record)
+        return _Opened(info, role, view, runner, backend, partner_role, partner, warm=False)
+
+
 class Segmenter:
     """Vein segmentation of single frames or a stream.
 
@@ -347,9 +492,13 @@ class Segmenter:
         Frames for int8 calibration; default: the shipped ones
         (:func:`default_calibration_frames`).
     cache_dir : str or Path, optional
-        Cache of quantised models (default ``~/.cache/venibot``).
+        Cache of quantised models and of the warm-start records
+        (:mod:`app.segmentation.engines`; default ``~/.cache/venibot``). A start that finds
+        its file's verification and its validated engine there opens them without torch
+        (``warm_start`` is then True).
     threads : int, optional
-        Torch intra-op threads (default: torch's own choice).
+        Torch intra-op threads (default: torch's own choice); with it the engines use
+        ``threads`` and one thread.
     grain_matching : bool
         Smooth frames whose speckle is much finer than the simulator's, and move their grey
         levels to its median, before the network (:mod:`app.segmentation.grain`; default
@@ -377,39 +526,25 @@ class Segmenter:
         threads: int | None = None,
         grain_matching: bool = True,
     ) -> None:
-        import torch
+        from app.segmentation.view import resize_frame, view_window
+        from app.segmentation.weights import resolve_weights
 
-        from app.segmentation import runtime
-        from app.segmentation.augment import FIELDS_OF_VIEW, resize_frame, resize_frames, view_window
-        from app.segmentation.model import SemiResNeXtUnet
-        from app.segmentation.weights import read_weights, resolve_weights
-
-        if threads is not None:
-            torch.set_num_threads(int(threads))
         path = resolve_weights(weights)
-        state_dicts, info = read_weights(path)  # verifies hashes and architecture; raises WeightsError
-        role = role or info.primary
-        if role not in state_dicts:
-            raise WeightsError(f"{path}: no role {role!r}; the file holds {list(info.roles)}")
-        wanted = {role} | ({"teacher", "student"} & set(state_dicts) if uncertainty else set())
-        models = {}
-        for name in wanted:
-            model = SemiResNeXtUnet()
-            model.load_state_dict(state_dicts[name], strict=True)
-            models[name] = model.eval()
-        del state_dicts
-        view = field_of_view if field_of_view is not None else info.info.get("field_of_view", "full")
-        if view not in FIELDS_OF_VIEW:
-            source = "field_of_view" if field_of_view is not None else f"{path}: info field_of_view"
-            raise SegmentationError(f"{source} must be one of {FIELDS_OF_VIEW}, got {view!r}")
+        cache = Path(cache_dir) if cache_dir is not None else engines.default_cache_dir()
+        raw_calibration = None
+        if engines.needs_calibration(backend):
+            raw = calibration_frames if calibration_frames is not None else default_calibration_frames()
+            raw_calibration = np.asarray(raw, np.float32)
+        start = _EngineStart(path, backend, role, uncertainty, field_of_view, raw_calibration, threads, cache)
+        opened = start.warm() or start.build()
+        info, view = opened.info, opened.field_of_view
         self.weights_path = str(path)
         self.weights_info = info
-        self.role = role
+        self.role = opened.role
         self.field_of_view = view
         self.config = config if config is not None else file_config(info.info, path)
         self.grain_matching = bool(grain_matching)
-        self._resize = functools.partial(resize_frames, view=view)  # batches (calibration)
-        self._resize_one = functools.partial(resize_frame, view=view)  # the live path: no torch thread pool
+        self._resize_one = functools.partial(resize_frame, view=view)  # the live path: numpy, no torch
         self._window = functools.partial(view_window, view=view, size_px=NET_SIZE_PX)
         self._lock = threading.Lock()
         self._listeners: Listeners[SegmentationResult] = Listeners("segmentation")
@@ -419,24 +554,10 @@ class Segmenter:
         self._accepted = 0
         self._total_ms = 0.0
         self._last: SegmentationResult | None = None
-
-        calib = None
-        if runtime.needs_calibration(backend):
-            raw = calibration_frames if calibration_frames is not None else default_calibration_frames()
-            calib = self._resize(np.asarray(raw, np.float32)).numpy()
-        cache = Path(cache_dir) if cache_dir is not None else None
-        self._runner, self.backend = runtime.make_runner(models[role], backend, calibration=calib, cache_dir=cache)
-        self._partner = None
-        self.partner_role = None
-        if uncertainty:
-            others = [r for r in ("teacher", "student") if r in models and r != role]
-            if not others:
-                log.info("weights %s hold only %s: no teacher/student uncertainty", path, list(models))
-            else:
-                self.partner_role = others[0]
-                self._partner, _ = runtime.make_runner(
-                    models[self.partner_role], self.backend, calibration=calib, cache_dir=cache
-                )
+        self._runner, self.backend = opened.runner, opened.backend
+        self._partner, self.partner_role = opened.partner, opened.partner_role
+        #: Whether the engines came from the cache without building (torch not needed).
+        self.warm_start = opened.warm
         # Warm up: the first runs of a fresh ONNX Runtime session or oneDNN primitive are
         # several times slower; pay that here, not on the first live frame.
         warm = np.zeros((1, 1, NET_SIZE_PX, NET_SIZE_PX), np.float32)
@@ -444,7 +565,9 @@ class Segmenter:
             self._runner(warm)
             if self._partner is not None:
                 self._partner(warm)
-        log.info("segmenter: %s role %s on %s", path, role, self.backend.value)
+        log.info(
+            "segmenter: %s role %s on %s%s", path, self.role, self.backend.value, " (warm start)" if opened.warm else ""
+        )
 
     # -- observation -----------------------------------------------------------------
 

@@ -34,12 +34,8 @@ from collections import OrderedDict
 import torch
 from torch import nn
 
-#: Name written into weights metadata; a file with another name is refused.
-ARCHITECTURE = "semi-resnext-unet"
-#: Bumped whenever the layer layout changes, so older files are refused with a clear message.
-ARCHITECTURE_VERSION = 1
-#: Network input side, in pixels.
-INPUT_SIZE_PX = 64
+from app.segmentation.architecture import ARCHITECTURE, ARCHITECTURE_VERSION, INPUT_SIZE_PX  # noqa: F401
+
 #: Number of output channels (background, vein).
 NUM_CLASSES = 2
 #: ResNeXt cardinality (groups of the 3×3 convolution).

@@ -34,12 +34,14 @@ AVX-512 machine, p50): OpenVINO int8 4.7 ms on two threads (8.8 ms on one), ONNX
 int8 7.5 ms on two threads (10.8 on one), eager fp32 ~22 ms. ``backend="auto"`` walks
 :data:`FALLBACK_CHAIN` and takes the first one that builds and agrees with the eager fp32
 reference on a probe batch.
+
+Running the built ONNX bytes, and reopening a validated engine at the next start without
+torch, is :mod:`app.segmentation.engines`' part (its names are re-exported here).
 """
 
 from __future__ import annotations
 
 import copy
-import enum
 import hashlib
 import logging
 import os
@@ -59,42 +61,30 @@ from torch import nn
 from app.errors import SegmentationError
 from app.paths import ROOT
 from app.segmentation.cpu import native_bf16
+from app.segmentation.engines import (  # noqa: F401 - the engines' names, re-exported
+    FALLBACK_CHAIN,
+    INT8_BACKENDS,
+    MAX_PROBE_DIFF,
+    PROBE_FRAMES,
+    RECIPE_VERSION,
+    AdaptiveThreads,
+    Backend,
+    EngineRecord,
+    FrameRunner,
+    Runner,
+    default_cache_dir,
+    needs_calibration,
+    onnx_engine,
+    openvino_config,
+    openvino_engine,
+    probe_difference,
+)
 from app.segmentation.model import INPUT_SIZE_PX, SemiResNeXtUnet
 
 log = logging.getLogger(__name__)
 
-#: Version of the graph rewrite and quantisation recipe; part of the cache key.
-RECIPE_VERSION = "8"
-
 #: Seconds a child process may take to export and quantise the network (~10 s idle).
 BUILD_TIMEOUT_S = 600.0
-
-
-class Backend(enum.Enum):
-    """Ways to run the network on the CPU."""
-
-    OPENVINO_INT8 = "openvino-int8"  # OpenVINO, the same static int8 model (VNNI, bf16)
-    ONNX_INT8 = "onnx-int8"  # ONNX Runtime, static int8 (VNNI)
-    ONNX_FP32 = "onnx-fp32"  # ONNX Runtime, fp32, folded graph
-    TORCH_BF16 = "torch-bf16"  # folded graph, bf16 autocast, channels_last (oneDNN)
-    TORCH_FP32 = "torch-fp32"  # plain eager fp32 PyTorch: the reference
-
-
-#: Order tried by ``backend="auto"``.
-FALLBACK_CHAIN = (Backend.OPENVINO_INT8, Backend.ONNX_INT8, Backend.ONNX_FP32, Backend.TORCH_BF16, Backend.TORCH_FP32)
-#: Back-ends that run the statically quantised model (they need calibration frames).
-INT8_BACKENDS = (Backend.OPENVINO_INT8, Backend.ONNX_INT8)
-#: Frames of the probe batch a candidate back-end is checked on.
-PROBE_FRAMES = 8
-#: Mean |Δp| (vein probability, over all probe pixels) tolerated against eager fp32 when a
-#: back-end is validated; a broken export or calibration is far above these.
-MAX_PROBE_DIFF = {
-    Backend.OPENVINO_INT8: 0.02,
-    Backend.ONNX_INT8: 0.02,
-    Backend.ONNX_FP32: 1e-4,
-    Backend.TORCH_BF16: 0.01,
-    Backend.TORCH_FP32: 0.0,
-}
 
 
 # --------------------------------------------------------------------------------------
@@ -328,8 +318,6 @@ def inference_graph(model: SemiResNeXtUnet, transposed_deconv: bool = False) -> 
 # Runners: (B, 1, 64, 64) float32 in [0, 1] -> (B, 64, 64) float32 vein probability
 # --------------------------------------------------------------------------------------
 
-Runner = Callable[[np.ndarray], np.ndarray]
-
 
 def eager_runner(model: SemiResNeXtUnet) -> Runner:
     """Plain eager fp32 PyTorch on the model as trained: the reference."""
@@ -370,15 +358,6 @@ def _content_key(model: nn.Module, calibration: np.ndarray | None, variant: str)
     if calibration is not None:
         h.update(np.ascontiguousarray(calibration, np.float32).tobytes())
     return h.hexdigest()[:24]
-
-
-def default_cache_dir() -> Path:
-    """``$VENIBOT_CACHE_DIR``, else ``$XDG_CACHE_HOME/venibot``, else ``~/.cache/venibot``."""
-    env = os.environ.get("VENIBOT_CACHE_DIR")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "venibot"
 
 
 def export_onnx(net: nn.Module, path: Path, example: torch.Tensor | None = None) -> None:
@@ -575,81 +554,6 @@ def _child_main(argv: list[str]) -> int:
     return 0
 
 
-FrameRunner = Callable[[np.ndarray], np.ndarray]
-"""One frame: ``(1, 1, 64, 64)`` float32 -> ``(64, 64)`` float32 vein probability."""
-
-
-class AdaptiveThreads:
-    """Run each frame on whichever of several compiled models is currently fastest.
-
-    The models differ only in their thread count. On an idle two-core machine two
-    threads are fastest; when other processes load the cores, worker threads wait on each
-    other and one thread wins (measured with ONNX Runtime at load ~5: p50 11.9 ms with one
-    thread, 14.8 ms with two non-spinning, 18.3 ms with two spinning). Every
-    ``explore_every``-th frame starts a probe of another model: two frames in a row on it,
-    of which only the second is timed, because the first run after a rest pays for waking
-    that model's threads and caches (measured on two AVX-512 cores: two threads 7.1 ms
-    steady, 7.3-9.5 ms on the first frame after 15 one-thread frames; timed cold, the
-    two-thread model could lose to one thread, 10.4-12.5 ms, and never win back).
-    Outputs do not depend on the thread count beyond float rounding in the float layers.
-
-    Parameters
-    ----------
-    runners : dict of int to FrameRunner
-        Thread count -> a one-frame runner.
-    explore_every : int
-        Frames between the starts of two probes (>= 3).
-    window : int
-        Timings per model whose median decides.
-    """
-
-    def __init__(self, runners: dict[int, FrameRunner], explore_every: int = 16, window: int = 8):
-        if not runners:
-            raise SegmentationError("AdaptiveThreads needs at least one runner")
-        if explore_every < 3:
-            raise SegmentationError(f"AdaptiveThreads explore_every must be >= 3, got {explore_every}")
-        self.runners = dict(runners)
-        self.threads = max(self.runners)  # start with the most threads
-        self.explore_every = explore_every
-        self._times: dict[int, list[float]] = {k: [] for k in self.runners}
-        self._window = window
-        self._count = 0
-        self._last: int | None = None  # the model of the previous frame
-
-    def _median(self, k: int) -> float:
-        t = self._times[k]
-        return float(np.median(t)) if t else float("inf")
-
-    def _pick(self, keys: list[int]) -> int:
-        phase = self._count % self.explore_every  # frames are counted from 1
-        if len(keys) > 1 and phase in (self.explore_every - 1, 0):  # a probe: warm-up frame, timed frame
-            return keys[(keys.index(self.threads) + 1) % len(keys)]
-        return self.threads
-
-    def __call__(self, batch: np.ndarray) -> np.ndarray:
-        # The exported graph has a fixed batch of 1: run frame by frame (the live path is
-        # one frame at a time anyway).
-        out = np.empty((batch.shape[0], batch.shape[2], batch.shape[3]), np.float32)
-        keys = sorted(self.runners)
-        for i in range(batch.shape[0]):
-            self._count += 1
-            use = self._pick(keys)
-            t0 = time.perf_counter()
-            out[i] = self.runners[use](batch[i : i + 1])
-            elapsed = time.perf_counter() - t0
-            warm, self._last = self._last == use, use
-            if not warm:
-                continue  # the first frame after a switch: not a fair timing
-            times = self._times[use]
-            times.append(elapsed)
-            del times[: -self._window]
-            best = min(keys, key=self._median)
-            if best != self.threads and self._median(best) < 0.9 * self._median(self.threads):
-                log.debug("segmentation: switching to %d thread(s)", best)
-                self.threads = best
-        return out
-
-
 def _thread_counts(threads: int | None) -> set[int]:
     return {threads} if threads else {torch.get_num_threads(), 1}
 
@@ -660,29 +564,16 @@ def onnx_runner(
     calibration: np.ndarray | None = None,
     cache_dir: Path | None = None,
     threads: int | None = None,
-) -> Runner:
+) -> AdaptiveThreads:
     """ONNX Runtime on the folded graph (int8 when ``quantize``).
 
     With ``threads`` unset, sessions with torch's thread count and with one thread are
     both built and :class:`AdaptiveThreads` picks per frame; ``threads=N`` fixes it.
     """
-    import onnxruntime as ort
+    import onnxruntime  # noqa: F401 - fail here, before the export, when it is missing
 
     data = build_onnx_model(model, quantize, calibration, cache_dir)
-    runners: dict[int, FrameRunner] = {}
-    for n in sorted(_thread_counts(threads)):
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = n
-        opts.inter_op_num_threads = 1
-        opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-        opts.log_severity_level = 3
-        # No busy-waiting between frames: spinning workers steal the core from the rest of
-        # the process (GUI, torch) and, on a loaded machine, were slower (18.3 vs 14.8 ms).
-        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
-        session = ort.InferenceSession(data, opts, providers=["CPUExecutionProvider"])
-        name = session.get_inputs()[0].name
-        runners[n] = lambda x, s=session, k=name: s.run(None, {k: x})[0][0, 0]
-    return AdaptiveThreads(runners)
+    return onnx_engine(data, tuple(_thread_counts(threads)))
 
 
 def openvino_runner(
@@ -690,34 +581,17 @@ def openvino_runner(
     calibration: np.ndarray,
     cache_dir: Path | None = None,
     threads: int | None = None,
-) -> Runner:
+) -> AdaptiveThreads:
     """OpenVINO on the int8 QDQ model with transposed convolutions kept.
 
     Float layers run in bf16 where the CPU has AVX-512 BF16 (``INFERENCE_PRECISION_HINT``),
     else fp32. Threads as in :func:`onnx_runner`. Measured (idle, one frame, p50): 4.7 ms
     on two threads against 5.8 ms for the phase-convolution graph.
     """
-    import openvino as ov
+    import openvino  # noqa: F401 - fail here, before the export, when it is missing
 
     data = build_onnx_model(model, True, calibration, cache_dir, transposed_deconv=True)
-    core = ov.Core()
-    ov_model = core.read_model(data)
-    runners: dict[int, FrameRunner] = {}
-    for n in sorted(_thread_counts(threads)):
-        compiled = core.compile_model(ov_model, "CPU", openvino_config(core, n))
-        runners[n] = _openvino_frame_runner(compiled.create_infer_request())
-    return AdaptiveThreads(runners)
-
-
-def openvino_config(core, threads: int) -> dict:
-    """OpenVINO CPU settings of the live path: one stream, latency, ``threads`` threads."""
-    bf16 = "BF16" in core.get_property("CPU", "OPTIMIZATION_CAPABILITIES")
-    return {
-        "INFERENCE_NUM_THREADS": threads,
-        "INFERENCE_PRECISION_HINT": "bf16" if bf16 else "f32",
-        "PERFORMANCE_HINT": "LATENCY",
-        "NUM_STREAMS": 1,
-    }
+    return openvino_engine(data, tuple(_thread_counts(threads)))
 
 
 def int8_conv_throughput_gmac_s(
@@ -760,25 +634,6 @@ def int8_conv_throughput_gmac_s(
     return macs / float(np.median(times)) / 1e9
 
 
-def _openvino_frame_runner(request) -> FrameRunner:
-    # Write into the request's own input tensor: no per-call dispatch or copies of dicts.
-    image = request.get_input_tensor().data
-
-    def run(x: np.ndarray) -> np.ndarray:
-        image[...] = x
-        request.infer()
-        return request.get_output_tensor().data[0, 0].copy()
-
-    return run
-
-
-def needs_calibration(backend: Backend | str) -> bool:
-    """Whether ``backend`` (a :class:`Backend`, its value or ``"auto"``) may quantise to int8."""
-    if backend == "auto":
-        return True
-    return any(backend is b or backend == b.value for b in INT8_BACKENDS)
-
-
 def make_runner(
     model: SemiResNeXtUnet,
     backend: Backend | str = "auto",
@@ -807,6 +662,22 @@ def make_runner(
     SegmentationError
         If a named back-end cannot be built (e.g. onnxruntime missing) or fails its probe.
     """
+    runner, chosen, _ = build_engine(model, backend, calibration, cache_dir, probe)
+    return runner, chosen
+
+
+def build_engine(
+    model: SemiResNeXtUnet,
+    backend: Backend | str = "auto",
+    calibration: np.ndarray | None = None,
+    cache_dir: Path | None = None,
+    probe: np.ndarray | None = None,
+) -> tuple[Runner, Backend, EngineRecord | None]:
+    """:func:`make_runner`, with the record a warm start can reopen the engine from.
+
+    The record (:class:`~app.segmentation.engines.EngineRecord`) is None for the torch
+    back-ends and when there was no probe to validate on.
+    """
     if backend == "auto":
         chain: tuple[Backend, ...] = FALLBACK_CHAIN
     else:
@@ -817,14 +688,16 @@ def make_runner(
             raise SegmentationError(f"unknown segmentation back-end {backend!r}; choose one of {choices}") from None
     reference = eager_runner(model)
     probe = probe if probe is not None else calibration
+    expected = None
     if probe is not None:
         # A few frames suffice to catch a broken export; more would only raise peak memory.
         probe = np.ascontiguousarray(probe[:PROBE_FRAMES], np.float32)
+        expected = reference(probe)
     failures: list[str] = []
     for candidate in chain:
         try:
             if candidate is Backend.TORCH_FP32:
-                return reference, candidate
+                return reference, candidate, None
             if candidate in INT8_BACKENDS and calibration is None:
                 raise SegmentationError("no calibration frames given")
             if candidate is Backend.TORCH_BF16 and not torch.backends.mkldnn.is_available():
@@ -837,13 +710,17 @@ def make_runner(
                 runner = onnx_runner(model, candidate is Backend.ONNX_INT8, calibration, cache_dir)
             else:
                 runner = bf16_runner(model)
-            if probe is not None:
-                diff = float(np.abs(runner(probe) - reference(probe)).mean())
-                if not diff <= MAX_PROBE_DIFF[candidate]:
-                    raise SegmentationError(
-                        f"disagrees with eager fp32 by mean |Δp| {diff:.4f} > {MAX_PROBE_DIFF[candidate]}"
-                    )
-            return runner, candidate
+            if probe is None:
+                return runner, candidate, None
+            diff = probe_difference(runner, probe, expected)
+            if not diff <= MAX_PROBE_DIFF[candidate]:
+                raise SegmentationError(
+                    f"disagrees with eager fp32 by mean |Δp| {diff:.4f} > {MAX_PROBE_DIFF[candidate]}"
+                )
+            record = None
+            if isinstance(runner, AdaptiveThreads) and runner.onnx is not None:
+                record = EngineRecord(candidate, runner.thread_counts, runner.onnx, probe, expected)
+            return runner, candidate, record
         except (ImportError, OSError, RuntimeError, ValueError, SegmentationError) as exc:
             failures.append(f"{candidate.value}: {exc}")
             log.info("segmentation back-end %s unavailable: %s", candidate.value, exc)

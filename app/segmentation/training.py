@@ -1126,6 +1126,7 @@ def evaluate_weights(
     from app.imaging.dataset import load_dataset
     from app.segmentation.inference import Segmenter
     from app.segmentation.metrics import evaluate
+
     ds = load_dataset(dataset)
     seg = Segmenter(weights, backend=backend, role=role, config=postprocess_config)
     cfg = seg.config  # the file's validated values unless one was given

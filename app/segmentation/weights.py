@@ -23,18 +23,23 @@ cut short is refused with :class:`~app.errors.WeightsError`.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import torch
-from torch import nn
+from typing import TYPE_CHECKING
 
 from app.errors import WeightsError
 from app.paths import resource
-from app.segmentation.model import ARCHITECTURE, ARCHITECTURE_VERSION, SemiResNeXtUnet
+from app.segmentation.architecture import ARCHITECTURE, ARCHITECTURE_VERSION
+
+if TYPE_CHECKING:  # torch is imported where tensors are handled: reading a header needs none
+    import torch
+    from torch import nn
+
+    from app.segmentation.model import SemiResNeXtUnet
 
 #: Version of this file layout (header keys, role prefixes).
 FORMAT_VERSION = "1"
@@ -105,6 +110,8 @@ def layout_sha256(state_dict: Mapping[str, torch.Tensor]) -> str:
 
 
 def _content_sha256(tensors: Mapping[str, torch.Tensor]) -> str:
+    import torch
+
     h = hashlib.sha256()
     for key in sorted(tensors):
         t = tensors[key].detach().cpu().contiguous()
@@ -114,11 +121,16 @@ def _content_sha256(tensors: Mapping[str, torch.Tensor]) -> str:
     return h.hexdigest()
 
 
+@functools.cache
 def _expected_layout() -> str:
+    from app.segmentation.model import SemiResNeXtUnet
+
     return layout_sha256(SemiResNeXtUnet().state_dict())
 
 
 def _as_state_dict(model: nn.Module | Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    from torch import nn
+
     sd = model.state_dict() if isinstance(model, nn.Module) else dict(model)
     # DDP / torch.compile wrap the keys; strip the wrappers so files are interchangeable.
     out = {}
@@ -159,7 +171,9 @@ def save_weights(
         If a model's layout is not that of :class:`SemiResNeXtUnet`, a role name is bad,
         or ``info`` is not JSON-serialisable.
     """
+    import torch
     from safetensors.torch import save_file
+    from torch import nn
 
     if isinstance(models, nn.Module) or (
         isinstance(models, Mapping) and models and all(isinstance(v, torch.Tensor) for v in models.values())
@@ -326,6 +340,8 @@ def load_model(
     WeightsError
         As :func:`read_weights`, or if ``role`` is not in the file.
     """
+    from app.segmentation.model import SemiResNeXtUnet
+
     state_dicts, info = read_weights(DEFAULT_WEIGHTS if path is None else path)
     role = role or info.primary
     if role not in state_dicts:
@@ -337,6 +353,8 @@ def load_model(
 
 def load_models(path: str | Path | None = None, device: str | torch.device = "cpu") -> dict[str, SemiResNeXtUnet]:
     """Every model of a weights file by role (e.g. teacher and student), in eval mode."""
+    from app.segmentation.model import SemiResNeXtUnet
+
     state_dicts, _ = read_weights(DEFAULT_WEIGHTS if path is None else path)
     out = {}
     for role, sd in state_dicts.items():

@@ -1,0 +1,153 @@
+"""Warm start: a segmenter reopens its verified weights and validated engine without torch."""
+
+import json
+import logging
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from app.errors import WeightsError
+from app.paths import ROOT
+from app.segmentation import engines
+from app.segmentation.inference import Segmenter, simulated_calibration_frames
+from app.segmentation.model import build_model
+from app.segmentation.view import resize_matrix
+from app.segmentation.weights import save_weights
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def calibration():
+    return simulated_calibration_frames(8, seed=21)
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return simulated_calibration_frames(6, seed=22)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory, calibration, frames):
+    """Weights, a cache filled by one cold start, and that start's probabilities on ``frames``."""
+    torch.manual_seed(5)
+    folder = tmp_path_factory.mktemp("warm")
+    weights = save_weights(folder / "w.safetensors", {"teacher": build_model(), "student": build_model()})
+    cache = folder / "cache"
+    seg = Segmenter(weights, cache_dir=cache, calibration_frames=calibration, uncertainty=True)
+    assert not seg.warm_start
+    probs = np.stack([seg.segment(f).probability for f in frames])
+    return weights, cache, seg.backend, probs
+
+
+def _copy_cache(built, tmp_path) -> Path:
+    cache = tmp_path / "cache"
+    shutil.copytree(built[1], cache)
+    return cache
+
+
+def _only_engine_record(cache: Path) -> list[Path]:
+    return sorted(cache.glob("segmentation-engine-*.npz"))
+
+
+def test_a_second_process_opens_the_engine_without_torch(built, calibration, frames, tmp_path):
+    weights, cache, backend, probs = built
+    np.save(tmp_path / "calibration.npy", calibration)
+    np.save(tmp_path / "frames.npy", frames)
+    script = (
+        "import json, sys, numpy as np\n"
+        "from app.segmentation.inference import Segmenter\n"
+        f"seg = Segmenter({str(weights)!r}, cache_dir={str(cache)!r}, uncertainty=True,\n"
+        f"                calibration_frames=np.load({str(tmp_path / 'calibration.npy')!r}))\n"
+        f"probs = np.stack([seg.segment(f).probability for f in np.load({str(tmp_path / 'frames.npy')!r})])\n"
+        f"np.save({str(tmp_path / 'warm.npy')!r}, probs)\n"
+        "print(json.dumps({'torch': 'torch' in sys.modules, 'warm': seg.warm_start, 'backend': seg.backend.value,\n"
+        "                  'partner': seg.partner_role}))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report == {"torch": False, "warm": True, "backend": backend.value, "partner": "student"}
+    # The same ONNX bytes on the same CPU: the same probabilities up to float rounding.
+    assert np.abs(np.load(tmp_path / "warm.npy") - probs).max() < 1e-3
+
+
+def test_a_tampered_weights_file_is_still_refused(built, calibration, tmp_path):
+    weights, _, _, _ = built
+    cache = _copy_cache(built, tmp_path)
+    bad = tmp_path / "w.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-100] ^= 0xFF  # a byte of tensor data
+    bad.write_bytes(bytes(data))
+    with pytest.raises(WeightsError, match="tampered"):
+        Segmenter(bad, cache_dir=cache, calibration_frames=calibration)
+
+
+def test_a_warm_start_keeps_the_file_checks_on_roles_and_view(built, calibration):
+    weights, cache, _, _ = built
+    with pytest.raises(WeightsError, match="no role 'model'"):
+        Segmenter(weights, cache_dir=cache, calibration_frames=calibration, role="model")
+    seg = Segmenter(weights, cache_dir=cache, calibration_frames=calibration, role="teacher")
+    assert seg.warm_start and seg.role == "teacher" and seg.partner_role is None
+
+
+@pytest.mark.parametrize("damage", ["truncate", "reference"])
+def test_a_damaged_engine_record_is_rebuilt(built, calibration, frames, tmp_path, damage, caplog):
+    weights, _, backend, probs = built
+    cache = _copy_cache(built, tmp_path)
+    for path in _only_engine_record(cache):
+        if damage == "truncate":
+            path.write_bytes(path.read_bytes()[:1000])
+        else:  # a record whose engine no longer matches its eager reference
+            with np.load(path) as data:
+                arrays = dict(data)
+            arrays["reference"] = 1.0 - arrays["reference"]
+            with path.open("wb") as fh:
+                np.savez(fh, **arrays)
+    with caplog.at_level(logging.WARNING, logger="app.segmentation"):
+        seg = Segmenter(weights, cache_dir=cache, calibration_frames=calibration, uncertainty=True)
+    assert not seg.warm_start and seg.backend is backend
+    assert "building the engine again" in caplog.text or "building it again" in caplog.text
+    assert np.abs(np.stack([seg.segment(f).probability for f in frames]) - probs).max() < 1e-3
+    again = Segmenter(weights, cache_dir=cache, calibration_frames=calibration, uncertainty=True)
+    assert again.warm_start  # the rebuild wrote good records
+
+
+def test_other_settings_do_not_reuse_the_engine(built, calibration, tmp_path):
+    weights, _, _, _ = built
+    cache = _copy_cache(built, tmp_path)
+    other = Segmenter(weights, cache_dir=cache, calibration_frames=calibration[:4])
+    centre = Segmenter(weights, cache_dir=cache, calibration_frames=calibration, field_of_view="centre")
+    assert not other.warm_start and not centre.warm_start
+    assert len(_only_engine_record(cache)) == 4  # teacher + student, and one new record each
+
+
+def test_the_torch_backends_always_build(built, calibration):
+    weights, cache, _, _ = built
+    seg = Segmenter(weights, cache_dir=cache, backend="torch-fp32")
+    assert not seg.warm_start and seg.backend is engines.Backend.TORCH_FP32
+
+
+def test_an_unwritable_cache_is_skipped(built, calibration, tmp_path):
+    weights, _, _, _ = built
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    seg = Segmenter(weights, cache_dir=blocker, calibration_frames=calibration)
+    assert not seg.warm_start and seg.segment(calibration[0]).probability.shape == calibration[0].shape
+
+
+@pytest.mark.parametrize("n_in", [1, 2, 7, 48, 63, 64, 65, 70, 80, 128, 256, 1000, 4096])
+@pytest.mark.parametrize("n_out", [1, 64, 70, 200])
+def test_resize_matrix_is_torch_antialiased_bilinear(n_in, n_out):
+    eye = torch.eye(n_in, dtype=torch.float64)[None, None]
+    expected = torch.nn.functional.interpolate(
+        eye, size=(n_out, n_in), mode="bilinear", align_corners=False, antialias=True
+    )[0, 0].numpy()
+    assert np.abs(resize_matrix(n_in, n_out) - expected).max() < 1e-6
