@@ -13,8 +13,8 @@ weights file and built and validated an engine, both are recorded in the cache
 * ``segmentation-engine-<key>.npz``: the engine's ONNX bytes and its validation, the probe
   frames with the eager fp32 probabilities they gave (:class:`EngineRecord`). The key
   covers the weights' bytes, the role, the requested back-end, the field of view, the
-  calibration frames, the thread setting, :data:`RECIPE_VERSION` and the runtimes'
-  versions.
+  calibration frames, the thread setting, :data:`RECIPE_VERSION`, this program's version and
+  the runtimes' versions.
 
 A later segmenter with the same file (same bytes), settings and runtimes opens the
 recorded engine and checks it on the recorded probe against the recorded reference with
@@ -49,6 +49,8 @@ log = logging.getLogger(__name__)
 RECIPE_VERSION = "8"
 #: Version of the warm-start records' layout.
 RECORD_VERSION = "1"
+#: Seconds a child process may take to build an engine (~10-20 s idle).
+BUILD_TIMEOUT_S = 600.0
 
 
 class Backend(enum.Enum):
@@ -283,7 +285,9 @@ def array_sha256(a: np.ndarray) -> str:
 
 
 def _runtime_versions() -> str:
-    out = []
+    from app import __version__
+
+    out = [f"venibot={__version__}"]
     for dist in ("openvino", "onnxruntime"):
         try:
             out.append(f"{dist}={importlib.metadata.version(dist)}")

@@ -38,6 +38,10 @@ import dataclasses
 import functools
 import logging
 import math
+import os
+import subprocess
+import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -50,7 +54,7 @@ import numpy as np
 from app.errors import SegmentationError, SourceError, WeightsError
 from app.imaging.intensity import IntensityMap
 from app.observe import Listeners
-from app.paths import resource
+from app.paths import ROOT, resource
 from app.segmentation import engines
 from app.segmentation.grain import match_grain
 from app.segmentation.postprocess import (
@@ -320,6 +324,11 @@ def _place(a: np.ndarray, window: tuple[slice, slice], shape_hw: tuple[int, int]
     return out
 
 
+#: Exit status of :mod:`app.segmentation.prepare` when the engine built is not recordable
+#: (a torch back-end: the ONNX runtimes are missing or failed their probe).
+NOTHING_RECORDED = 3
+
+
 @dataclass(frozen=True)
 class _Opened:
     """The engines a :class:`Segmenter` runs, and what they were opened for."""
@@ -353,6 +362,7 @@ class _EngineStart:
     cache: Path
 
     def __post_init__(self) -> None:
+        self.recorded = False  # set by build(): whether the engines went to the cache
         b = self.backend
         self._requested = b.value if isinstance(b, engines.Backend) else str(b)
         self._sha256 = engines.file_sha256(self.path) if self.path.is_file() else None
@@ -425,6 +435,57 @@ class _EngineStart:
         partner = opened[partner_role][0] if partner_role is not None else None
         return _Opened(info, role, view, runner, backend, partner_role, partner, warm=True)
 
+    def build_in_child(self) -> _Opened | None:
+        """:meth:`build` in a fresh process (:mod:`app.segmentation.prepare`), then :meth:`warm`.
+
+        The first start with a file then never imports torch here either: verification,
+        export, quantisation and the eager reference all run in the child, whose memory is
+        returned when it exits. None (logged) where the back-end cannot be recorded, the cache
+        is not writable, or the child fails: the caller then builds in this process, which
+        also raises the clear error of a bad file or back-end.
+        """
+        if not self._warm_capable() or getattr(sys, "frozen", False) or not sys.executable:
+            return None
+        try:
+            self.cache.mkdir(parents=True, exist_ok=True)
+            writable = os.access(self.cache, os.W_OK)
+        except OSError:
+            writable = False
+        if not writable:
+            return None
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory(prefix="venibot-prepare-") as tmp:
+            cmd = [sys.executable, "-m", "app.segmentation.prepare", str(self.path), "--cache", str(self.cache)]
+            cmd += ["--backend", self._requested]
+            cmd += ["--role", self.role] if self.role else []
+            cmd += ["--field-of-view", self.field_of_view] if self.field_of_view else []
+            cmd += ["--threads", str(self.threads)] if self.threads is not None else []
+            cmd += ["--uncertainty"] if self.uncertainty else []
+            if self.calibration is not None:
+                np.save(Path(tmp) / "calibration.npy", self.calibration, allow_pickle=False)
+                cmd += ["--calibration", str(Path(tmp) / "calibration.npy")]
+            env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
+            log.info("segmentation: first start with %s: building its engine in a child process", self.path.name)
+            try:
+                proc = subprocess.run(
+                    cmd, capture_output=True, text=True, timeout=engines.BUILD_TIMEOUT_S, env=env, cwd=str(ROOT)
+                )
+            except (OSError, subprocess.SubprocessError) as exc:
+                log.info("segmentation: the child build did not run (%s); building here", exc)
+                return None
+        if proc.returncode == NOTHING_RECORDED:
+            log.info("segmentation: the back-end chosen has no engine to record; building it here")
+            return None
+        if proc.returncode != 0:
+            log.info("segmentation: the child build exited %d; building here: %s", proc.returncode, proc.stderr[-300:])
+            return None
+        opened = self.warm()
+        if opened is None:
+            log.warning("segmentation: the engine the child built does not open; building it here")
+            return None
+        log.info("segmentation: engine built in a child process in %.1f s", time.perf_counter() - t0)
+        return dataclasses.replace(opened, warm=False)
+
     def build(self) -> _Opened:
         """Verify the file, build and validate the engines, and record them."""
         import torch
@@ -456,7 +517,10 @@ class _EngineStart:
             partner, _, partner_record = runtime.build_engine(
                 models[partner_role], backend, calibration=calib, cache_dir=self.cache
             )
-        if self._warm_capable() and record is not None and (partner_role is None or partner_record is not None):
+        self.recorded = (
+            self._warm_capable() and record is not None and (partner_role is None or partner_record is not None)
+        )
+        if self.recorded:
             engines.save_weights_info(self.cache, self._sha256, info)
             engines.save_engine(self.cache, self._key(role, self._requested, view), record)
             if partner_record is not None:
@@ -536,7 +600,7 @@ class Segmenter:
             raw = calibration_frames if calibration_frames is not None else default_calibration_frames()
             raw_calibration = np.asarray(raw, np.float32)
         start = _EngineStart(path, backend, role, uncertainty, field_of_view, raw_calibration, threads, cache)
-        opened = start.warm() or start.build()
+        opened = start.warm() or start.build_in_child() or start.build()
         info, view = opened.info, opened.field_of_view
         self.weights_path = str(path)
         self.weights_info = info

@@ -62,6 +62,7 @@ from app.errors import SegmentationError
 from app.paths import ROOT
 from app.segmentation.cpu import native_bf16
 from app.segmentation.engines import (  # noqa: F401 - the engines' names, re-exported
+    BUILD_TIMEOUT_S,
     FALLBACK_CHAIN,
     INT8_BACKENDS,
     MAX_PROBE_DIFF,
@@ -83,8 +84,8 @@ from app.segmentation.model import INPUT_SIZE_PX, SemiResNeXtUnet
 
 log = logging.getLogger(__name__)
 
-#: Seconds a child process may take to export and quantise the network (~10 s idle).
-BUILD_TIMEOUT_S = 600.0
+#: Whether a cache miss exports and quantises in a child process (False inside a child).
+BUILD_IN_CHILD = True
 
 
 # --------------------------------------------------------------------------------------
@@ -507,7 +508,7 @@ def _build_in_child(
     """
     from safetensors.torch import save_file
 
-    if getattr(sys, "frozen", False) or not sys.executable:  # no Python interpreter to start
+    if not BUILD_IN_CHILD or getattr(sys, "frozen", False) or not sys.executable:  # already a child, or no Python
         return _build_onnx_bytes(model, quantize, calibration, transposed_deconv)
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="venibot-build-") as tmp:
