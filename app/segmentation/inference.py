@@ -440,11 +440,14 @@ class _EngineStart:
 
         The first start with a file then never imports torch here either: verification,
         export, quantisation and the eager reference all run in the child, whose memory is
-        returned when it exits. None (logged) where the back-end cannot be recorded, the cache
-        is not writable, or the child fails: the caller then builds in this process, which
-        also raises the clear error of a bad file or back-end.
+        returned when it exits. None (logged) where this process has torch already (it would
+        save nothing), the back-end cannot be recorded, the cache is not writable, or the
+        child fails: the caller then builds in this process, which also raises the clear
+        error of a bad file or back-end.
         """
         if not self._warm_capable() or getattr(sys, "frozen", False) or not sys.executable:
+            return None
+        if "torch" in sys.modules:  # a training or test process: nothing to keep out, build here
             return None
         try:
             self.cache.mkdir(parents=True, exist_ok=True)

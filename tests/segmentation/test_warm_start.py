@@ -82,10 +82,41 @@ def test_a_second_process_opens_the_engine_without_torch(built, calibration, fra
 def test_the_first_start_builds_in_a_child_and_never_imports_torch(built, calibration, tmp_path):
     weights, _, backend, _ = built
     np.save(tmp_path / "calibration.npy", calibration)
+    tampered = tmp_path / "tampered.safetensors"
+    data = bytearray(weights.read_bytes())
+    data[-100] ^= 0xFF
+    tampered.write_bytes(bytes(data))
+    cache = tmp_path / "fresh-cache"
+    script = (
+        "import json, sys, numpy as np\n"
+        "from app.errors import WeightsError\n"
+        "from app.segmentation.inference import Segmenter\n"
+        f"calibration = np.load({str(tmp_path / 'calibration.npy')!r})\n"
+        f"seg = Segmenter({str(weights)!r}, cache_dir={str(cache)!r}, calibration_frames=calibration)\n"
+        "report = {'torch': 'torch' in sys.modules, 'warm': seg.warm_start, 'backend': seg.backend.value}\n"
+        "try:\n"
+        f"    Segmenter({str(tampered)!r}, cache_dir={str(cache)!r}, calibration_frames=calibration)\n"
+        "except WeightsError as exc:\n"
+        "    report['refused'] = str(exc)\n"
+        "print(json.dumps(report))\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert "tampered" in report.pop("refused", "")  # the child failed; the checks here refused the file
+    assert report == {"torch": False, "warm": False, "backend": backend.value}
+    assert len(_only_engine_record(cache)) == 1 and len(list(cache.glob("segmentation-weights-*.json"))) == 1
+
+
+def test_a_child_that_cannot_start_leaves_the_build_to_this_process(built, calibration, tmp_path):
+    weights, _, backend, _ = built
+    np.save(tmp_path / "calibration.npy", calibration)
     cache = tmp_path / "fresh-cache"
     script = (
         "import json, sys, numpy as np\n"
         "from app.segmentation.inference import Segmenter\n"
+        "sys.executable = '/nonexistent/python'  # no child can start\n"
         f"seg = Segmenter({str(weights)!r}, cache_dir={str(cache)!r},\n"
         f"                calibration_frames=np.load({str(tmp_path / 'calibration.npy')!r}))\n"
         "print(json.dumps({'torch': 'torch' in sys.modules, 'warm': seg.warm_start, 'backend': seg.backend.value}))\n"
@@ -93,18 +124,8 @@ def test_the_first_start_builds_in_a_child_and_never_imports_torch(built, calibr
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"torch": False, "warm": False, "backend": backend.value}
-    assert len(_only_engine_record(cache)) == 1 and len(list(cache.glob("segmentation-weights-*.json"))) == 1
-
-
-def test_a_child_that_cannot_build_leaves_the_build_to_this_process(built, calibration, tmp_path, monkeypatch):
-    weights, _, backend, _ = built
-    from app.segmentation import inference
-
-    monkeypatch.setattr(inference.sys, "executable", str(tmp_path / "no-such-python"))
-    seg = Segmenter(weights, cache_dir=tmp_path / "cache", calibration_frames=calibration)
-    assert not seg.warm_start and seg.backend is backend
-    assert len(_only_engine_record(tmp_path / "cache")) == 1  # built and recorded here
+    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"torch": True, "warm": False, "backend": backend.value}
+    assert len(_only_engine_record(cache)) == 1  # built and recorded in that process
 
 
 def test_a_tampered_weights_file_is_still_refused(built, calibration, tmp_path):
