@@ -52,6 +52,21 @@ def _copy_cache(built, tmp_path) -> Path:
     return cache
 
 
+def _run_fresh(script: str) -> dict:
+    """Run ``script`` in a fresh Python process; the JSON object it prints last."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _tampered(weights: Path, out: Path) -> Path:
+    data = bytearray(weights.read_bytes())
+    data[-100] ^= 0xFF  # a byte of tensor data
+    out.write_bytes(bytes(data))
+    return out
+
+
 def _only_engine_record(cache: Path) -> list[Path]:
     return sorted(cache.glob("segmentation-engine-*.npz"))
 
@@ -70,10 +85,7 @@ def test_a_second_process_opens_the_engine_without_torch(built, calibration, fra
         "print(json.dumps({'torch': 'torch' in sys.modules, 'warm': seg.warm_start, 'backend': seg.backend.value,\n"
         "                  'partner': seg.partner_role}))\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
-    assert proc.returncode == 0, proc.stderr
-    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    report = _run_fresh(script)
     assert report == {"torch": False, "warm": True, "backend": backend.value, "partner": "student"}
     # The same ONNX bytes on the same CPU: the same probabilities up to float rounding.
     assert np.abs(np.load(tmp_path / "warm.npy") - probs).max() < 1e-3
@@ -82,10 +94,7 @@ def test_a_second_process_opens_the_engine_without_torch(built, calibration, fra
 def test_the_first_start_builds_in_a_child_and_never_imports_torch(built, calibration, tmp_path):
     weights, _, backend, _ = built
     np.save(tmp_path / "calibration.npy", calibration)
-    tampered = tmp_path / "tampered.safetensors"
-    data = bytearray(weights.read_bytes())
-    data[-100] ^= 0xFF
-    tampered.write_bytes(bytes(data))
+    tampered = _tampered(weights, tmp_path / "tampered.safetensors")
     cache = tmp_path / "fresh-cache"
     script = (
         "import json, sys, numpy as np\n"
@@ -100,10 +109,7 @@ def test_the_first_start_builds_in_a_child_and_never_imports_torch(built, calibr
         "    report['refused'] = str(exc)\n"
         "print(json.dumps(report))\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
-    assert proc.returncode == 0, proc.stderr
-    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    report = _run_fresh(script)
     assert "tampered" in report.pop("refused", "")  # the child failed; the checks here refused the file
     assert report == {"torch": False, "warm": False, "backend": backend.value}
     assert len(_only_engine_record(cache)) == 1 and len(list(cache.glob("segmentation-weights-*.json"))) == 1
@@ -121,20 +127,14 @@ def test_a_child_that_cannot_start_leaves_the_build_to_this_process(built, calib
         f"                calibration_frames=np.load({str(tmp_path / 'calibration.npy')!r}))\n"
         "print(json.dumps({'torch': 'torch' in sys.modules, 'warm': seg.warm_start, 'backend': seg.backend.value}))\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, env=env)
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout.strip().splitlines()[-1]) == {"torch": True, "warm": False, "backend": backend.value}
+    assert _run_fresh(script) == {"torch": True, "warm": False, "backend": backend.value}
     assert len(_only_engine_record(cache)) == 1  # built and recorded in that process
 
 
 def test_a_tampered_weights_file_is_still_refused(built, calibration, tmp_path):
     weights, _, _, _ = built
     cache = _copy_cache(built, tmp_path)
-    bad = tmp_path / "w.safetensors"
-    data = bytearray(weights.read_bytes())
-    data[-100] ^= 0xFF  # a byte of tensor data
-    bad.write_bytes(bytes(data))
+    bad = _tampered(weights, tmp_path / "w.safetensors")
     with pytest.raises(WeightsError, match="tampered"):
         Segmenter(bad, cache_dir=cache, calibration_frames=calibration)
 
