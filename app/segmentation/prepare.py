@@ -34,13 +34,13 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s", stream=sys.stderr)
 
     from app.segmentation import runtime
-    from app.segmentation.inference import NOTHING_RECORDED, _EngineStart
+    from app.segmentation.startup import NOTHING_RECORDED, EngineStart
 
     runtime.BUILD_IN_CHILD = False  # this process is the child: export here
     calibration = None
     if args.calibration is not None:
         calibration = np.load(args.calibration, allow_pickle=False).astype(np.float32, copy=False)
-    start = _EngineStart(
+    start = EngineStart(
         args.weights,
         args.backend,
         args.role,
