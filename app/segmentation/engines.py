@@ -27,6 +27,7 @@ rebuilt. The cache is trusted like the program's own files: it lives in the user
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import hashlib
 import importlib.metadata
@@ -51,6 +52,11 @@ RECIPE_VERSION = "8"
 RECORD_VERSION = "1"
 #: Seconds a child process may take to build an engine (~10-20 s idle).
 BUILD_TIMEOUT_S = 600.0
+#: Files of each kind the cache keeps (engine records, ONNX models, weights records; ~6 MB
+#: per engine record or model): the least recently used beyond this are deleted.
+MAX_CACHED_FILES = 16
+#: The cache's file kinds, as glob patterns.
+CACHE_PATTERNS = ("segmentation-engine-*.npz", "segmentation-onnx-*.onnx", "segmentation-weights-*.json")
 
 
 class Backend(enum.Enum):
@@ -85,6 +91,33 @@ Runner = Callable[[np.ndarray], np.ndarray]
 """A batch ``(N, 1, 64, 64)`` float32 in [0, 1] -> ``(N, 64, 64)`` float32 vein probability."""
 FrameRunner = Callable[[np.ndarray], np.ndarray]
 """One frame: ``(1, 1, 64, 64)`` float32 -> ``(64, 64)`` float32 vein probability."""
+
+
+def touch(path: Path) -> None:
+    """Mark a cache file as just used (its modification time orders :func:`prune_cache`)."""
+    with contextlib.suppress(OSError):
+        os.utime(path)
+
+
+def prune_cache(cache_dir: Path, keep: int = MAX_CACHED_FILES) -> list[Path]:
+    """Delete all but the ``keep`` most recently used files of each kind; the files deleted."""
+    removed = []
+    for pattern in CACHE_PATTERNS:
+        files = []
+        for path in Path(cache_dir).glob(pattern):
+            try:
+                files.append((path.stat().st_mtime, path))
+            except OSError:
+                continue
+        for _, path in sorted(files, reverse=True)[keep:]:
+            try:
+                path.unlink()
+                removed.append(path)
+            except OSError as exc:
+                log.info("cannot delete the old cache file %s (%s)", path, exc)
+    if removed:
+        log.info("segmentation cache %s: deleted %d least recently used files", cache_dir, len(removed))
+    return removed
 
 
 def default_cache_dir() -> Path:
@@ -373,6 +406,8 @@ def save_engine(cache_dir: Path, key: str, record: EngineRecord) -> None:
         _write_atomic(_engine_path(cache_dir, key), write)
     except OSError as exc:
         log.info("cannot write the engine record in %s (%s); the next start builds again", cache_dir, exc)
+        return
+    prune_cache(cache_dir)
 
 
 def load_engine(cache_dir: Path, key: str) -> EngineRecord | None:
@@ -389,6 +424,7 @@ def load_engine(cache_dir: Path, key: str) -> EngineRecord | None:
             raise ValueError(f"record version {meta.get('record_version')!r}")
         if hashlib.sha256(onnx).hexdigest() != meta.get("onnx_sha256"):
             raise ValueError("ONNX bytes do not match their recorded hash")
+        touch(path)
         return EngineRecord(
             backend=Backend(meta["backend"]),
             thread_counts=tuple(int(n) for n in meta["thread_counts"]),
@@ -428,6 +464,7 @@ def load_weights_info(cache_dir: Path, sha256: str, path: str | Path):
         return None
     try:
         doc = json.loads(record.read_text())
+        touch(record)
         if doc.get("record_version") != RECORD_VERSION:
             raise ValueError(f"record version {doc.get('record_version')!r}")
         if doc["architecture"] != ARCHITECTURE or doc["architecture_version"] != str(ARCHITECTURE_VERSION):

@@ -79,6 +79,8 @@ from app.segmentation.engines import (  # noqa: F401 - the engines' names, re-ex
     openvino_config,
     openvino_engine,
     probe_difference,
+    prune_cache,
+    touch,
 )
 from app.segmentation.model import INPUT_SIZE_PX, SemiResNeXtUnet
 
@@ -466,7 +468,9 @@ def build_onnx_model(
     cached = cache_dir / f"segmentation-onnx-{variant}-{key}.onnx"
     if cached.is_file():
         try:
-            return cached.read_bytes()
+            data = cached.read_bytes()
+            touch(cached)
+            return data
         except OSError as exc:
             log.info("cannot read cached %s (%s); rebuilding", cached, exc)
     data = _build_in_child(model, quantize, calibration, transposed_deconv)
@@ -475,6 +479,7 @@ def build_onnx_model(
         tmp_path = cached.with_name(cached.name + f".{os.getpid()}.tmp")
         tmp_path.write_bytes(data)
         tmp_path.replace(cached)
+        prune_cache(cache_dir)
     except OSError as exc:
         log.info("cannot write the model cache %s (%s); continuing without it", cache_dir, exc)
     return data

@@ -200,3 +200,32 @@ def test_resize_matrix_is_torch_antialiased_bilinear(n_in, n_out):
         eye, size=(n_out, n_in), mode="bilinear", align_corners=False, antialias=True
     )[0, 0].numpy()
     assert np.abs(resize_matrix(n_in, n_out) - expected).max() < 1e-6
+
+
+def test_the_cache_keeps_the_most_recently_used_files_of_each_kind(tmp_path):
+    for kind, suffix in (("engine", "npz"), ("onnx", "onnx"), ("weights", "json")):
+        for i in range(engines.MAX_CACHED_FILES + 3):
+            path = tmp_path / f"segmentation-{kind}-{i:03d}.{suffix}"
+            path.write_bytes(b"x")
+            os.utime(path, (1_000_000 + i, 1_000_000 + i))
+    engines.touch(tmp_path / "segmentation-engine-000.npz")  # the oldest, just used again
+    (tmp_path / "other-file.txt").write_text("not ours")
+    removed = engines.prune_cache(tmp_path)
+    assert len(removed) == 9
+    kept = {p.name for p in tmp_path.iterdir()}
+    assert "segmentation-engine-000.npz" in kept and "segmentation-engine-001.npz" not in kept
+    assert "segmentation-onnx-000.onnx" not in kept and "segmentation-onnx-018.onnx" in kept
+    assert "other-file.txt" in kept
+    for pattern in engines.CACHE_PATTERNS:
+        assert len(list(tmp_path.glob(pattern))) == engines.MAX_CACHED_FILES
+
+
+def test_a_warm_start_marks_its_records_as_used(built, calibration, tmp_path):
+    weights, _, _, _ = built
+    cache = _copy_cache(built, tmp_path)
+    for path in cache.iterdir():
+        os.utime(path, (1_000_000, 1_000_000))
+    seg = Segmenter(weights, cache_dir=cache, calibration_frames=calibration, uncertainty=True)
+    assert seg.warm_start
+    used = [p for p in cache.iterdir() if p.stat().st_mtime > 1_000_000]
+    assert sorted(p.name.split("-")[1] for p in used) == ["engine", "engine", "weights"]
