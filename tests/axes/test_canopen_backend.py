@@ -241,6 +241,42 @@ def test_heartbeat_loss_trips_with_connection_error(rig):
     assert_quick_stopped_and_silent(r, t0)
 
 
+def test_a_stall_of_this_process_is_not_a_lost_drive(rig, caplog):
+    # A GC pause or a loaded scheduler stops the control loop: no SYNC goes out, so no drive
+    # can answer one. Counted in unanswered SYNCs, that is not feedback loss.
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    poll, stalled = b.supervisor.poll, []
+
+    def stall_once():
+        if not stalled:
+            stalled.append(time.monotonic())
+            time.sleep(2.0 * b.config.feedback_timeout_ms / 1000.0)
+        poll()
+
+    b.supervisor.poll = stall_once
+    with caplog.at_level("WARNING", logger="app.axes.canopen.backend"):
+        assert wait_until(lambda: stalled and b.syncs_sent > 0 and time.monotonic() - stalled[0] > 0.8, 3.0)
+        time.sleep(0.1)  # ticks after the stall, with the drives' feedback back
+    assert b.supervisor.tripped is None, b.supervisor.tripped
+    assert b.status().state is BackendState.IDLE
+    assert "control loop stalled" in caplog.text
+
+
+def test_a_drive_that_stops_answering_sync_still_trips(rig):
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    r.bank[5].tpdo_enabled = False  # alive (heartbeat), deaf to SYNC
+    assert wait_until(lambda: b.supervisor.tripped is not None, 3.0)
+    trip = b.supervisor.tripped
+    assert trip.cause is TripCause.FEEDBACK_LOST and trip.axis == 5
+    assert "SYNCs unanswered" in trip.message
+
+
 def test_emcy_trips_quick_stop(rig):
     r = rig()
     b = start_move(r)

@@ -111,6 +111,7 @@ class _Axis:
         self.mode_in_tpdo = True  # 0x6061 mapped into TPDO1 (else read over SDO when needed)
         self.feedback_count = 0  # bumps on every fresh statusword
         self.feedback_time_s = 0.0
+        self.feedback_sync = 0  # SYNCs sent when that statusword arrived
         self.velocity = 0.0
         self.controlword = 0
         self.target_counts = 0
@@ -228,6 +229,8 @@ class CanopenAxes:
         self._last_notify_s = 0.0
         #: Monotonic time of the last SYNC sent (for the bench and tests).
         self.last_sync_s = 0.0
+        #: SYNC frames sent since the backend was made (feedback age is counted in them too).
+        self.syncs_sent = 0
         self.supervisor = Supervisor(
             limits={a: (d.min_position, d.max_position) for a, d in self.config.drives.items()},
             following_error_limit={a: d.following_error_limit for a, d in self.config.drives.items()},
@@ -611,6 +614,7 @@ class CanopenAxes:
             ax.mode_display = mode
             ax.feedback_count += 1
             ax.feedback_time_s = now
+            ax.feedback_sync = self.syncs_sent
             unexpected = ax.expect_enabled and ax.state is not S.OPERATION_ENABLED
             if unexpected:
                 ax.expect_enabled = False
@@ -713,6 +717,8 @@ class CanopenAxes:
                 pass
             behind = clock() - deadline
             if behind > period:  # overrun (machine stalled): skip missed ticks, never burst
+                if behind * 1000.0 > self.config.feedback_timeout_ms:
+                    logger.warning("control loop stalled for %.0f ms (no SYNC or setpoint meanwhile)", behind * 1e3)
                 deadline = clock()
             try:
                 self._tick()
@@ -729,14 +735,20 @@ class CanopenAxes:
         self.supervisor.poll()
         now = time.monotonic()
         feedback_timeout_s = self.config.feedback_timeout_ms / 1000.0
+        # A drive is lost when it has not answered the SYNCs of the whole timeout, not
+        # merely when the clock ran: a stall of this process (a GC pause, a loaded
+        # scheduler) sends no SYNC either, and then no drive can have answered one.
+        syncs_needed = max(2, math.ceil(feedback_timeout_s / self.config.period_s))
         for ax in self._axes.values():
             age = now - ax.feedback_time_s
-            if ax.pdo and ax.feedback_count and age > feedback_timeout_s and self.supervisor.allow_setpoints():
+            unanswered = self.syncs_sent - ax.feedback_sync
+            lost = age > feedback_timeout_s and unanswered >= syncs_needed
+            if ax.pdo and ax.feedback_count and lost and self.supervisor.allow_setpoints():
                 self.supervisor.trip(
                     TripCause.FEEDBACK_LOST,
                     ax.axis,
-                    f"{ax.label()}: no TPDO (statusword, position) for {age * 1e3:.0f} ms, limit "
-                    f"{self.config.feedback_timeout_ms} ms; check the cable and the drive",
+                    f"{ax.label()}: no TPDO (statusword, position) for {age * 1e3:.0f} ms ({unanswered} SYNCs "
+                    f"unanswered), limit {self.config.feedback_timeout_ms} ms; check the cable and the drive",
                 )
         allowed = self.supervisor.allow_setpoints()
         stream = self._stream
@@ -767,6 +779,7 @@ class CanopenAxes:
         if any(ax.pdo for ax in self._axes.values()):
             self._send(_SYNC_COB_ID, b"")
             self.last_sync_s = time.monotonic()
+            self.syncs_sent += 1
         self._notify()
 
     def _sdo_poll_loop(self) -> None:

@@ -181,6 +181,8 @@ class EmulatedDrive:
         self.ignore_homing_start = ignore_homing_start
         self.sdo_aborts: dict[tuple[int, int], int] = {}
         self.heartbeat_enabled = True
+        #: False: alive (heartbeat, SDO) but sends no synchronous TPDO (a PDO mapping lost).
+        self.tpdo_enabled = True
         # PDO runtime
         self._rpdo: dict[int, tuple[list[tuple[int, int, int]], int]] = {}  # cob -> (entries, type)
         self._rpdo_pending: dict[int, bytes] = {}  # synchronous RPDOs waiting for SYNC
@@ -390,6 +392,8 @@ class EmulatedDrive:
             for cob, ttype, entries in self._tpdo:
                 if 1 <= ttype <= 240 and self._sync_count % ttype == 0:
                     frames.append((cob, self._tpdo_payload(entries)))
+        if not self.tpdo_enabled:
+            return
         for cob, payload in frames:
             self._send(cob, payload)
 
