@@ -68,9 +68,10 @@ class EngineStart:
     calibration: np.ndarray | None  # raw frames (N, H, W) float32, for int8 back-ends
     threads: int | None
     cache: Path
+    #: Set by :meth:`build`: whether the engines it built went to the cache.
+    recorded: bool = dataclasses.field(default=False, init=False)
 
     def __post_init__(self) -> None:
-        self.recorded = False  # set by build(): whether the engines went to the cache
         b = self.backend
         self._requested = b.value if isinstance(b, engines.Backend) else str(b)
         self._sha256 = engines.file_sha256(self.path) if self.path.is_file() else None
