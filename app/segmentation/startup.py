@@ -106,7 +106,14 @@ class EngineStart:
         return others[0]
 
     def _warm_capable(self) -> bool:
-        return self._sha256 is not None and self._requested in ("auto", *(b.value for b in engines.ONNX_BACKENDS))
+        # An engine is recorded only once validated on a probe, and the probe is the
+        # calibration frames: without them (onnx-fp32 named) there is nothing to record, and
+        # a child would build only for this process to build again.
+        return (
+            self._sha256 is not None
+            and self.calibration is not None
+            and self._requested in ("auto", *(b.value for b in engines.ONNX_BACKENDS))
+        )
 
     def warm(self) -> OpenedEngines | None:
         """The recorded engines, checked on their probes; None where any is missing or fails."""
