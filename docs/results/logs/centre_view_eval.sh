@@ -2,7 +2,7 @@
 # The evaluation and choice that round23_eval.sh and round24_eval.sh share (session 25; folded
 # together after both had run).
 #   bash docs/results/logs/centre_view_eval.sh RUN_DIR TAG CANDIDATE...
-# Each CANDIDATE is marked field of view "centre" from RUN_DIR/<CANDIDATE>_raw.safetensors
+# Each CANDIDATE is marked field of view $VIEW (default "centre"; session 27: VIEW=full) from RUN_DIR/<CANDIDATE>_raw.safetensors
 # (end*: RUN_DIR/end_raw.safetensors), scored beside round 18 on the validation sets, the
 # external phantoms and condition (6)'s CI tests, and chosen by round23_choice.py into
 # TAG_choice.json; then, whatever the choice, pymust test (seed 12) and the six test sets.
@@ -17,7 +17,7 @@ C="round18=$R/round18.safetensors"
 for n in $NAMES; do
   raw=$R/${n}_raw.safetensors
   [[ $n == end* ]] && raw=$R/end_raw.safetensors
-  $P $L/mark_view.py "$raw" "$R/$n.safetensors" centre
+  $P $L/mark_view.py "$raw" "$R/$n.safetensors" "${VIEW:-centre}"
   C="$C $n=$R/$n.safetensors"
 done
 $P $L/multigrid_eval.py 41 20 $L/multigrid_val_s41_$TAG.json $C
