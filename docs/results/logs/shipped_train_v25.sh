@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Round 25 (session 27, 2026-12-20): round 18's fine-tune with a second, fresh simulated training
-# population in place of the repeat of the first. Written at 17:40, before any figure of round 25.
+# population in place of the repeat of the first. Written at 16:53, before any figure of round 25.
 # Why: errors_by_lumen_height.py on the six test sets (read tonight, round 18, before this round;
 # errors_by_height_round18_test.json) puts 34 of round 18's 63 misses on lumens >= 0.8 mm tall,
 # above the band where labeled and unlabeled lumens look alike; s22's volunteer 6 holds 23, a
