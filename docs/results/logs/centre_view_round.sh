@@ -12,20 +12,10 @@ cd /work/main
 P=.venv/bin/python
 L=docs/results/logs
 R=$1 EXPORT=$2 DETECT=$3 BUDGET=$4; shift 4
-KEEP=" $* "
 echo "start $(date -Is)"
-mkdir -p "$R/mean_teacher" "$R/ckpt"
+mkdir -p "$R/mean_teacher"
 cp -n resources/models/venibot_semi_resnext_unet.safetensors "$R/round18.safetensors"
-(
-  last=""
-  while [ ! -e "$R/trained" ]; do
-    if [ -e "$R/mean_teacher/checkpoint.pt" ]; then
-      m=$(stat -c %Y.%i "$R/mean_teacher/checkpoint.pt")
-      if [ "$m" != "$last" ]; then cp "$R/mean_teacher/checkpoint.pt" "$R/ckpt/c_$(date +%s).pt" && last=$m; fi
-    fi
-    sleep 5
-  done
-) &
+bash $L/keep_checkpoints.sh watch "$R" &
 $P $L/centre_view_train.py --data data/sim_train_s20.npz data/sim_train_s20.npz data/phantom_train_s30.npz data/multigrid_train_s40_v2.npz \
   data/phantom_train_s31_fill.npz data/phantom_train_s32_fill.npz data/phantom_train_s31_fill.npz data/phantom_train_s32_fill.npz \
   --val data/sim_val2_s23.npz --threads 2 --no-progress --seed 0 \
@@ -36,10 +26,5 @@ $P $L/centre_view_train.py --data data/sim_train_s20.npz data/sim_train_s20.npz 
 touch "$R/trained"
 wait
 echo "trained $(date -Is)"
-for c in "$R"/ckpt/c_*.pt; do
-  it=$($P -c "import sys, torch; print(int(torch.load(sys.argv[1], map_location='cpu', weights_only=True)['iteration']))" "$c")
-  if [[ $KEEP == *" $it "* ]]; then $P $L/checkpoint_weights.py "$c" "$R/mid${it}_raw.safetensors"; fi
-  rm "$c"
-done
-$P $L/checkpoint_weights.py "$R/mean_teacher/checkpoint.pt" "$R/end_raw.safetensors"
+bash $L/keep_checkpoints.sh extract "$R" "$@"
 echo "done $(date -Is)"

@@ -16,6 +16,7 @@
 # 18 plus (6) the CI's tests of the default with the candidate in its place); of the candidates
 # passing all six, most val2 targets met wins, ties to the higher val2 frame DSC; none: round 18
 # stays. Evaluation: VIEW=full bash centre_view_eval.sh runs/shipped_v25 round25 CANDIDATES.
+# (Its checkpoint loop, as run, was folded into keep_checkpoints.sh afterwards; same steps.)
 set -euo pipefail
 cd /work/main
 V=.venv/bin/venibot
@@ -26,18 +27,9 @@ echo "start $(date -Is)"
 [ -e data/sim_train_s50.npz ] || $V dataset simulate --out data/sim_train_s50.npz --volunteers 320 --frames 30 --labeled 200 --seed 50 --no-progress
 md5sum data/sim_train_s50.npz
 echo "simulated $(date -Is)"
-mkdir -p "$R/mean_teacher" "$R/ckpt"
+mkdir -p "$R/mean_teacher"
 cp -n resources/models/venibot_semi_resnext_unet.safetensors "$R/round18.safetensors"
-(
-  last=""
-  while [ ! -e "$R/trained" ]; do
-    if [ -e "$R/mean_teacher/checkpoint.pt" ]; then
-      m=$(stat -c %Y.%i "$R/mean_teacher/checkpoint.pt")
-      if [ "$m" != "$last" ]; then cp "$R/mean_teacher/checkpoint.pt" "$R/ckpt/c_$(date +%s).pt" && last=$m; fi
-    fi
-    sleep 5
-  done
-) &
+bash $L/keep_checkpoints.sh watch "$R" &
 $V train --data data/sim_train_s20.npz data/sim_train_s50.npz data/phantom_train_s30.npz data/multigrid_train_s40_v2.npz \
   data/phantom_train_s31_fill.npz data/phantom_train_s32_fill.npz \
   --val data/sim_val2_s23.npz --threads 2 --no-progress --seed 0 \
@@ -48,11 +40,6 @@ $V train --data data/sim_train_s20.npz data/sim_train_s50.npz data/phantom_train
 touch "$R/trained"
 wait
 echo "trained $(date -Is)"
-for c in "$R"/ckpt/c_*.pt; do
-  it=$($P -c "import sys, torch; print(int(torch.load(sys.argv[1], map_location='cpu', weights_only=True)['iteration']))" "$c")
-  if [[ " 500 1000 " == *" $it "* ]]; then $P $L/checkpoint_weights.py "$c" "$R/mid${it}_raw.safetensors"; fi
-  rm "$c"
-done
-$P $L/checkpoint_weights.py "$R/mean_teacher/checkpoint.pt" "$R/end_raw.safetensors"
+bash $L/keep_checkpoints.sh extract "$R" 500 1000
 cp "$R/mean_teacher/eval_log.csv" $L/shipped_train_v25_eval_log.csv
 echo "done $(date -Is)"
