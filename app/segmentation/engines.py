@@ -10,8 +10,10 @@ weights file and built and validated an engine, both are recorded in the cache
 
 * ``segmentation-weights-<sha256>.json``: the verified header of the weights file whose
   bytes hash to ``<sha256>`` (:class:`~app.segmentation.weights.WeightsInfo`);
-* ``segmentation-engine-<key>.npz``: the engine's ONNX bytes and its validation, the probe
-  frames with the eager fp32 probabilities they gave (:class:`EngineRecord`). The key
+* ``segmentation-engine-<key>.npz``: the engine's validation, the probe frames with the
+  eager fp32 probabilities they gave (:class:`EngineRecord`), and the name and SHA-256 of
+  the cached ONNX file it runs (``segmentation-onnx-*.onnx``, the file the build cached,
+  not a second copy of its bytes). The key
   covers the weights' bytes, the role, the requested back-end, the field of view, the
   calibration frames, the thread setting, :data:`RECIPE_VERSION`, this program's version and
   the runtimes' versions.
@@ -48,12 +50,12 @@ log = logging.getLogger(__name__)
 
 #: Version of the graph rewrite and quantisation recipe; part of every cache key.
 RECIPE_VERSION = "8"
-#: Version of the warm-start records' layout.
-RECORD_VERSION = "1"
+#: Version of the warm-start records' layout ("2": the ONNX bytes live in their own file).
+RECORD_VERSION = "2"
 #: Seconds a child process may take to build an engine (~10-20 s idle).
 BUILD_TIMEOUT_S = 600.0
-#: Files of each kind the cache keeps (engine records, ONNX models, weights records; ~6 MB
-#: per engine record or model): the least recently used beyond this are deleted.
+#: Files of each kind the cache keeps (engine records ~0.3 MB, ONNX models ~6 MB, weights
+#: records): the least recently used beyond this are deleted.
 MAX_CACHED_FILES = 16
 #: The cache's file kinds, as glob patterns.
 CACHE_PATTERNS = ("segmentation-engine-*.npz", "segmentation-onnx-*.onnx", "segmentation-weights-*.json")
@@ -383,26 +385,45 @@ def _write_atomic(path: Path, write: Callable[[Path], None]) -> None:
         tmp.unlink(missing_ok=True)
 
 
+def _onnx_file(cache_dir: Path, onnx: bytes) -> str:
+    """Name of a cached ONNX file holding ``onnx``: the build's own, else one written now."""
+    sha256 = hashlib.sha256(onnx).hexdigest()
+    for path in sorted(Path(cache_dir).glob(CACHE_PATTERNS[1])):
+        try:
+            if path.stat().st_size == len(onnx) and file_sha256(path) == sha256:
+                touch(path)
+                return path.name
+        except OSError:
+            continue
+    path = Path(cache_dir) / f"segmentation-onnx-engine-{sha256[:24]}.onnx"
+    _write_atomic(path, lambda tmp: tmp.write_bytes(onnx))
+    return path.name
+
+
 def save_engine(cache_dir: Path, key: str, record: EngineRecord) -> None:
-    """Write ``record`` under ``key``; an unwritable cache is logged and skipped."""
-    meta = {
-        "record_version": RECORD_VERSION,
-        "backend": record.backend.value,
-        "thread_counts": list(record.thread_counts),
-        "onnx_sha256": hashlib.sha256(record.onnx).hexdigest(),
-    }
+    """Write ``record`` under ``key``; an unwritable cache is logged and skipped.
 
-    def write(tmp: Path) -> None:
-        with tmp.open("wb") as fh:
-            np.savez(
-                fh,
-                meta=np.array(json.dumps(meta)),
-                onnx=np.frombuffer(record.onnx, np.uint8),
-                probe=np.ascontiguousarray(record.probe, np.float32),
-                reference=np.ascontiguousarray(record.reference, np.float32),
-            )
-
+    The ONNX bytes are not copied into the record: it names the cached ONNX file that holds
+    them (the one the build wrote, else a new one) and their SHA-256.
+    """
     try:
+        meta = {
+            "record_version": RECORD_VERSION,
+            "backend": record.backend.value,
+            "thread_counts": list(record.thread_counts),
+            "onnx_file": _onnx_file(cache_dir, record.onnx),
+            "onnx_sha256": hashlib.sha256(record.onnx).hexdigest(),
+        }
+
+        def write(tmp: Path) -> None:
+            with tmp.open("wb") as fh:
+                np.savez(
+                    fh,
+                    meta=np.array(json.dumps(meta)),
+                    probe=np.ascontiguousarray(record.probe, np.float32),
+                    reference=np.ascontiguousarray(record.reference, np.float32),
+                )
+
         _write_atomic(_engine_path(cache_dir, key), write)
     except OSError as exc:
         log.info("cannot write the engine record in %s (%s); the next start builds again", cache_dir, exc)
@@ -410,20 +431,36 @@ def save_engine(cache_dir: Path, key: str, record: EngineRecord) -> None:
     prune_cache(cache_dir)
 
 
+def _read_onnx(cache_dir: Path, meta: dict) -> bytes:
+    name = str(meta.get("onnx_file", ""))
+    if Path(name).name != name or not Path(name).match(CACHE_PATTERNS[1]):
+        raise ValueError(f"ONNX file name {name!r} is not a cache file's")
+    path = Path(cache_dir) / name
+    try:
+        onnx = path.read_bytes()
+    except FileNotFoundError:
+        raise ValueError(f"its ONNX file {name} is no longer in the cache") from None
+    if hashlib.sha256(onnx).hexdigest() != meta.get("onnx_sha256"):
+        # Damaged: delete it, or the rebuild would find it in the model cache and run it.
+        with contextlib.suppress(OSError):
+            path.unlink()
+        raise ValueError(f"the bytes of {name} do not match their recorded hash (file deleted)")
+    touch(path)
+    return onnx
+
+
 def load_engine(cache_dir: Path, key: str) -> EngineRecord | None:
-    """The record under ``key``, or None (absent, unreadable, inconsistent: logged)."""
+    """The record under ``key`` with its ONNX bytes, or None (absent, unreadable, inconsistent: logged)."""
     path = _engine_path(cache_dir, key)
     if not path.is_file():
         return None
     try:
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
-            onnx = data["onnx"].tobytes()
             probe, reference = np.asarray(data["probe"], np.float32), np.asarray(data["reference"], np.float32)
         if meta.get("record_version") != RECORD_VERSION:
             raise ValueError(f"record version {meta.get('record_version')!r}")
-        if hashlib.sha256(onnx).hexdigest() != meta.get("onnx_sha256"):
-            raise ValueError("ONNX bytes do not match their recorded hash")
+        onnx = _read_onnx(cache_dir, meta)
         touch(path)
         return EngineRecord(
             backend=Backend(meta["backend"]),

@@ -147,17 +147,50 @@ def test_a_warm_start_keeps_the_file_checks_on_roles_and_view(built, calibration
     assert seg.warm_start and seg.role == "teacher" and seg.partner_role is None
 
 
-@pytest.mark.parametrize("damage", ["truncate", "reference"])
+def _record_meta(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as data:
+        return json.loads(str(data["meta"]))
+
+
+def test_an_engine_record_names_the_cached_onnx_file_instead_of_copying_it(built):
+    _, cache, _, _ = built
+    records = _only_engine_record(cache)
+    assert len(records) == 2  # teacher and student
+    named = set()
+    for path in records:
+        with np.load(path, allow_pickle=False) as data:
+            assert sorted(data.files) == ["meta", "probe", "reference"]
+        meta = _record_meta(path)
+        onnx = cache / meta["onnx_file"]
+        assert engines.file_sha256(onnx) == meta["onnx_sha256"]
+        assert path.stat().st_size < onnx.stat().st_size / 4
+        named.add(onnx.name)
+    # The build's own cached models, one per role: no second copy of either was written.
+    assert named == {p.name for p in cache.glob("segmentation-onnx-*.onnx")} and len(named) == 2
+
+
+@pytest.mark.parametrize("damage", ["truncate", "reference", "onnx-deleted", "onnx-altered", "onnx-name"])
 def test_a_damaged_engine_record_is_rebuilt(built, calibration, frames, tmp_path, damage, caplog):
     weights, _, backend, probs = built
     cache = _copy_cache(built, tmp_path)
     for path in _only_engine_record(cache):
+        onnx = cache / _record_meta(path)["onnx_file"]
         if damage == "truncate":
             path.write_bytes(path.read_bytes()[:1000])
-        else:  # a record whose engine no longer matches its eager reference
+        elif damage == "onnx-deleted":  # pruned from the cache, or removed by hand
+            onnx.unlink(missing_ok=True)
+        elif damage == "onnx-altered":
+            data = bytearray(onnx.read_bytes())
+            data[len(data) // 2] ^= 0xFF
+            onnx.write_bytes(bytes(data))
+        else:  # a record whose engine no longer matches its eager reference, or names a file elsewhere
             with np.load(path) as data:
                 arrays = dict(data)
-            arrays["reference"] = 1.0 - arrays["reference"]
+            if damage == "reference":
+                arrays["reference"] = 1.0 - arrays["reference"]
+            else:
+                meta = _record_meta(path) | {"onnx_file": f"../{onnx.name}"}
+                arrays["meta"] = np.array(json.dumps(meta))
             with path.open("wb") as fh:
                 np.savez(fh, **arrays)
     with caplog.at_level(logging.WARNING, logger="app.segmentation"):
@@ -228,4 +261,4 @@ def test_a_warm_start_marks_its_records_as_used(built, calibration, tmp_path):
     seg = Segmenter(weights, cache_dir=cache, calibration_frames=calibration, uncertainty=True)
     assert seg.warm_start
     used = [p for p in cache.iterdir() if p.stat().st_mtime > 1_000_000]
-    assert sorted(p.name.split("-")[1] for p in used) == ["engine", "engine", "weights"]
+    assert sorted(p.name.split("-")[1] for p in used) == ["engine", "engine", "onnx", "onnx", "weights"]

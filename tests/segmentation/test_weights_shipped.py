@@ -132,4 +132,3 @@ def test_the_default_weights_find_veins_of_an_independent_simulator():
     plain, matched = scores[False], scores[True]
     assert sum(s > 0.6 for s in plain) >= 4 and np.mean(plain[1:]) > 0.8
     assert all(s > 0.3 for s in matched) and np.mean(matched) > 0.8 and np.mean(matched) > np.mean(plain)
-
