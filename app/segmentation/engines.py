@@ -50,8 +50,10 @@ log = logging.getLogger(__name__)
 
 #: Version of the graph rewrite and quantisation recipe; part of every cache key.
 RECIPE_VERSION = "8"
-#: Version of the warm-start records' layout ("2": the ONNX bytes live in their own file).
+#: Version of the engine records' layout ("2": the ONNX bytes live in their own file).
 RECORD_VERSION = "2"
+#: Version of the weights records' layout.
+WEIGHTS_RECORD_VERSION = "1"
 #: Seconds a child process may take to build an engine (~10-20 s idle).
 BUILD_TIMEOUT_S = 600.0
 #: Files of each kind the cache keeps (engine records ~0.3 MB, ONNX models ~6 MB, weights
@@ -477,7 +479,7 @@ def load_engine(cache_dir: Path, key: str) -> EngineRecord | None:
 def save_weights_info(cache_dir: Path, sha256: str, info) -> None:
     """Record that the file hashing to ``sha256`` was verified and says ``info`` (a WeightsInfo)."""
     doc = {
-        "record_version": RECORD_VERSION,
+        "record_version": WEIGHTS_RECORD_VERSION,
         "architecture": info.architecture,
         "architecture_version": info.architecture_version,
         "dtype": info.dtype,
@@ -502,7 +504,7 @@ def load_weights_info(cache_dir: Path, sha256: str, path: str | Path):
     try:
         doc = json.loads(record.read_text())
         touch(record)
-        if doc.get("record_version") != RECORD_VERSION:
+        if doc.get("record_version") != WEIGHTS_RECORD_VERSION:
             raise ValueError(f"record version {doc.get('record_version')!r}")
         if doc["architecture"] != ARCHITECTURE or doc["architecture_version"] != str(ARCHITECTURE_VERSION):
             return None  # verified for another version of this program: verify again
