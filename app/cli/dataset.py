@@ -24,6 +24,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="thinnest open lumen labeled as a vein, full height in mm (default 0: every lumen "
         "the probe resolves, 0.54 mm for the ST-1C; 0.8 = a 21G needle)",
     )
+    s.add_argument(
+        "--population",
+        choices=("forearm", "flat-deep"),
+        default="forearm",
+        help="volunteers: 'forearm' (default) or 'flat-deep' (flat veins 7-12 mm deep under low gain, the hard case)",
+    )
     s.add_argument("--no-progress", action="store_true", help="no progress bar")
     s.set_defaults(func=_simulate)
 
@@ -81,6 +87,7 @@ def _simulate(args: argparse.Namespace) -> int:
         seed=args.seed,
         progress=show,
         min_lumen_mm=args.min_lumen_mm,
+        population=args.population,
     )
     print(f"wrote {path}: {args.volunteers * args.frames} frames, {args.labeled} labeled volunteers")
     return 0

@@ -151,6 +151,30 @@ class Volunteer:
             fascicle_mm=rng.uniform(1.2, 2.5),  # drawn last: earlier draws stay as they were
         )
 
+    def flattened_deep(self) -> Volunteer:
+        """This volunteer's "flat-deep" variant (:data:`POPULATIONS`): a flat vein low in the fat, dim.
+
+        The hard case for the network: a lumen only two or three pixel rows tall, 7-12 mm
+        deep just above the fascia, under a low gain, so it looks like the fat's dark
+        speckle. Drawn from its own generator: the standard draws are untouched.
+        """
+        rng = np.random.default_rng([self.seed & 0xFFFFFFFF, self.index & 0xFFFFFFFF, 0xF1A7])
+        half_w = self.vein_half_width_mm
+        half_h = max(half_w * rng.uniform(0.35, 0.6), 0.3)
+        depth = rng.uniform(max(7.0, self.skin_mm + half_h + 0.6), 12.0)
+        fat = depth + half_h + rng.uniform(0.4, 2.0) - self.skin_mm
+        bone = max(self.bone_depth_mm, self.skin_mm + fat + 8.0)
+        return replace(
+            self,
+            vein_depth_mm=depth,
+            vein_half_height_mm=half_h,
+            fat_mm=fat,
+            bone_depth_mm=bone,
+            artery_depth_mm=float(np.clip(self.artery_depth_mm, depth + 1.0, bone - 2.0)),
+            gain_db=float(rng.normal(-3.0, 1.5)),
+            septa_spacing_mm=float(rng.uniform(2.0, 3.0)),
+        )
+
     def with_vein(self, diameter_mm: float | None = None, depth_mm: float | None = None) -> Volunteer:
         """A copy with another vein size/depth (the fat layer follows so the vein stays in it)."""
         half_w, half_h, depth = self.vein_half_width_mm, self.vein_half_height_mm, self.vein_depth_mm
@@ -162,6 +186,15 @@ class Volunteer:
             depth = depth_mm
         fat = max(self.fat_mm, depth + half_h + 0.8 - self.skin_mm)
         return replace(self, vein_half_width_mm=half_w, vein_half_height_mm=half_h, vein_depth_mm=depth, fat_mm=fat)
+
+
+#: Populations ``venibot dataset simulate --population`` draws volunteers from: name ->
+#: ``(seed, index) -> Volunteer``. "forearm" is :meth:`Volunteer.sample`; "flat-deep" its
+#: :meth:`Volunteer.flattened_deep` variant, for training on the hardest veins.
+POPULATIONS = {
+    "forearm": Volunteer.sample,
+    "flat-deep": lambda seed, index: Volunteer.sample(seed, index).flattened_deep(),
+}
 
 
 @dataclass(frozen=True, slots=True)

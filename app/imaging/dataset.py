@@ -39,7 +39,7 @@ import cv2
 import numpy as np
 
 from app.errors import SourceError
-from app.imaging.anatomy import Volunteer
+from app.imaging.anatomy import POPULATIONS
 from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
 from app.imaging.source import FRAME_SHAPE
 
@@ -291,6 +291,7 @@ def simulate_dataset(
     progress: bool = True,
     probe: ProbeGeometry | None = None,
     min_lumen_mm: float = 0.0,
+    population: str = "forearm",
 ) -> Path:
     """Simulate a dataset and stream it to ``out`` (``.npz``; see the module docstring).
 
@@ -309,6 +310,9 @@ def simulate_dataset(
     min_lumen_mm : float
         Thinnest open lumen labeled as a vein, mm (``ForearmSimulator``; default 0: what
         the probe resolves); the frames do not depend on it.
+    population : str
+        Where the volunteers come from (:data:`app.imaging.anatomy.POPULATIONS`): "forearm"
+        (default) or "flat-deep" (flat, deep, dim veins: the hard case).
 
     Raises
     ------
@@ -319,6 +323,8 @@ def simulate_dataset(
     """
     if not (math.isfinite(min_lumen_mm) and min_lumen_mm >= 0):
         raise ValueError(f"min_lumen_mm must be a number >= 0, got {min_lumen_mm!r}")
+    if population not in POPULATIONS:
+        raise ValueError(f"unknown population {population!r}; choose one of {', '.join(POPULATIONS)}")
     if volunteers < 1 or frames < 1:
         raise ValueError(f"need at least 1 volunteer and 1 frame, got {volunteers} x {frames}")
     if not 0 <= labeled <= volunteers:
@@ -333,7 +339,7 @@ def simulate_dataset(
         writer.append("condition_names", np.array([c.name.lower() for c in Condition]))
         writer.append("volunteer_names", np.array([f"sim-{i}" for i in range(volunteers)]))
         for vi in range(volunteers):
-            sim = ForearmSimulator(Volunteer.sample(seed, vi), probe, min_lumen_mm=min_lumen_mm)
+            sim = ForearmSimulator(POPULATIONS[population](seed, vi), probe, min_lumen_mm=min_lumen_mm)
             imgs = np.empty((frames, h, w), np.uint8)
             masks = np.empty((frames, h, w), np.uint8)
             cents = np.full((frames, 2), np.nan, np.float32)
