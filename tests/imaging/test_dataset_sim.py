@@ -275,3 +275,59 @@ def test_cli_min_lumen_mm_moves_only_labels(tmp_path, capsys):
     assert not (tmp_path / "bad.npz").exists()
     with pytest.raises(ValueError, match="min_lumen_mm"):
         simulate_dataset(tmp_path / "bad.npz", volunteers=1, frames=1, min_lumen_mm=float("nan"), progress=False)
+
+
+def test_flat_deep_population_draws_flat_deep_dim_veins_from_the_same_volunteers():
+    from app.imaging.anatomy import POPULATIONS, Volunteer
+
+    assert POPULATIONS["forearm"] == Volunteer.sample
+    for i in range(200):
+        base, hard = Volunteer.sample(51, i), POPULATIONS["flat-deep"](51, i)
+        assert hard == POPULATIONS["flat-deep"](51, i)  # deterministic
+        assert 7.0 <= hard.vein_depth_mm <= 12.0
+        assert (
+            0.3 <= hard.vein_half_height_mm <= 0.6 * hard.vein_half_width_mm + 1e-9 or hard.vein_half_height_mm == 0.3
+        )
+        gap_mm = hard.fascia_depth_mm - (hard.vein_depth_mm + hard.vein_half_height_mm)
+        assert 0.4 <= gap_mm <= 2.0  # just above the fascia
+        assert hard.bone_depth_mm >= hard.fascia_depth_mm + 8.0
+        # The rest of the volunteer is the forearm draw's: only the vein's placement and the gain change.
+        assert (hard.vein_half_width_mm, hard.fat_echo, hard.lumen_echo, hard.vein_collapse_mm) == (
+            base.vein_half_width_mm, base.fat_echo, base.lumen_echo, base.vein_collapse_mm,
+        )  # fmt: skip
+    gains = np.array([POPULATIONS["flat-deep"](51, i).gain_db for i in range(200)])
+    assert -4.0 < gains.mean() < -2.0
+
+
+def test_cli_population_flat_deep_and_an_unknown_one(tmp_path, capsys):
+    base = [
+        "dataset",
+        "simulate",
+        "--volunteers",
+        "4",
+        "--frames",
+        "10",
+        "--labeled",
+        "4",
+        "--seed",
+        "7",
+        "--no-progress",
+    ]
+    assert main([*base, "--out", str(tmp_path / "hard.npz"), "--population", "flat-deep"]) == 0
+    assert main([*base, "--out", str(tmp_path / "std.npz")]) == 0
+    hard, std = load_dataset(tmp_path / "hard.npz"), load_dataset(tmp_path / "std.npz")
+    np.testing.assert_array_equal(
+        std.frames, load_dataset(simulate_dataset(tmp_path / "lib.npz", 4, 10, 4, seed=7, progress=False)).frames
+    )
+
+    # Flatter veins: the labeled lumens are fewer pixel rows tall.
+    def median_rows(d):
+        m = d.masks[d.masks.reshape(len(d), -1).any(1)]
+        return np.median(m.any(2).sum(1))
+
+    assert median_rows(hard) < median_rows(std)
+    with pytest.raises(ValueError, match="unknown population"):
+        simulate_dataset(tmp_path / "x.npz", 1, 1, 0, population="thin", progress=False)
+    with pytest.raises(SystemExit):
+        main([*base, "--out", str(tmp_path / "x.npz"), "--population", "thin"])
+    assert "invalid choice" in capsys.readouterr().err and not (tmp_path / "x.npz").exists()
