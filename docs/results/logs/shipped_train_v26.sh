@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Round 26 (session 28, 2026-12-20): round 18's fine-tune with a set of "flat-deep" volunteers
-# added. Written at 19:40, before any figure of round 26.
+# added. Written at 19:21, before any figure of round 26.
 # Why: s22's volunteer 6 holds 23 of round 18's 63 test misses (errors_by_height_round18_test.json,
 # read in session 27): a flat lumen two or three pixel rows tall, ~9.6 mm deep just above the
 # fascia, under a low gain (-4.7 dB), which the network scores 0.05-0.18. The forearm population
