@@ -1103,6 +1103,20 @@ def config_dict(result: TrainResult) -> dict:
     }  # fmt: skip
 
 
+def segment_frames(seg, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Masks (N, H, W), centroids (N, 2; NaN where no vein) and accept flags (N,) of a Segmenter."""
+    n = len(frames)
+    pred = np.zeros((n, *frames.shape[1:3]), np.uint8)
+    cent = np.full((n, 2), np.nan)
+    acc = np.zeros(n, bool)
+    for i in range(n):
+        r = seg.segment(frames[i])
+        pred[i], acc[i] = r.mask, r.accepted
+        if r.centroid_px is not None:
+            cent[i] = r.centroid_px
+    return pred, cent, acc
+
+
 def evaluate_weights(
     weights: str | Path,
     dataset: str | Path,
@@ -1130,16 +1144,7 @@ def evaluate_weights(
     ds = load_dataset(dataset)
     seg = Segmenter(weights, backend=backend, role=role, config=postprocess_config)
     cfg = seg.config  # the file's validated values unless one was given
-    n = len(ds)
-    pred = np.zeros(ds.masks.shape, np.uint8)
-    cent = np.full((n, 2), np.nan)
-    acc = np.zeros(n, bool)
-    for i in range(n):
-        r = seg.segment(ds.frames[i])
-        pred[i] = r.mask
-        acc[i] = r.accepted
-        if r.centroid_px is not None:
-            cent[i] = r.centroid_px
+    pred, cent, acc = segment_frames(seg, ds.frames)
     true_c = np.asarray(ds.centroid_px, np.float64)
     o = evaluate(pred, ds.masks, ds.volunteer, pred_centroids_px=cent, true_centroids_px=true_c, accepted=acc).overall
     return {

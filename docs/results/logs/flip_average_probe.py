@@ -23,6 +23,7 @@ import numpy as np
 from app.imaging.dataset import load_dataset
 from app.segmentation.inference import Segmenter
 from app.segmentation.metrics import evaluate
+from app.segmentation.training import segment_frames
 
 
 def flip_mean(runner):
@@ -35,14 +36,7 @@ def flip_mean(runner):
 
 def score(seg: Segmenter, ds) -> dict:
     n = len(ds)
-    pred = np.zeros(ds.masks.shape, np.uint8)
-    cent = np.full((n, 2), np.nan)
-    acc = np.zeros(n, bool)
-    for i in range(n):
-        r = seg.segment(ds.frames[i])
-        pred[i], acc[i] = r.mask, r.accepted
-        if r.centroid_px is not None:
-            cent[i] = r.centroid_px
+    pred, cent, acc = segment_frames(seg, ds.frames)
     o = evaluate(
         pred, ds.masks, ds.volunteer, pred_centroids_px=cent,
         true_centroids_px=np.asarray(ds.centroid_px, np.float64), accepted=acc,
