@@ -111,6 +111,14 @@ class PostprocessConfig:
         Peak vein probability the kept component must reach to count as a vein at all; one
         that stays under it is dropped (``NO_VEIN``). 0 (default) disables the check; a
         weights file may carry the value it was validated with (``Segmenter``).
+    grow_threshold : float
+        Hysteresis: once a vein is found at ``threshold``, its mask grows over the
+        connected pixels with ``p >= grow_threshold`` (in ``(0, threshold)``), no further
+        than ``grow_px`` pixels from it. Whether a vein is found, the verdict and the
+        confidence are those of the ungrown mask. 0 (default) disables it.
+    grow_px : int
+        Farthest the growth reaches from the mask found at ``threshold``, in pixels of
+        the probability map (>= 1).
     """
 
     threshold: float = 0.5
@@ -128,8 +136,17 @@ class PostprocessConfig:
     min_contact_fraction: float = 0.85
     dark_column_grey: float = 12.0
     presence_threshold: float = 0.0
+    grow_threshold: float = 0.0
+    grow_px: int = 2
 
     def __post_init__(self) -> None:
+        if not (isinstance(self.grow_threshold, int | float) and 0.0 <= self.grow_threshold < self.threshold):
+            raise ValueError(
+                f"PostprocessConfig.grow_threshold must lie in [0, threshold={self.threshold}), "
+                f"got {self.grow_threshold!r}"
+            )
+        if not (isinstance(self.grow_px, int) and self.grow_px >= 1):
+            raise ValueError(f"PostprocessConfig.grow_px must be an integer >= 1, got {self.grow_px!r}")
         if not (isinstance(self.presence_threshold, int | float) and 0.0 <= self.presence_threshold < 1.0):
             raise ValueError(
                 f"PostprocessConfig.presence_threshold must lie in [0, 1), got {self.presence_threshold!r}"
@@ -304,6 +321,31 @@ def largest_component(mask: np.ndarray, connectivity: int = 8) -> np.ndarray:
     return (labels == keep).astype(np.uint8)
 
 
+def grow_mask(prob: np.ndarray, mask: np.ndarray, grow_threshold: float, grow_px: int, connectivity: int = 8) -> np.ndarray:
+    """``mask`` grown over the pixels with ``prob >= grow_threshold`` connected to it.
+
+    The growth stays within ``grow_px`` pixels (an elliptical dilation) of ``mask``, so a
+    low plateau cannot carry the mask onto a neighbouring structure.
+
+    Returns
+    -------
+    ndarray, shape (H, W), uint8 in {0, 1}
+        A superset of ``mask``; ``mask`` itself where it is empty.
+    """
+    core = (_check_map(mask, "mask") > 0).astype(np.uint8)
+    if not core.any():
+        return core
+    with np.errstate(invalid="ignore"):
+        low = (_check_map(prob) >= grow_threshold).astype(np.uint8)
+    low &= cv2.dilate(core, _kernel(2 * grow_px + 1))
+    low |= core
+    _, labels = cv2.connectedComponents(low, connectivity=connectivity)
+    keep = np.zeros(int(labels.max()) + 1, np.uint8)
+    keep[np.unique(labels[core > 0])] = 1
+    keep[0] = 0
+    return keep[labels]
+
+
 def centroid_px(mask: np.ndarray) -> tuple[float, float] | None:
     """Mean pixel of a mask: ``(x, y) = (mean column, mean row)``, or ``None`` if empty.
 
@@ -431,6 +473,9 @@ def postprocess(
         verdict = Verdict.LOW_CONFIDENCE
     else:
         verdict = Verdict.ACCEPTED
+    if config.grow_threshold > 0.0:
+        mask = grow_mask(prob, mask, config.grow_threshold, config.grow_px, config.connectivity)
+        area_px = int(mask.sum())
     return PostprocessResult(
         mask=mask,
         centroid_px=centroid_px(mask),
