@@ -175,3 +175,29 @@ def test_area_opening_removes_specks_but_keeps_a_flattened_vein():
     assert structural.verdict is Verdict.NO_VEIN
     with pytest.raises(ValueError, match="opening"):
         PostprocessConfig(opening="tophat")
+
+
+def test_hysteresis_growth_extends_the_found_mask_only():
+    prob = np.zeros((24, 24), np.float32)
+    prob[8:13, 8:13] = 0.8  # the vein found at 0.5
+    rim = np.zeros_like(prob, bool)
+    rim[7:14, 7:14] = True
+    prob[rim & (prob == 0)] = 0.4  # its rim, 1 px wide
+    prob[8:13, 14:22] = 0.4  # a plateau touching the rim, reaching 8 px further
+    prob[19:22, 2:5] = 0.45  # a separate low blob: never a vein on its own
+    plain = postprocess(prob)
+    grown = postprocess(prob, PostprocessConfig(grow_threshold=0.35, grow_px=2))
+    assert plain.area_px == 25
+    # the rim joins; the plateau only up to 2 px from the found mask; the blob never
+    assert grown.mask[7:14, 7:14].all() and grown.mask[8:13, 14].all()
+    assert grown.mask[:, 15:].sum() == 0 and grown.mask[19:22, 2:5].sum() == 0
+    assert grown.area_px == int(grown.mask.sum()) > plain.area_px
+    assert (grown.verdict, grown.confidence, grown.scores) == (plain.verdict, plain.confidence, plain.scores)
+    assert grown.centroid_px == pytest.approx(centroid_px(grown.mask))
+    # nothing found at 0.5: growth finds nothing either
+    low_only = np.where(prob > 0.5, 0.45, prob).astype(np.float32)
+    assert postprocess(low_only, PostprocessConfig(grow_threshold=0.35)).verdict is Verdict.NO_VEIN
+    with pytest.raises(ValueError, match="grow_threshold"):
+        PostprocessConfig(grow_threshold=0.5)
+    with pytest.raises(ValueError, match="grow_px"):
+        PostprocessConfig(grow_threshold=0.3, grow_px=0)
