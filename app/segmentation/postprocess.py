@@ -115,7 +115,8 @@ class PostprocessConfig:
         Hysteresis: once a vein is found at ``threshold``, its mask grows over the
         connected pixels with ``p >= grow_threshold`` (in ``(0, threshold)``), no further
         than ``grow_px`` pixels from it. Whether a vein is found, the verdict and the
-        confidence are those of the ungrown mask. 0 (default) disables it.
+        confidence are those of the ungrown mask. 0 (default) disables it: on the shipped
+        weights every setting tried lowered DSC (``docs/results/segmentation-rounds.md``).
     grow_px : int
         Farthest the growth reaches from the mask found at ``threshold``, in pixels of
         the probability map (>= 1).
