@@ -19,10 +19,10 @@ import json
 import sys
 
 import numpy as np
+from probe_figures import figures
 
 from app.imaging.dataset import load_dataset
 from app.segmentation.inference import Segmenter
-from app.segmentation.metrics import evaluate
 from app.segmentation.training import segment_frames
 
 
@@ -35,21 +35,7 @@ def flip_mean(runner):
 
 
 def score(seg: Segmenter, ds) -> dict:
-    n = len(ds)
-    pred, cent, acc = segment_frames(seg, ds.frames)
-    o = evaluate(
-        pred, ds.masks, ds.volunteer, pred_centroids_px=cent,
-        true_centroids_px=np.asarray(ds.centroid_px, np.float64), accepted=acc,
-    ).overall  # fmt: skip
-    vein = ds.masks.reshape(n, -1).any(1)
-    found = pred.reshape(n, -1).any(1)
-    return {
-        "dice": o.dice.mean, "failure_rate": o.failure_rate, "false_positive_rate": o.false_positive_rate,
-        "centroid_error_detected_px": o.centroid_error_detected_px.mean,
-        "misses": int((vein & ~found).sum()), "false_positives": int((~vein & found).sum()),
-        "n_vein_frames": int(vein.sum()), "n_vein_free_frames": int((~vein).sum()),
-        "missed_frames": np.flatnonzero(vein & ~found).tolist(),
-    }  # fmt: skip
+    return figures(ds, *segment_frames(seg, ds.frames))
 
 
 def main(out: str, weights: str, *datasets: str) -> None:

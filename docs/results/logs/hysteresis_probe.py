@@ -32,6 +32,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+import probe_figures
 import torch
 from multigrid_eval import GRIDS
 from native_size_probe import render, score
@@ -39,7 +40,6 @@ from native_size_probe import render, score
 from app.imaging.dataset import load_dataset
 from app.imaging.sources import open_source
 from app.segmentation.inference import Segmenter
-from app.segmentation.metrics import evaluate
 from app.segmentation.postprocess import centroid_px, grow_mask
 from app.segmentation.training import segment_frames
 
@@ -49,22 +49,14 @@ CANDIDATES = [(t, r) for t in (0.45, 0.40, 0.35, 0.30, 0.25) for r in (1, 2, 3)]
 
 
 def figures(ds, pred: np.ndarray, cent: np.ndarray, acc: np.ndarray) -> dict:
-    n = len(ds)
-    o = evaluate(
-        pred, ds.masks, ds.volunteer, pred_centroids_px=cent,
-        true_centroids_px=np.asarray(ds.centroid_px, np.float64), accepted=acc,
-    ).overall  # fmt: skip
-    vein = ds.masks.reshape(n, -1).any(1)
-    found = pred.reshape(n, -1).any(1)
-    return {
-        "dice": o.dice.mean, "failure_rate": o.failure_rate, "false_positive_rate": o.false_positive_rate,
-        "centroid_error_detected_px": o.centroid_error_detected_px.mean,
-        "misses": int((vein & ~found).sum()), "false_positives": int((~vein & found).sum()),
-        "accepted": int(acc.sum()), "n_vein_frames": int(vein.sum()), "n_vein_free_frames": int((~vein).sum()),
-        "mean_area_ratio_detected": float(np.mean([
-            p.sum() / t.sum() for p, t, v, f in zip(pred, ds.masks, vein, found, strict=True) if v and f
-        ])),
-    }  # fmt: skip
+    vein, found = ds.masks.reshape(len(ds), -1).any(1), pred.reshape(len(ds), -1).any(1)
+    out = probe_figures.figures(ds, pred, cent, acc)
+    del out["missed_frames"]
+    out["accepted"] = int(acc.sum())
+    out["mean_area_ratio_detected"] = float(np.mean([
+        p.sum() / t.sum() for p, t, v, f in zip(pred, ds.masks, vein, found, strict=True) if v and f
+    ]))  # fmt: skip
+    return out
 
 
 def through_engine(seg: Segmenter, path: str) -> dict:
@@ -156,7 +148,7 @@ def test(out: str, t: str, r: str) -> None:
             "dice": sum(x["dice"] * x["n_vein_frames"] for x in rs) / nv,
             "misses": sum(x["misses"] for x in rs), "false_positives": sum(x["false_positives"] for x in rs),
             "failure_rate": sum(x["misses"] for x in rs) / nv, "false_positive_rate": sum(x["false_positives"] for x in rs) / nf,
-            "centroid_error_detected_px": sum(x["centroid_error_detected_px"] * d for x, d in zip(rs, det)) / sum(det),
+            "centroid_error_detected_px": sum(x["centroid_error_detected_px"] * d for x, d in zip(rs, det, strict=True)) / sum(det),
             "n_vein_frames": nv, "n_vein_free_frames": nf,
         }  # fmt: skip
         print("POOLED", name, json.dumps(pooled[name]), flush=True)
