@@ -158,6 +158,14 @@ def _save(path: Path, rows: list[_Row], backend: str, weights: str) -> None:
         raise RecordingError(f"cannot write {path}: {exc}; choose a writable --output") from None
 
 
+def _print_start(progress) -> None:
+    # A first start builds the engine for tens of seconds: say so rather than sit silent.
+    if progress.stage in ("build_child", "build"):
+        print(f"segment: {progress.message} ...", file=sys.stderr, flush=True)
+    elif progress.stage == "ready" and progress.elapsed_s >= 2.0:
+        print(f"segment: engine ready after {progress.elapsed_s:.1f} s", file=sys.stderr, flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -177,7 +185,11 @@ def run(args: argparse.Namespace) -> int:
     if not is_file and args.frames is None:
         raise ConfigError(f"{args.source} is a live source with no end: give --frames N")
     segmenter = Segmenter(
-        args.weights, backend=args.backend, uncertainty=args.uncertainty, grain_matching=not args.no_grain_matching
+        args.weights,
+        backend=args.backend,
+        uncertainty=args.uncertainty,
+        grain_matching=not args.no_grain_matching,
+        on_start=_print_start,
     )
     print(
         f"segment: weights {segmenter.weights_path} ({segmenter.role}), back-end {segmenter.backend.value}",

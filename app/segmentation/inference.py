@@ -62,7 +62,7 @@ from app.segmentation.postprocess import (
     largest_component,
     postprocess,
 )
-from app.segmentation.startup import EngineStart
+from app.segmentation.startup import EngineStart, StartProgress
 
 log = logging.getLogger(__name__)
 
@@ -360,6 +360,11 @@ class Segmenter:
         Smooth frames whose speckle is much finer than the simulator's, and move their grey
         levels to its median, before the network (:mod:`app.segmentation.grain`; default
         on). Frames like the training frames pass untouched either way.
+    on_start : callable, optional
+        ``on_start(progress)`` with a :class:`~app.segmentation.startup.StartProgress` at
+        each step of the start-up (:data:`~app.segmentation.startup.START_STAGES`), on the
+        constructing thread; a first start builds and validates the engine, which takes tens
+        of seconds on two cores. A failing callback is logged, never raised.
 
     Raises
     ------
@@ -382,9 +387,18 @@ class Segmenter:
         cache_dir: str | Path | None = None,
         threads: int | None = None,
         grain_matching: bool = True,
+        on_start: Callable[[StartProgress], None] | None = None,
     ) -> None:
         from app.segmentation.view import resize_frame, view_window
         from app.segmentation.weights import resolve_weights
+
+        t_start = time.perf_counter()
+        starting: Listeners[StartProgress] = Listeners("segmenter start")
+        if on_start is not None:
+            starting.add(on_start)
+
+        def report(stage: str, message: str) -> None:
+            starting.notify(StartProgress(stage, message, time.perf_counter() - t_start))
 
         path = resolve_weights(weights)
         cache = Path(cache_dir) if cache_dir is not None else engines.default_cache_dir()
@@ -393,6 +407,8 @@ class Segmenter:
             raw = calibration_frames if calibration_frames is not None else default_calibration_frames()
             raw_calibration = np.asarray(raw, np.float32)
         start = EngineStart(path, backend, role, uncertainty, field_of_view, raw_calibration, threads, cache)
+        start.report = report
+        report("open", f"opening {path.name}")
         opened = start.warm() or start.build_in_child() or start.build()
         info, view = opened.info, opened.field_of_view
         self.weights_path = str(path)
@@ -425,6 +441,7 @@ class Segmenter:
         log.info(
             "segmenter: %s role %s on %s%s", path, self.role, self.backend.value, " (warm start)" if opened.warm else ""
         )
+        report("ready", f"{self.role} on {self.backend.value}" + (" (warm start)" if opened.warm else ""))
 
     # -- observation -----------------------------------------------------------------
 

@@ -20,6 +20,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,6 +36,28 @@ log = logging.getLogger(__name__)
 #: Exit status of :mod:`app.segmentation.prepare` when the engine built is not recordable
 #: (a torch back-end: the ONNX runtimes are missing or failed their probe).
 NOTHING_RECORDED = 3
+
+
+#: The steps of a start-up, in order: ``open`` (the cache is tried), then on a first start
+#: ``build_child`` and/or ``build``, then ``ready``.
+START_STAGES = ("open", "build_child", "build", "ready")
+
+
+@dataclass(frozen=True, slots=True)
+class StartProgress:
+    """One step of a :class:`~app.segmentation.inference.Segmenter`'s start-up.
+
+    A first start with a weights file builds, quantises and validates its engine (tens of
+    seconds on two cores); a view shows these steps rather than a frozen window.
+    """
+
+    stage: str  # one of START_STAGES
+    message: str
+    elapsed_s: float  # since the start-up began
+
+
+def _no_report(stage: str, message: str) -> None:
+    return None
 
 
 @dataclass(frozen=True)
@@ -70,6 +93,8 @@ class EngineStart:
     cache: Path
     #: Set by :meth:`build`: whether the engines it built went to the cache.
     recorded: bool = dataclasses.field(default=False, init=False)
+    #: ``report(stage, message)`` as a build begins (``build_child``, ``build``).
+    report: Callable[[str, str], None] = _no_report
 
     def __post_init__(self) -> None:
         b = self.backend
@@ -185,6 +210,11 @@ class EngineStart:
                 cmd += ["--calibration", str(Path(tmp) / "calibration.npy")]
             env = {**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))}
             log.info("segmentation: first start with %s: building its engine in a child process", self.path.name)
+            self.report(
+                "build_child",
+                f"first start with {self.path.name}: building and validating its engine in a child process "
+                "(cached for the next start)",
+            )
             try:
                 proc = subprocess.run(
                     cmd, capture_output=True, text=True, timeout=engines.BUILD_TIMEOUT_S, env=env, cwd=str(ROOT)
@@ -214,6 +244,7 @@ class EngineStart:
         from app.segmentation.model import SemiResNeXtUnet
         from app.segmentation.weights import read_weights
 
+        self.report("build", f"verifying {self.path.name}, building and validating its engine")
         if self.threads is not None:
             torch.set_num_threads(int(self.threads))
         state_dicts, info = read_weights(self.path)  # verifies hashes and architecture; raises WeightsError

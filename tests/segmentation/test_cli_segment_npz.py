@@ -57,6 +57,7 @@ def test_segment_npz_end_to_end(weights, tmp_path, capsys):
         assert abs(cols.mean() - x) < 2.0 and abs(rows.mean() - y) < 2.0
     err = capsys.readouterr().err
     assert "5 frames" in err and "torch-fp32" in err
+    assert "segment: verifying w.safetensors, building and validating its engine" in err  # not a silent wait
 
 
 def test_frames_limit_and_bad_arguments(weights, tmp_path, capsys):

@@ -17,6 +17,7 @@ from app.paths import ROOT
 from app.segmentation import engines
 from app.segmentation.inference import Segmenter, simulated_calibration_frames
 from app.segmentation.model import build_model
+from app.segmentation.startup import START_STAGES, StartProgress
 from app.segmentation.view import resize_matrix
 from app.segmentation.weights import save_weights
 
@@ -101,8 +102,11 @@ def test_the_first_start_builds_in_a_child_and_never_imports_torch(built, calibr
         "from app.errors import WeightsError\n"
         "from app.segmentation.inference import Segmenter\n"
         f"calibration = np.load({str(tmp_path / 'calibration.npy')!r})\n"
-        f"seg = Segmenter({str(weights)!r}, cache_dir={str(cache)!r}, calibration_frames=calibration)\n"
-        "report = {'torch': 'torch' in sys.modules, 'warm': seg.warm_start, 'backend': seg.backend.value}\n"
+        "stages = []\n"
+        f"seg = Segmenter({str(weights)!r}, cache_dir={str(cache)!r}, calibration_frames=calibration,\n"
+        "                on_start=lambda p: stages.append(p.stage))\n"
+        "report = {'torch': 'torch' in sys.modules, 'warm': seg.warm_start, 'backend': seg.backend.value,\n"
+        "          'stages': stages}\n"
         "try:\n"
         f"    Segmenter({str(tampered)!r}, cache_dir={str(cache)!r}, calibration_frames=calibration)\n"
         "except WeightsError as exc:\n"
@@ -111,7 +115,9 @@ def test_the_first_start_builds_in_a_child_and_never_imports_torch(built, calibr
     )
     report = _run_fresh(script)
     assert "tampered" in report.pop("refused", "")  # the child failed; the checks here refused the file
-    assert report == {"torch": False, "warm": False, "backend": backend.value}
+    assert report == {
+        "torch": False, "warm": False, "backend": backend.value, "stages": ["open", "build_child", "ready"]
+    }  # fmt: skip
     assert len(_only_engine_record(cache)) == 1 and len(list(cache.glob("segmentation-weights-*.json"))) == 1
 
 
@@ -129,6 +135,25 @@ def test_a_child_that_cannot_start_leaves_the_build_to_this_process(built, calib
     )
     assert _run_fresh(script) == {"torch": True, "warm": False, "backend": backend.value}
     assert len(_only_engine_record(cache)) == 1  # built and recorded in that process
+
+
+def test_the_start_up_reports_its_steps(built, calibration, tmp_path):
+    weights = built[0]
+    warm: list[StartProgress] = []
+    Segmenter(weights, cache_dir=_copy_cache(built, tmp_path), calibration_frames=calibration, on_start=warm.append)
+    assert [p.stage for p in warm] == ["open", "ready"] and "warm start" in warm[-1].message
+    cold: list[StartProgress] = []
+    Segmenter(weights, cache_dir=tmp_path / "fresh", calibration_frames=calibration, on_start=cold.append)
+    assert [p.stage for p in cold] == ["open", "build", "ready"]  # torch is loaded here: no child
+    assert {p.stage for p in warm + cold} <= set(START_STAGES)
+    assert all(a.elapsed_s <= b.elapsed_s for a, b in zip(cold, cold[1:], strict=False))
+    assert "w.safetensors" in cold[1].message
+
+    def broken_view(progress: StartProgress) -> None:
+        raise RuntimeError("a view that fails")
+
+    seg = Segmenter(weights, cache_dir=tmp_path / "fresh", calibration_frames=calibration, on_start=broken_view)
+    assert seg.warm_start  # a failing callback never stops the start-up
 
 
 def test_a_tampered_weights_file_is_still_refused(built, calibration, tmp_path):
