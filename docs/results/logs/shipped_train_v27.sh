@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Round 27 (session 29, 2026-12-20): round 18's fine-tune with the ambiguous simulator frames
-# unlabeled. Written at 21:55, before any figure of round 27.
+# unlabeled. Written at 21:39, before any figure of round 27.
 # Why: round 18's test errors crowd at the 0.54 mm label cut (errors_by_height_round18_test.json):
 # 15 of its 32 false positives are lumens 0.4-0.54 mm tall, 21 of its 63 misses lumens 0.54-0.7 mm.
 # There the image does not tell the two sides apart (imaging-simulator.md, "Labels": lumens
