@@ -28,7 +28,10 @@ import argparse
 import sys
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the CLI starts without importing the segmentation stack
+    from app.segmentation.startup import StartProgress
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -158,7 +161,7 @@ def _save(path: Path, rows: list[_Row], backend: str, weights: str) -> None:
         raise RecordingError(f"cannot write {path}: {exc}; choose a writable --output") from None
 
 
-def _print_start(progress) -> None:
+def _print_start(progress: StartProgress) -> None:
     # A first start builds the engine for tens of seconds: say so rather than sit silent.
     if progress.stage in ("build_child", "build"):
         print(f"segment: {progress.message} ...", file=sys.stderr, flush=True)

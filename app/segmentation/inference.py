@@ -406,8 +406,9 @@ class Segmenter:
         if engines.needs_calibration(backend):
             raw = calibration_frames if calibration_frames is not None else default_calibration_frames()
             raw_calibration = np.asarray(raw, np.float32)
-        start = EngineStart(path, backend, role, uncertainty, field_of_view, raw_calibration, threads, cache)
-        start.report = report
+        start = EngineStart(
+            path, backend, role, uncertainty, field_of_view, raw_calibration, threads, cache, report=report
+        )
         report("open", f"opening {path.name}")
         opened = start.warm() or start.build_in_child() or start.build()
         info, view = opened.info, opened.field_of_view
