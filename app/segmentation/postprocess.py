@@ -342,8 +342,7 @@ def grow_mask(prob: np.ndarray, mask: np.ndarray, grow_threshold: float, grow_px
     low |= core
     _, labels = cv2.connectedComponents(low, connectivity=connectivity)
     keep = np.zeros(int(labels.max()) + 1, np.uint8)
-    keep[np.unique(labels[core > 0])] = 1
-    keep[0] = 0
+    keep[np.unique(labels[core > 0])] = 1  # core pixels are never background (label 0)
     return keep[labels]
 
 
