@@ -1,0 +1,86 @@
+"""Fold 2 trained longer (crossval_longer_fold2.sh): every row against the longer supervised row.
+
+Reads runs/crossval_longer/fold2/{results.json, */eval_log.csv, mean_teacher/summary.json} and
+writes docs/results/crossval_longer/fold2.json; prints a Markdown table, the paired bootstrap of
+each mean-teacher row minus the supervised row (per vein frame, misses scored 0, as the tables
+do) and the validation curves. The script's reading uses the kept role (the better of teacher and
+student on validation, as the method keeps it); both roles are reported.
+
+For context only, the same fold at run 5's budget on the same data file (md5 7907f6a8…, session
+19: supervised 1200 iterations, recorded in docs/results/crossval_v7/ablation.json) is printed
+beside it.
+"""
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+RUN = Path("runs/crossval_longer/fold2")
+OUT = Path("docs/results/crossval_longer/fold2.json")
+ROWS = ("supervised", "mt_student", "mt_teacher")
+KEYS = ("dice_mean", "failure_rate", "centroid_error_detected_px_mean", "false_positive_rate", "iterations",
+        "train_wall_s")  # fmt: skip
+
+
+def frame_dice(r: dict) -> np.ndarray:
+    d, has = np.array(r["_dice"], float), np.array(r["_has_vein"], bool)
+    return np.nan_to_num(d[has], nan=0.0)
+
+
+def curve(path: Path) -> list[dict]:
+    if not path.is_file():
+        return []
+    with path.open() as f:
+        return [{k: (float(v) if v not in ("", None) and k != "role" else v) for k, v in row.items()}
+                for row in csv.DictReader(f)]  # fmt: skip
+
+
+def main() -> None:
+    res = json.loads((RUN / "results.json").read_text())
+    rng = np.random.default_rng(0)
+    out: dict = {"rows": {r: {k: res[r][k] for k in KEYS if k in res[r]} for r in ROWS if r in res}}
+    n_free = {r: int((~np.array(res[r]["_has_vein"], bool)).sum()) for r in ROWS if r in res}
+    print("| row | iterations | DSC | failures | centroid (detected) | FP on vein-free |")
+    print("|---|---|---|---|---|---|")
+    for r in ROWS:
+        if r in res:
+            m = res[r]
+            print(f"| {r} | {m['iterations']} | {m['dice_mean']:.3f} | {100 * m['failure_rate']:.1f} % | "
+                  f"{m['centroid_error_detected_px_mean']:.2f} px | {100 * m['false_positive_rate']:.1f} % "
+                  f"of {n_free[r]} |")  # fmt: skip
+    summary = RUN / "mean_teacher" / "summary.json"
+    kept = "mt_" + json.loads(summary.read_text())["primary"] if summary.is_file() else None
+    out["kept"] = kept
+    for r in ROWS[1:]:
+        if r in res:
+            d = frame_dice(res[r]) - frame_dice(res["supervised"])
+            boot = np.array([rng.choice(d, d.size).mean() for _ in range(2000)])
+            lo, hi = np.percentile(boot, [2.5, 97.5])
+            out[f"paired_{r}"] = dict(mean_dsc_gain=float(d.mean()), ci95=[float(lo), float(hi)], n_frames=int(d.size),
+                                      better=int((d > 0.01).sum()), worse=int((d < -0.01).sum()))  # fmt: skip
+            print(f"\n{r}{' (kept)' if r == kept else ''} minus supervised: {d.mean():+.3f} per vein frame "
+                  f"(bootstrap 95 % {lo:+.3f} … {hi:+.3f}; {d.size} frames, better on {(d > 0.01).sum()}, "
+                  f"worse on {(d < -0.01).sum()})")  # fmt: skip
+    if kept:
+        ci = out[f"paired_{kept}"]["ci95"]
+        out["lead_survives"] = bool(ci[0] > 0)
+        print(f"\nreading (kept role {kept}): lead {'survives' if ci[0] > 0 else 'does not survive'} "
+              f"(95 % lower bound {ci[0]:+.3f})")
+    out["curves"] = {name: curve(RUN / name / "eval_log.csv") for name in ("supervised", "mean_teacher")}
+    for name, rows in out["curves"].items():
+        print(f"\nvalidation, {name}:")
+        for row in rows:
+            print(f"  it {int(row['iteration'])} {row['role']}: DSC {row['dice']:.3f}, failures "
+                  f"{100 * row['failure_rate']:.1f} %, FP {100 * row['false_positive_rate']:.1f} %")
+    ref = json.loads(Path("docs/results/crossval_v7/ablation.json").read_text())["2"]["mt"]["supervised"]
+    out["context_supervised_1200_session19"] = ref
+    print(f"\ncontext, session 19 (same data file): supervised at {ref['iterations']} iterations, DSC "
+          f"{ref['dice_mean']:.3f}, failures {100 * ref['failure_rate']:.1f} %")
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":
+    main()
