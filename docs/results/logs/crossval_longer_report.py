@@ -16,17 +16,13 @@ import json
 from pathlib import Path
 
 import numpy as np
+from crossval_v7_ablation_report import frame_dice  # per vein frame, misses scored 0
 
 RUN = Path("runs/crossval_longer/fold2")
 OUT = Path("docs/results/crossval_longer/fold2.json")
 ROWS = ("supervised", "mt_student", "mt_teacher")
 KEYS = ("dice_mean", "failure_rate", "centroid_error_detected_px_mean", "false_positive_rate", "iterations",
         "train_wall_s")  # fmt: skip
-
-
-def frame_dice(r: dict) -> np.ndarray:
-    d, has = np.array(r["_dice"], float), np.array(r["_has_vein"], bool)
-    return np.nan_to_num(d[has], nan=0.0)
 
 
 def curve(path: Path) -> list[dict]:
