@@ -1,25 +1,28 @@
-"""Fold 2 trained longer (crossval_longer_fold2.sh): every row against the longer supervised row.
+"""A fold trained longer (crossval_longer_fold<N>.sh): every row against the longer supervised row.
 
-Reads runs/crossval_longer/fold2/{results.json, */eval_log.csv, mean_teacher/summary.json} and
-writes docs/results/crossval_longer/fold2.json; prints a Markdown table, the paired bootstrap of
+Usage: crossval_longer_report.py [FOLD] (default 2). Reads runs/crossval_longer/fold<N>/
+{results.json, */eval_log.csv, mean_teacher/summary.json} and writes
+docs/results/crossval_longer/fold<N>.json; prints a Markdown table, the paired bootstrap of
 each mean-teacher row minus the supervised row (per vein frame, misses scored 0, as the tables
 do) and the validation curves. The script's reading uses the kept role (the better of teacher and
 student on validation, as the method keeps it); both roles are reported.
 
-For context only, the same fold at run 5's budget on the same data file (md5 7907f6a8…, session
-19: supervised 1200 iterations, recorded in docs/results/crossval_v7/ablation.json) is printed
+For context only, the same fold at run 5's budget on the same data file (md5 7907f6a8…, sessions
+17-20: supervised 1200 iterations, recorded in docs/results/crossval_v7/ablation.json) is printed
 beside it.
 """
 
 import csv
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 from crossval_v7_ablation_report import frame_dice  # per vein frame, misses scored 0
 
-RUN = Path("runs/crossval_longer/fold2")
-OUT = Path("docs/results/crossval_longer/fold2.json")
+FOLD = sys.argv[1] if len(sys.argv) > 1 else "2"
+RUN = Path(f"runs/crossval_longer/fold{FOLD}")
+OUT = Path(f"docs/results/crossval_longer/fold{FOLD}.json")
 ROWS = ("supervised", "mt_student", "mt_teacher")
 KEYS = ("dice_mean", "failure_rate", "centroid_error_detected_px_mean", "false_positive_rate", "iterations",
         "train_wall_s")  # fmt: skip
@@ -70,9 +73,9 @@ def main() -> None:
         for row in rows:
             print(f"  it {int(row['iteration'])} {row['role']}: DSC {row['dice']:.3f}, failures "
                   f"{100 * row['failure_rate']:.1f} %, FP {100 * row['false_positive_rate']:.1f} %")
-    ref = json.loads(Path("docs/results/crossval_v7/ablation.json").read_text())["2"]["mt"]["supervised"]
-    out["context_supervised_1200_session19"] = ref
-    print(f"\ncontext, session 19 (same data file): supervised at {ref['iterations']} iterations, DSC "
+    ref = json.loads(Path("docs/results/crossval_v7/ablation.json").read_text())[FOLD]["mt"]["supervised"]
+    out["context_supervised_1200"] = ref
+    print(f"\ncontext, sessions 17-20 (same data file): supervised at {ref['iterations']} iterations, DSC "
           f"{ref['dice_mean']:.3f}, failures {100 * ref['failure_rate']:.1f} %")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(out, indent=1))
