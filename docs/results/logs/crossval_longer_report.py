@@ -49,6 +49,20 @@ def main() -> None:
             print(f"| {r} | {m['iterations']} | {m['dice_mean']:.3f} | {100 * m['failure_rate']:.1f} % | "
                   f"{m['centroid_error_detected_px_mean']:.2f} px | {100 * m['false_positive_rate']:.1f} % "
                   f"of {n_free[r]} |")  # fmt: skip
+    # Per test volunteer (the frames of results.json are the fold's test frames in file order).
+    with np.load("data/sim_cv_s0.npz") as d:
+        volunteer, labeled = d["volunteer"], d["labeled"]
+    tv = res["supervised"]["test_volunteers"]
+    g = volunteer[labeled & np.isin(volunteer, tv)]
+    for r in ROWS:
+        if r in res:
+            dd, hv = np.nan_to_num(np.array(res[r]["_dice"], float)), np.array(res[r]["_has_vein"], bool)
+            out["rows"][r]["dice_by_volunteer"] = {int(v): float(dd[(g == v) & hv].mean()) for v in tv}
+            missed = {int(v): int(((g == v) & hv & ~np.array(res[r]["_detected"], bool)).sum()) for v in tv}
+            out["rows"][r]["misses_by_volunteer"] = missed
+            print(f"{r}: DSC by test volunteer "
+                  + ", ".join(f"{v}: {out['rows'][r]['dice_by_volunteer'][int(v)]:.3f} ({missed[int(v)]} missed)"
+                              for v in tv))  # fmt: skip
     summary = RUN / "mean_teacher" / "summary.json"
     kept = "mt_" + json.loads(summary.read_text())["primary"] if summary.is_file() else None
     out["kept"] = kept
