@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from crossval_v7_ablation_report import frame_dice  # per vein frame, misses scored 0
+from crossval_v7_ablation_report import dice_by_volunteer, frame_dice  # misses scored 0
 
 FOLD = sys.argv[1] if len(sys.argv) > 1 else "2"
 RUN = Path(f"runs/crossval_longer/fold{FOLD}")
@@ -56,9 +56,9 @@ def main() -> None:
     g = volunteer[labeled & np.isin(volunteer, tv)]
     for r in ROWS:
         if r in res:
-            dd, hv = np.nan_to_num(np.array(res[r]["_dice"], float)), np.array(res[r]["_has_vein"], bool)
-            out["rows"][r]["dice_by_volunteer"] = {int(v): float(dd[(g == v) & hv].mean()) for v in tv}
-            missed = {int(v): int(((g == v) & hv & ~np.array(res[r]["_detected"], bool)).sum()) for v in tv}
+            out["rows"][r]["dice_by_volunteer"] = dice_by_volunteer(res[r], g, tv)
+            hv, found = np.array(res[r]["_has_vein"], bool), np.array(res[r]["_detected"], bool)
+            missed = {int(v): int(((g == v) & hv & ~found).sum()) for v in tv}
             out["rows"][r]["misses_by_volunteer"] = missed
             print(f"{r}: DSC by test volunteer "
                   + ", ".join(f"{v}: {out['rows'][r]['dice_by_volunteer'][int(v)]:.3f} ({missed[int(v)]} missed)"

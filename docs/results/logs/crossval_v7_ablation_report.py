@@ -24,6 +24,14 @@ def frame_dice(r: dict) -> np.ndarray:
     return np.nan_to_num(d[has], nan=0.0)
 
 
+
+def dice_by_volunteer(r: dict, groups: np.ndarray, volunteers: list) -> dict[int, float]:
+    # Mean DSC over each test volunteer's vein frames (NaN, a miss, counts 0); ``groups`` is the
+    # volunteer of each of the fold's test frames, in results.json's order (file order).
+    dd, hv = np.nan_to_num(np.array(r["_dice"], float)), np.array(r["_has_vein"], bool)
+    return {int(v): float(dd[(groups == v) & hv].mean()) for v in volunteers}
+
+
 def main(folds: list[int], prefix: str = "runs/crossval_v7", record: str = "docs/results/crossval_v7/ablation.json") -> None:
     out, rng = {}, np.random.default_rng(0)
     record = Path(record)
@@ -70,9 +78,7 @@ def main(folds: list[int], prefix: str = "runs/crossval_v7", record: str = "docs
         for a in ("mt", "mt_l0"):
             for row in ROWS:
                 if row in arms[a]:
-                    r = arms[a][row]
-                    dd, hv = np.nan_to_num(np.array(r["_dice"], float)), np.array(r["_has_vein"], bool)
-                    out[k][a][row]["dice_by_volunteer"] = {int(v): float(dd[(g == v) & hv].mean()) for v in tv}
+                    out[k][a][row]["dice_by_volunteer"] = dice_by_volunteer(arms[a][row], g, tv)
         # The role each arm keeps (the better of teacher and student on validation).
         kept = {}
         for a in ("mt", "mt_l0"):
