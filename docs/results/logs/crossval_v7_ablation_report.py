@@ -24,7 +24,6 @@ def frame_dice(r: dict) -> np.ndarray:
     return np.nan_to_num(d[has], nan=0.0)
 
 
-
 def dice_by_volunteer(r: dict, groups: np.ndarray, volunteers: list) -> dict[int, float]:
     # Mean DSC over each test volunteer's vein frames (NaN, a miss, counts 0); ``groups`` is the
     # volunteer of each of the fold's test frames, in results.json's order (file order).
