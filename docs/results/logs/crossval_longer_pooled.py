@@ -5,7 +5,8 @@ and mean_teacher/summary.json (the role kept on validation); prints the pooled D
 false positives per row and the paired bootstrap of each mean-teacher row minus the 2400-iteration
 supervised row (per vein frame, misses scored 0, resampling the pooled frames); writes
 docs/results/crossval_longer/pooled.json with the per-frame DSC it pooled, so the figures can be
-recomputed from the repository alone (runs/ is not in git).
+recomputed from the repository alone (runs/ is not in git). First it prints one line per fold from
+the fold reports (docs/results/crossval_longer/fold<N>.json, crossval_longer_report.py N).
 """
 
 import json
@@ -38,7 +39,22 @@ def pooled(folds: dict[str, dict], row: str) -> dict:
                 n_vein_free_frames=int((~has).sum()))  # fmt: skip
 
 
+def fold_table(fold_ids: list[str]) -> None:
+    print("| fold | supervised 1200 | supervised 2400 | student | teacher | kept minus supervised 2400 (95 %) | "
+          "lead survives |\n|---|---|---|---|---|---|---|")  # fmt: skip
+    for k in fold_ids:
+        r = json.loads(Path(f"docs/results/crossval_longer/fold{k}.json").read_text())
+        p = r[f"paired_{r['kept']}"]
+        dsc = {row: r["rows"][row]["dice_mean"] for row in ("supervised", "mt_student", "mt_teacher")}
+        mark = {row: f"**{v:.3f}**" if row == r["kept"] else f"{v:.3f}" for row, v in dsc.items()}
+        print(f"| {k} | {r['context_supervised_1200']['dice_mean']:.3f} | {dsc['supervised']:.3f} | "
+              f"{mark['mt_student']} | {mark['mt_teacher']} | {p['mean_dsc_gain']:+.3f} ({p['ci95'][0]:+.3f} … "
+              f"{p['ci95'][1]:+.3f}) | {'yes' if r['lead_survives'] else 'no'} |")  # fmt: skip
+    print()
+
+
 def main(fold_ids: list[str]) -> None:
+    fold_table(fold_ids)
     folds = {k: load_fold(k) for k in fold_ids}
     rng = np.random.default_rng(0)
     out: dict = {"folds": fold_ids, "kept_by_fold": {k: f["_kept"] for k, f in folds.items()}, "rows": {}}
