@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from crossval_v7_ablation_report import frame_dice  # misses scored 0
+from crossval_v7_ablation_report import frame_dice, paired_gain  # misses scored 0
 
 ROWS = ("supervised", "mt_student", "mt_teacher", "mt_kept")
 OUT = Path("docs/results/crossval_longer/pooled.json")
@@ -72,10 +72,8 @@ def main(fold_ids: list[str]) -> None:
         mt = np.concatenate([frame_dice(f[row]) for f in folds.values()])
         out["frame_dice"][row] = mt.tolist()
         d = mt - sup
-        boot = np.array([rng.choice(d, d.size).mean() for _ in range(2000)])
-        lo, hi = np.percentile(boot, [2.5, 97.5])
-        out[f"paired_{row}"] = dict(mean_dsc_gain=float(d.mean()), ci95=[float(lo), float(hi)], n_frames=int(d.size),
-                                    better=int((d > 0.01).sum()), worse=int((d < -0.01).sum()))  # fmt: skip
+        out[f"paired_{row}"] = paired_gain(d, rng)
+        lo, hi = out[f"paired_{row}"]["ci95"]
         print(f"\n{row} minus supervised: {d.mean():+.3f} per vein frame (bootstrap 95 % {lo:+.3f} … "
               f"{hi:+.3f}; {d.size} frames, better on {(d > 0.01).sum()}, worse on {(d < -0.01).sum()})")  # fmt: skip
     OUT.parent.mkdir(parents=True, exist_ok=True)

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from crossval_v7_ablation_report import dice_by_volunteer, frame_dice  # misses scored 0
+from crossval_v7_ablation_report import dice_by_volunteer, frame_dice, paired_gain  # misses scored 0
 
 FOLD = sys.argv[1] if len(sys.argv) > 1 else "2"
 RUN = Path(f"runs/crossval_longer/fold{FOLD}")
@@ -69,10 +69,8 @@ def main() -> None:
     for r in ROWS[1:]:
         if r in res:
             d = frame_dice(res[r]) - frame_dice(res["supervised"])
-            boot = np.array([rng.choice(d, d.size).mean() for _ in range(2000)])
-            lo, hi = np.percentile(boot, [2.5, 97.5])
-            out[f"paired_{r}"] = dict(mean_dsc_gain=float(d.mean()), ci95=[float(lo), float(hi)], n_frames=int(d.size),
-                                      better=int((d > 0.01).sum()), worse=int((d < -0.01).sum()))  # fmt: skip
+            out[f"paired_{r}"] = paired_gain(d, rng)
+            lo, hi = out[f"paired_{r}"]["ci95"]
             print(f"\n{r}{' (kept)' if r == kept else ''} minus supervised: {d.mean():+.3f} per vein frame "
                   f"(bootstrap 95 % {lo:+.3f} … {hi:+.3f}; {d.size} frames, better on {(d > 0.01).sum()}, "
                   f"worse on {(d < -0.01).sum()})")  # fmt: skip

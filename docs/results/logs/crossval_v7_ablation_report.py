@@ -24,6 +24,14 @@ def frame_dice(r: dict) -> np.ndarray:
     return np.nan_to_num(d[has], nan=0.0)
 
 
+def paired_gain(d: np.ndarray, rng: np.random.Generator) -> dict:
+    # Mean of per-frame differences ``d`` with its paired bootstrap 95 % range (2000 resamples).
+    boot = [rng.choice(d, d.size).mean() for _ in range(2000)]
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    return dict(mean_dsc_gain=float(d.mean()), ci95=[float(lo), float(hi)], n_frames=int(d.size),
+                better=int((d > 0.01).sum()), worse=int((d < -0.01).sum()))  # fmt: skip
+
+
 def dice_by_volunteer(r: dict, groups: np.ndarray, volunteers: list) -> dict[int, float]:
     # Mean DSC over each test volunteer's vein frames (NaN, a miss, counts 0); ``groups`` is the
     # volunteer of each of the fold's test frames, in results.json's order (file order).
@@ -64,12 +72,9 @@ def main(folds: list[int], prefix: str = "runs/crossval_v7", record: str = "docs
         for row in ROWS[1:]:
             if row in arms["mt"] and row in arms["mt_l0"]:
                 d = frame_dice(arms["mt"][row]) - frame_dice(arms["mt_l0"][row])
-                boot = [rng.choice(d, d.size).mean() for _ in range(2000)]
-                out[k][f"paired_{row}"] = dict(mean_dsc_gain=float(d.mean()), ci95=[float(np.percentile(boot, 2.5)),
-                                               float(np.percentile(boot, 97.5))], n_frames=int(d.size),
-                                               better=int((d > 0.01).sum()), worse=int((d < -0.01).sum()))  # fmt: skip
+                p = out[k][f"paired_{row}"] = paired_gain(d, rng)
                 print(f"\nfold {k}, {row}: λ2 = 1 minus λ2 = 0, mean per-frame DSC {d.mean():+.3f} "
-                      f"(bootstrap 95 % {np.percentile(boot, 2.5):+.3f} … {np.percentile(boot, 97.5):+.3f}, "
+                      f"(bootstrap 95 % {p['ci95'][0]:+.3f} … {p['ci95'][1]:+.3f}, "
                       f"{d.size} vein frames; better on {(d > 0.01).sum()}, worse on {(d < -0.01).sum()})")  # fmt: skip
         # Per test volunteer (the frames of results.json are the fold's test frames in file order).
         tv = arms["mt"]["supervised"]["test_volunteers"]
