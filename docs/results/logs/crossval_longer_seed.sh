@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Fold K trained longer with another training seed (session 34): crossval_longer_foldk.sh's budgets,
+# data and reading, with --seed SEED and its own working folder (runs/crossval_longer_seed<SEED>).
+#
+# Why: sessions 30-33 ran each fold once (seed 0). Mean teacher's lead over the 2400-iteration
+# supervised row survived on folds 2, 3 and 5 and not on 4 and 1; on fold 1 it reversed (-0.008).
+# With one seed per fold, the spread between training runs is unknown, so the per-fold verdict may
+# be seed noise. This run repeats fold 1, the reversal, with seed 1.
+#
+# Reading, fixed in session 34 before any figure of this run:
+#  (a) as for every fold: the lead survives at this seed if the kept mean-teacher role's test DSC
+#      exceeds the seed's own supervised row with the paired bootstrap 95 % range above zero
+#      (crossval_longer_report.py K --seed SEED);
+#  (b) the seed spread: each row's test DSC at seed 1 minus seed 0 is reported beside it. If (a)
+#      gives the other verdict than seed 0, the fold-1 verdict is called seed-dependent, not a
+#      reversal; if the same, the reversal is called replicated (at two seeds).
+set -euo pipefail
+cd "$(dirname "$0")/../../.."
+K=${1:?fold}
+SEED=${2:?seed}
+V=.venv/bin/venibot
+echo "start $(date -Is) fold $K seed $SEED"
+md5sum data/sim_cv_s0.npz
+/usr/bin/time -v $V crossval --data data/sim_cv_s0.npz --sup-budget 2400 --budget 1200 \
+  --methods mean_teacher --folds "$K" --eval-every 400 --out "runs/crossval_longer_seed$SEED" \
+  --seed "$SEED" --threads 2 --no-progress
+echo "done $(date -Is) fold $K seed $SEED"
