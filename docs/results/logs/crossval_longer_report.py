@@ -1,8 +1,9 @@
 """A fold trained longer (crossval_longer_fold<N>.sh): every row against the longer supervised row.
 
-Usage: crossval_longer_report.py [FOLD] (default 2). Reads runs/crossval_longer/fold<N>/
-{results.json, */eval_log.csv, mean_teacher/summary.json} and writes
-docs/results/crossval_longer/fold<N>.json; prints a Markdown table, the paired bootstrap of
+Usage: crossval_longer_report.py [FOLD [SEED]] (default fold 2, seed 0). Reads
+runs/crossval_longer/fold<N>/ (seed 0) or runs/crossval_longer_seed<S>/fold<N>/
+(crossval_longer_seed.sh) {results.json, */eval_log.csv, mean_teacher/summary.json} and writes
+docs/results/crossval_longer/fold<N>.json (fold<N>_seed<S>.json); prints a Markdown table, the paired bootstrap of
 each mean-teacher row minus the supervised row (per vein frame, misses scored 0, as the tables
 do) and the validation curves. The script's reading uses the kept role (the better of teacher and
 student on validation, as the method keeps it); both roles are reported.
@@ -21,8 +22,10 @@ import numpy as np
 from crossval_v7_ablation_report import dice_by_volunteer, frame_dice, paired_gain  # misses scored 0
 
 FOLD = sys.argv[1] if len(sys.argv) > 1 else "2"
-RUN = Path(f"runs/crossval_longer/fold{FOLD}")
-OUT = Path(f"docs/results/crossval_longer/fold{FOLD}.json")
+SEED = int(sys.argv[2]) if len(sys.argv) > 2 else 0
+RUN = Path(f"runs/crossval_longer{f'_seed{SEED}' if SEED else ''}/fold{FOLD}")
+OUT = Path(f"docs/results/crossval_longer/fold{FOLD}{f'_seed{SEED}' if SEED else ''}.json")
+SEED0 = Path(f"docs/results/crossval_longer/fold{FOLD}.json")
 ROWS = ("supervised", "mt_student", "mt_teacher")
 KEYS = ("dice_mean", "failure_rate", "centroid_error_detected_px_mean", "false_positive_rate", "iterations",
         "train_wall_s")  # fmt: skip
@@ -85,6 +88,22 @@ def main() -> None:
         for row in rows:
             print(f"  it {int(row['iteration'])} {row['role']}: DSC {row['dice']:.3f}, failures "
                   f"{100 * row['failure_rate']:.1f} %, FP {100 * row['false_positive_rate']:.1f} %")
+    if SEED and SEED0.is_file():  # the seed spread: this seed's rows against seed 0's
+        base = json.loads(SEED0.read_text())
+        out["seed0"] = {r: base["rows"][r]["dice_mean"] for r in ROWS if r in base["rows"]}
+        print(f"\nseed {SEED} minus seed 0 (test DSC), kept role seed 0: {base.get('kept')}, seed {SEED}: {kept}")
+        for r in ROWS:
+            if r in res and r in out["seed0"]:
+                print(f"  {r}: {res[r]['dice_mean']:.3f} - {out['seed0'][r]:.3f} = "
+                      f"{res[r]['dice_mean'] - out['seed0'][r]:+.3f}")
+        if kept and base.get("kept"):
+            k0 = base["rows"][base["kept"]]["dice_mean"] - base["rows"]["supervised"]["dice_mean"]
+            k1 = res[kept]["dice_mean"] - res["supervised"]["dice_mean"]
+            same = bool(base.get("lead_survives")) == out["lead_survives"]
+            out["verdict_same_as_seed0"] = same
+            print(f"  kept minus supervised: seed 0 {k0:+.3f} ({'survives' if base.get('lead_survives') else 'not'}), "
+                  f"seed {SEED} {k1:+.3f} ({'survives' if out['lead_survives'] else 'not'}): verdict "
+                  f"{'replicated' if same else 'seed-dependent'}")
     ref = json.loads(Path("docs/results/crossval_v7/ablation.json").read_text())[FOLD]["mt"]["supervised"]
     out["context_supervised_1200"] = ref
     print(f"\ncontext, sessions 17-20 (same data file): supervised at {ref['iterations']} iterations, DSC "
