@@ -322,7 +322,9 @@ def largest_component(mask: np.ndarray, connectivity: int = 8) -> np.ndarray:
     return (labels == keep).astype(np.uint8)
 
 
-def grow_mask(prob: np.ndarray, mask: np.ndarray, grow_threshold: float, grow_px: int, connectivity: int = 8) -> np.ndarray:
+def grow_mask(
+    prob: np.ndarray, mask: np.ndarray, grow_threshold: float, grow_px: int, connectivity: int = 8
+) -> np.ndarray:
     """``mask`` grown over the pixels with ``prob >= grow_threshold`` connected to it.
 
     The growth stays within ``grow_px`` pixels (an elliptical dilation) of ``mask``, so a

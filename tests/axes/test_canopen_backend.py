@@ -212,8 +212,10 @@ def test_following_error_trips_quick_stop(rig):
     r.bank[6].stalled = True
     assert b.wait(3.0) is MotionOutcome.FAULTED
     trip = b.supervisor.tripped
-    assert trip.cause is TripCause.FOLLOWING_ERROR and trip.axis == 6
-    with pytest.raises(AxisFaultError, match="axis 6 following error"):
+    # The host trips at 1x the limit on timely feedback; the drive at 1.5x (EMCY 0x8611)
+    # when this loaded machine delivers its TPDOs late. Either names axis and cause.
+    assert trip.axis == 6 and trip.cause in (TripCause.FOLLOWING_ERROR, TripCause.EMCY), trip.message
+    with pytest.raises(AxisFaultError, match="axis 6 (following error|drive sent EMCY 0x8611 \\(following error)"):
         b.raise_if_faulted()
     assert_quick_stopped_and_silent(r, t0)
     # No further setpoints until reset: enable and follow refuse.
@@ -226,6 +228,49 @@ def test_following_error_trips_quick_stop(rig):
     b.enable()
     traj = move(b, {6: 1.0})
     assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED
+
+
+def test_late_tpdos_are_checked_against_the_setpoint_of_the_sync_they_answer(rig):
+    # Both drives answer 20 SYNCs late (80 ms at 250 Hz; a slow drive, a backed-up bus or a
+    # busy host). Against the setpoint of the previous SYNC, axis 6 at 20 mm/s would trail
+    # by 20 setpoint steps, 1.6 mm, over its 1 mm limit: a false trip.
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    for nid in (5, 6):
+        r.bank[nid].tpdo_latency_syncs = 20
+    traj = move(b, {5: 10.0, 6: 20.0})
+    assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED, b.status().message
+    assert b.supervisor.tripped is None
+    assert abs(b.status().positions()[6] - 20.0) <= 0.01
+
+
+def test_a_stall_still_trips_when_tpdos_are_late(rig):
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    for nid in (5, 6):
+        r.bank[nid].tpdo_latency_syncs = 10
+        r.bank[nid].node.data_store[0x6065][0] = bytes(4)  # the drives' own window off: only the host checks
+    move(b, {5: 8.0, 6: 10.0})
+    assert wait_until(lambda: b.status().axes[6].position > 0.2)
+    r.bank[6].stalled = True
+    assert b.wait(5.0) is MotionOutcome.FAULTED
+    trip = b.supervisor.tripped
+    assert trip.cause is TripCause.FOLLOWING_ERROR and trip.axis == 6, trip.message
+
+
+def test_answer_lag_counts_unanswered_syncs_above_the_least_backlog():
+    from app.axes.canopen.backend import _AnswerLag
+
+    lag = _AnswerLag(horizon=4)
+    assert [lag.update(b) for b in (3, 3, 5, 9)] == [0, 0, 2, 6]  # 3 SYNCs always in flight
+    # A TPDO lost on the bus lifts the backlog for good: it counts as lag until the least
+    # backlog of a whole horizon has forgotten the old value (4 to 8 updates here).
+    assert [lag.update(b) for b in (4, 4, 4, 4, 4, 4, 4, 4)] == [1, 1, 1, 1, 0, 0, 0, 0]
+    assert lag.update(2) == 0  # fewer in flight than ever: the new least
 
 
 def test_heartbeat_loss_trips_with_connection_error(rig):

@@ -28,6 +28,7 @@ import struct
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
@@ -93,12 +94,43 @@ _NOT_IN_OD = {0x06020000, 0x06090011}
 _ALWAYS_ALLOWED_CW = {int(Command.DISABLE_VOLTAGE), int(Command.QUICK_STOP), int(Command.FAULT_RESET)}
 #: Drive following error window 0x6065 = this x the host's following_error_limit.
 _DRIVE_WINDOW_FACTOR = 1.5
+#: CiA 402 emergency codes that python-canopen names only by their CiA 301 class ("Monitoring").
+_DRIVE_PROFILE_EMCY = {0x8611: "following error", 0x8612: "reference limit"}
+#: How long the least SYNC backlog of a drive is remembered (see :class:`_AnswerLag`).
+_ANSWER_LAG_HORIZON_S = 10.0
+
+
+class _AnswerLag:
+    """Which SYNC a drive's latest TPDO answers, counted back from the newest SYNC sent.
+
+    A synchronous TPDO answers one SYNC each. ``syncs_sent - tpdos_received`` is then a
+    constant while every answer is processed before the next SYNC goes out, and grows by
+    one for each SYNC still unanswered when the drive (or this host's bus thread) runs
+    late. The lag is that backlog above its least value over the last ``horizon`` to
+    ``2 * horizon`` updates, so a TPDO lost on the bus widens it by one for at most that
+    long.
+    """
+
+    def __init__(self, horizon: int) -> None:
+        self.horizon = max(1, int(horizon))
+        self._previous: int | None = None  # least backlog of the last full bucket
+        self._current: int | None = None
+        self._count = 0
+
+    def update(self, backlog: int) -> int:
+        """Record this tick's backlog; returns the lag in SYNCs (0: the newest SYNC answered)."""
+        self._current = backlog if self._current is None else min(self._current, backlog)
+        least = self._current if self._previous is None else min(self._previous, self._current)
+        self._count += 1
+        if self._count >= self.horizon:
+            self._previous, self._current, self._count = self._current, None, 0
+        return backlog - least
 
 
 class _Axis:
     """Mutable run-time record of one drive (guarded by the backend's lock)."""
 
-    def __init__(self, cfg: DriveConfig) -> None:
+    def __init__(self, cfg: DriveConfig, window: int = 1, horizon: int = 1) -> None:
         self.cfg = cfg
         self.node = None  # canopen.RemoteNode
         self.sdo_lock = threading.Lock()
@@ -112,11 +144,14 @@ class _Axis:
         self.feedback_count = 0  # bumps on every fresh statusword
         self.feedback_time_s = 0.0
         self.feedback_sync = 0  # SYNCs sent when that statusword arrived
+        self.tpdo_count = 0  # synchronous TPDOs received (one answers one SYNC)
         self.velocity = 0.0
         self.controlword = 0
         self.target_counts = 0
         self.setpoint = 0.0  # last commanded position, axis unit
-        self.previous_setpoint = 0.0  # the setpoint the latest feedback answers
+        #: CSP setpoints sent, one per SYNC, newest last (bounded by the feedback timeout).
+        self.sent_setpoints: deque[float] = deque([0.0], maxlen=max(1, window))
+        self.answer_lag = _AnswerLag(horizon)
         self.active = False  # RPDOs are sent cyclically (enabling / enabled)
         self.expect_enabled = False  # we enabled it; leaving OPERATION_ENABLED uncommanded trips
         self.homed = False
@@ -126,6 +161,17 @@ class _Axis:
     @property
     def axis(self) -> int:
         return self.cfg.axis
+
+    def hold_here(self) -> None:
+        """Command the actual position and forget the setpoints sent before."""
+        self.target_counts = self.position_counts
+        self.setpoint = self.position
+        self.sent_setpoints.clear()
+        self.sent_setpoints.append(self.setpoint)
+
+    def answered_setpoint(self, lag: int) -> float:
+        """The setpoint sent with the SYNC ``lag`` SYNCs before the newest (the oldest kept if older)."""
+        return self.sent_setpoints[-1 - min(lag, len(self.sent_setpoints) - 1)]
 
     @property
     def position(self) -> float:
@@ -209,7 +255,10 @@ class CanopenAxes:
         self.spin_s = max(0.0, float(spin_s))
         self.switch_interval_s = switch_interval_s
         self._saved_switch_interval: float | None = None
-        self._axes: dict[int, _Axis] = {a: _Axis(cfg) for a, cfg in self.config.drives.items()}
+        # A TPDO answering a SYNC older than the feedback timeout is no better than none.
+        window = max(2, math.ceil(self.config.feedback_timeout_ms / 1000.0 / self.config.period_s))
+        horizon = max(1, round(_ANSWER_LAG_HORIZON_S / self.config.period_s))
+        self._axes: dict[int, _Axis] = {a: _Axis(cfg, window, horizon) for a, cfg in self.config.drives.items()}
         self._lock = threading.RLock()
         self._cond = threading.Condition(self._lock)
         self._state = BackendState.DISCONNECTED
@@ -355,8 +404,10 @@ class CanopenAxes:
         writes: list[tuple[int, int, str, int]] = [
             (Od.PRODUCER_HEARTBEAT_TIME, 0, "H", self.config.heartbeat_period_ms),
             (Od.QUICK_STOP_DECELERATION, 0, "I", cfg.acceleration_units(lim.max_acceleration)),
-            # The drive's own window is the backstop if the host stops supervising;
-            # it is wider so the host, which names axis and cause, trips first.
+            # The drive's own window is the backstop if the host stops supervising; it is
+            # wider so that, on timely feedback, the host trips first. On late feedback the
+            # drive may (EMCY 0x8611): the host judges each TPDO against the setpoint of
+            # the SYNC it answers, and learns of a stall only as late as its feedback.
             (
                 Od.FOLLOWING_ERROR_WINDOW,
                 0,
@@ -477,8 +528,7 @@ class CanopenAxes:
         disabled; a drive found quick-stopped or in fault stays so and latches
         supervision, so the operator must ``reset`` before anything is enabled."""
         for ax in self._axes.values():
-            ax.target_counts = ax.position_counts
-            ax.setpoint = ax.previous_setpoint = ax.position
+            ax.hold_here()
         for ax in self._axes.values():
             if ax.state in (S.OPERATION_ENABLED, S.SWITCHED_ON, S.READY_TO_SWITCH_ON):
                 self._drive_to(ax, S.SWITCH_ON_DISABLED)
@@ -599,6 +649,7 @@ class CanopenAxes:
         else:
             logger.warning("%s: short TPDO1 (%d bytes)", ax.label(), len(data))
             return
+        ax.tpdo_count += 1
         self._feedback(ax, statusword, position, mode)
 
     def _feedback(self, ax: _Axis, statusword: int, position_counts: int, mode: int) -> None:
@@ -650,7 +701,7 @@ class CanopenAxes:
             return
         from canopen.emcy import EmcyError
 
-        desc = EmcyError(code, register, bytes(data[3:]), time.time()).get_desc()
+        desc = _DRIVE_PROFILE_EMCY.get(code) or EmcyError(code, register, bytes(data[3:]), time.time()).get_desc()
         self.supervisor.emcy(ax.axis, code, f"{desc}, error register 0x{register:02X}")
 
     # ------------------------------------------------------------------ frames
@@ -750,6 +801,7 @@ class CanopenAxes:
                     f"{ax.label()}: no TPDO (statusword, position) for {age * 1e3:.0f} ms ({unanswered} SYNCs "
                     f"unanswered), limit {self.config.feedback_timeout_ms} ms; check the cable and the drive",
                 )
+        lags = {a: ax.answer_lag.update(self.syncs_sent - ax.tpdo_count) for a, ax in self._axes.items() if ax.pdo}
         allowed = self.supervisor.allow_setpoints()
         stream = self._stream
         frames: list[tuple[int, bytes]] = []
@@ -767,12 +819,14 @@ class CanopenAxes:
             for ax in self._axes.values():
                 if ax.pdo and ax.active and ax.mode_display == OperationMode.CYCLIC_SYNCHRONOUS_POSITION:
                     if ax.state is S.OPERATION_ENABLED and now - ax.feedback_time_s < 2.5 * self.config.period_s:
-                        # The TPDO of the previous SYNC answers the setpoint sent before it
+                        # The latest TPDO answers the setpoint sent with the SYNC it answers:
+                        # the previous one, or older while the drive or this host runs late
                         # (stale feedback says nothing; the feedback timeout covers it).
-                        self.supervisor.check_following_error(ax.axis, ax.previous_setpoint, ax.position)
+                        answered = ax.answered_setpoint(lags[ax.axis])
+                        self.supervisor.check_following_error(ax.axis, answered, ax.position)
                         if not self.supervisor.allow_setpoints():
                             return
-                    ax.previous_setpoint = ax.setpoint
+                    ax.sent_setpoints.append(ax.setpoint)
                     frames.append((0x300 + ax.cfg.node_id, _RPDO2.pack(ax.target_counts)))
         for cob_id, data in frames:
             self._send(cob_id, data)
@@ -944,8 +998,7 @@ class CanopenAxes:
         if ax.mode_display == mode:
             return
         if mode is OperationMode.CYCLIC_SYNCHRONOUS_POSITION:
-            ax.target_counts = ax.position_counts  # CSP starts from where the axis is
-            ax.setpoint = ax.previous_setpoint = ax.position
+            ax.hold_here()  # CSP starts from where the axis is
         self._sdo_write(ax, Od.MODES_OF_OPERATION, 0, "b", int(mode))
         if ax.pdo and not ax.mode_in_tpdo:
             shown = self._poll_mode_display(ax, mode)
@@ -1025,16 +1078,14 @@ class CanopenAxes:
     def _enable_one(self, ax: _Axis) -> None:
         if ax.state in (S.FAULT, S.FAULT_REACTION_ACTIVE):
             raise AxisFaultError(f"{ax.label()} is in FAULT (statusword 0x{ax.statusword:04X}); run reset", ax.axis)
-        ax.target_counts = ax.position_counts
-        ax.setpoint = ax.previous_setpoint = ax.position
+        ax.hold_here()
         if ax.state is S.OPERATION_ENABLED:
             ax.active = ax.pdo
             ax.expect_enabled = True
             self._set_mode(ax, self._run_mode(ax))
             return
         self._set_mode(ax, self._run_mode(ax))
-        ax.target_counts = ax.position_counts
-        ax.setpoint = ax.previous_setpoint = ax.position
+        ax.hold_here()
         self._drive_to(ax, S.OPERATION_ENABLED)
         ax.expect_enabled = True
 
@@ -1070,8 +1121,7 @@ class CanopenAxes:
         self._cancel_worker()
         self._stream = None
         for ax in self._axes.values():
-            ax.target_counts = ax.position_counts
-            ax.setpoint = ax.previous_setpoint = ax.position
+            ax.hold_here()
             self._drive_to(ax, S.SWITCH_ON_DISABLED)
             ax.active = False
         lost = [ax for ax in self._axes.values() if ax.nmt_state != 5]

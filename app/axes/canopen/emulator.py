@@ -22,6 +22,7 @@ with six drives costs a handful of threads. Every wait is bounded; ``close`` sto
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import math
 import struct
@@ -183,6 +184,10 @@ class EmulatedDrive:
         self.heartbeat_enabled = True
         #: False: alive (heartbeat, SDO) but sends no synchronous TPDO (a PDO mapping lost).
         self.tpdo_enabled = True
+        #: Send each synchronous TPDO this many SYNCs late, its content latched at the SYNC
+        #: it answers (a slow drive, a backed-up bus or a busy master).
+        self.tpdo_latency_syncs = 0
+        self._late_tpdos: collections.deque[list[tuple[int, bytes]]] = collections.deque()
         # PDO runtime
         self._rpdo: dict[int, tuple[list[tuple[int, int, int]], int]] = {}  # cob -> (entries, type)
         self._rpdo_pending: dict[int, bytes] = {}  # synchronous RPDOs waiting for SYNC
@@ -394,8 +399,10 @@ class EmulatedDrive:
                     frames.append((cob, self._tpdo_payload(entries)))
         if not self.tpdo_enabled:
             return
-        for cob, payload in frames:
-            self._send(cob, payload)
+        self._late_tpdos.append(frames)
+        while len(self._late_tpdos) > max(0, self.tpdo_latency_syncs):
+            for cob, payload in self._late_tpdos.popleft():
+                self._send(cob, payload)
 
     def _publish_change(self) -> None:
         """Send event-driven TPDOs (type 254/255) when the statusword changed."""
