@@ -86,6 +86,10 @@ class Supervisor:
         Largest allowed silence of a monitored axis; ``None`` disables the check.
     clock : callable
         Monotonic clock in s (injectable for tests).
+    poll_period_s : float | None
+        How often :meth:`poll` is called. A gap between two polls longer than twice this is
+        taken for a stall of this process and excused from heartbeat silence
+        (:meth:`excuse_host_stall`); ``None`` excuses nothing.
     """
 
     def __init__(
@@ -94,6 +98,7 @@ class Supervisor:
         following_error_limit: Mapping[int, float],
         heartbeat_timeout_s: float | None = None,
         clock: Callable[[], float] = time.monotonic,
+        poll_period_s: float | None = None,
     ) -> None:
         for axis, (lo, hi) in limits.items():
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
@@ -103,6 +108,10 @@ class Supervisor:
                 raise ValueError(f"axis {axis}: following error limit must be > 0, got {limit}")
         if heartbeat_timeout_s is not None and not heartbeat_timeout_s > 0:
             raise ValueError(f"heartbeat_timeout_s must be > 0, got {heartbeat_timeout_s}")
+        if poll_period_s is not None and not poll_period_s > 0:
+            raise ValueError(f"poll_period_s must be > 0, got {poll_period_s}")
+        self._poll_period_s = poll_period_s
+        self._last_poll_s: float | None = None
         self._limits = dict(limits)
         self._following = dict(following_error_limit)
         self._heartbeat_timeout_s = heartbeat_timeout_s
@@ -222,6 +231,22 @@ class Supervisor:
         if axis in self._last_heartbeat:
             self._last_heartbeat[axis] = self._clock() if now_s is None else now_s
 
+    def excuse_host_stall(self, stalled_s: float) -> None:
+        """This process could not run for ``stalled_s``: silence meanwhile is no evidence.
+
+        A GC pause or a starved scheduler stops the thread that reads the bus as well as the
+        one that polls; heartbeats then wait unread in the bus queue. Each heartbeat clock is
+        moved forward by the stall (never past now), so a lost drive is found at most
+        ``stalled_s`` later. The segmentation watchdog is not excused. :meth:`poll` calls
+        this itself when ``poll_period_s`` is set.
+        """
+        if not stalled_s > 0:
+            return
+        now = self._clock()
+        with self._lock:
+            for axis, last in self._last_heartbeat.items():
+                self._last_heartbeat[axis] = min(now, last + stalled_s)
+
     # -- segmentation watchdog -----------------------------------------------------
     def arm_segmentation_watchdog(self, timeout_s: float) -> None:
         """Require :meth:`feed_segmentation` at least every ``timeout_s`` (insertion)."""
@@ -248,6 +273,10 @@ class Supervisor:
     def poll(self, now_s: float | None = None) -> Trip | None:
         """Run the time-based checks; call once per control period. Returns the trip."""
         now = self._clock() if now_s is None else now_s
+        period, last = self._poll_period_s, self._last_poll_s
+        self._last_poll_s = now
+        if period is not None and last is not None and now - last > 2.0 * period:
+            self.excuse_host_stall(now - last - period)
         if self._trip is not None:
             return self._trip
         timeout = self._heartbeat_timeout_s

@@ -310,6 +310,37 @@ def test_a_stall_of_this_process_is_not_a_lost_drive(rig, caplog):
     assert "control loop stalled" in caplog.text
 
 
+def test_a_stall_of_this_process_is_not_a_lost_heartbeat(rig):
+    # A whole-process stall: neither the control loop nor the bus reader runs, so the
+    # drives' heartbeats wait unread. The control loop's overrun is not drive silence.
+    r = rig()
+    b = r.backend
+    b.connect()
+    b.enable()
+    poll, heartbeat, stalling = b.supervisor.poll, b.supervisor.heartbeat, []
+    stall_s = 2.0 * b.config.heartbeat_timeout_ms / 1000.0
+
+    def unread_while_stalled(axis, now_s=None):
+        if not (stalling and stalling[-1] is None):
+            heartbeat(axis, now_s)
+
+    def stall_once():
+        if not stalling:
+            stalling.append(None)
+            time.sleep(stall_s)
+            stalling.append(time.monotonic())
+        poll()
+
+    b.supervisor.heartbeat, b.supervisor.poll = unread_while_stalled, stall_once
+    assert wait_until(lambda: len(stalling) == 2, 3.0)
+    time.sleep(0.1)
+    assert b.supervisor.tripped is None, b.supervisor.tripped
+    # A drive lost after the stall is still found.
+    r.bank[5].stop_heartbeat()
+    assert wait_until(lambda: b.supervisor.tripped is not None, 3.0)
+    assert b.supervisor.tripped.cause is TripCause.HEARTBEAT_LOST and b.supervisor.tripped.axis == 5
+
+
 def test_a_drive_that_stops_answering_sync_still_trips(rig):
     r = rig()
     b = r.backend

@@ -100,3 +100,47 @@ def test_invalid_construction():
         Supervisor({1: (5.0, 1.0)}, {})
     with pytest.raises(ValueError):
         Supervisor({1: (0.0, 1.0)}, {1: 0.0})
+
+
+def test_a_host_stall_is_excused_from_heartbeat_silence_but_a_lost_drive_still_trips(sup):
+    sup.monitor_heartbeats([5, 6])
+    sup.clock.t += 0.35  # this process did not run for 0.34 s: no heartbeat could be read
+    sup.excuse_host_stall(0.34)
+    assert sup.poll() is None
+    sup.heartbeat(6)  # the queued heartbeat of axis 6 is read; axis 5 stays silent
+    sup.clock.t += 0.09
+    assert sup.poll() is None  # 0.10 s of silence that this process saw: at the limit
+    sup.clock.t += 0.02
+    trip = sup.poll()
+    assert trip.cause is TripCause.HEARTBEAT_LOST and trip.axis == 5
+    assert "silent for 120 ms" in trip.message
+
+
+def test_excusing_a_stall_never_moves_a_heartbeat_clock_past_now(sup):
+    sup.monitor_heartbeats([5])
+    sup.excuse_host_stall(5.0)
+    sup.clock.t += 0.11
+    assert sup.poll().cause is TripCause.HEARTBEAT_LOST
+
+
+def test_a_gap_between_polls_is_taken_for_a_host_stall():
+    clock = Clock()
+    s = Supervisor({5: (0.0, 50.0)}, {5: 1.0}, heartbeat_timeout_s=0.1, clock=clock, poll_period_s=0.004)
+    s.monitor_heartbeats([5])
+    for _ in range(10):
+        clock.t += 0.004
+        s.heartbeat(5)
+        assert s.poll() is None
+    clock.t += 0.5  # no poll and no heartbeat read for half a second
+    assert s.poll() is None  # excused: 0.004 s of that gap was this process running
+    for _ in range(23):  # polled on time from here, and still no heartbeat: 0.096 s in all
+        clock.t += 0.004
+        assert s.poll() is None
+    clock.t += 0.008  # silent for 0.104 s of running time
+    assert s.poll().cause is TripCause.HEARTBEAT_LOST
+    # Without a poll period nothing is excused.
+    s2 = Supervisor({5: (0.0, 50.0)}, {5: 1.0}, heartbeat_timeout_s=0.1, clock=clock)
+    s2.monitor_heartbeats([5])
+    s2.poll()
+    clock.t += 0.5
+    assert s2.poll().cause is TripCause.HEARTBEAT_LOST

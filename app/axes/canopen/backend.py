@@ -284,6 +284,7 @@ class CanopenAxes:
             limits={a: (d.min_position, d.max_position) for a, d in self.config.drives.items()},
             following_error_limit={a: d.following_error_limit for a, d in self.config.drives.items()},
             heartbeat_timeout_s=self.config.heartbeat_timeout_ms / 1000.0,
+            poll_period_s=self.config.period_s,  # polled once per control period
         )
         self.supervisor.add_trip_listener(self._on_trip)
 
