@@ -335,6 +335,7 @@ class CanopenAxes:
             self._outcome = MotionOutcome.NONE
         try:
             for ax in self._axes.values():
+                ax.answer_lag = _AnswerLag(ax.answer_lag.horizon)  # SYNCs unanswered while away are no lag
                 self._attach(ax)
             for ax in self._axes.values():
                 self._probe(ax)
