@@ -230,16 +230,20 @@ def test_following_error_trips_quick_stop(rig):
     assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED
 
 
+def enabled_with_late_tpdos(r: Rig, latency_syncs: int):
+    """Connect and enable; then both drives send each TPDO ``latency_syncs`` SYNCs late."""
+    r.backend.connect()
+    r.backend.enable()
+    for nid in (5, 6):
+        r.bank[nid].tpdo_latency_syncs = latency_syncs
+    return r.backend
+
+
 def test_late_tpdos_are_checked_against_the_setpoint_of_the_sync_they_answer(rig):
     # Both drives answer 20 SYNCs late (80 ms at 250 Hz; a slow drive, a backed-up bus or a
     # busy host). Against the setpoint of the previous SYNC, axis 6 at 20 mm/s would trail
     # by 20 setpoint steps, 1.6 mm, over its 1 mm limit: a false trip.
-    r = rig()
-    b = r.backend
-    b.connect()
-    b.enable()
-    for nid in (5, 6):
-        r.bank[nid].tpdo_latency_syncs = 20
+    b = enabled_with_late_tpdos(rig(), 20)
     traj = move(b, {5: 10.0, 6: 20.0})
     assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED, b.status().message
     assert b.supervisor.tripped is None
@@ -248,11 +252,8 @@ def test_late_tpdos_are_checked_against_the_setpoint_of_the_sync_they_answer(rig
 
 def test_a_stall_still_trips_when_tpdos_are_late(rig):
     r = rig()
-    b = r.backend
-    b.connect()
-    b.enable()
+    b = enabled_with_late_tpdos(r, 10)
     for nid in (5, 6):
-        r.bank[nid].tpdo_latency_syncs = 10
         r.bank[nid].node.data_store[0x6065][0] = bytes(4)  # the drives' own window off: only the host checks
     move(b, {5: 8.0, 6: 10.0})
     assert wait_until(lambda: b.status().axes[6].position > 0.2)
