@@ -14,6 +14,11 @@
 #  (b) the seed spread: each row's test DSC at seed 1 minus seed 0 is reported beside it. If (a)
 #      gives the other verdict than seed 0, the fold-1 verdict is called seed-dependent, not a
 #      reversal; if the same, the reversal is called replicated (at two seeds).
+# Fold 1 at seed 1 gave (a) survives, (b) seed-dependent (crossval.md, session 34). Session 34 then
+# started fold 4 with seed 1 (`crossval_longer_seed.sh 4 1`), the other fold whose lead did not
+# survive at seed 0 (+0.023, 95 % -0.007 ... +0.063), with the same two readings. It needs about
+# 95 minutes of two idle cores; the command resumes from its checkpoints, so a later session
+# reruns the same line to finish it.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 K=${1:?fold}
