@@ -113,6 +113,10 @@ class _AnswerLag:
 
     def __init__(self, horizon: int) -> None:
         self.horizon = max(1, int(horizon))
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every backlog seen (a new connection)."""
         self._previous: int | None = None  # least backlog of the last full bucket
         self._current: int | None = None
         self._count = 0
@@ -130,7 +134,7 @@ class _AnswerLag:
 class _Axis:
     """Mutable run-time record of one drive (guarded by the backend's lock)."""
 
-    def __init__(self, cfg: DriveConfig, window: int = 1, horizon: int = 1) -> None:
+    def __init__(self, cfg: DriveConfig, window: int, horizon: int) -> None:
         self.cfg = cfg
         self.node = None  # canopen.RemoteNode
         self.sdo_lock = threading.Lock()
@@ -335,7 +339,7 @@ class CanopenAxes:
             self._outcome = MotionOutcome.NONE
         try:
             for ax in self._axes.values():
-                ax.answer_lag = _AnswerLag(ax.answer_lag.horizon)  # SYNCs unanswered while away are no lag
+                ax.answer_lag.reset()  # SYNCs unanswered while away are no lag
                 self._attach(ax)
             for ax in self._axes.values():
                 self._probe(ax)
