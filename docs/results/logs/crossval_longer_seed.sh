@@ -19,6 +19,11 @@
 # survive at seed 0 (+0.023, 95 % -0.007 ... +0.063), with the same two readings. It needs about
 # 95 minutes of two idle cores; the command resumes from its checkpoints, so a later session
 # reruns the same line to finish it.
+# Session 35 finished fold 4 and then starts fold 3 with seed 1 (`crossval_longer_seed.sh 3 1`),
+# the fold whose lead survived at seed 0 by the smallest margin (+0.059, 95 % +0.034 ... +0.091),
+# so that one "yes" is also tried at a second seed. Readings as above: (a) unchanged; (b) if (a)
+# gives "no", fold 3's verdict is called seed-dependent; if "yes", replicated (at two seeds).
+# Fixed before any figure of fold 4 at seed 1 had been read.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 K=${1:?fold}
