@@ -263,6 +263,21 @@ def test_a_stall_still_trips_when_tpdos_are_late(rig):
     assert trip.cause is TripCause.FOLLOWING_ERROR and trip.axis == 6, trip.message
 
 
+def test_syncs_sent_before_a_drive_first_answers_are_no_lag(rig):
+    # A drive slow to start its PDOs after NMT start leaves the first SYNCs unanswered. Counted
+    # as lag, those 40 SYNCs would have each TPDO of the move compared with a setpoint sent up
+    # to the feedback timeout (25 SYNCs) earlier: axis 6 at 20 mm/s would "trail" by ~1.9 mm.
+    r = rig()
+    for nid in (5, 6):
+        r.bank[nid].unanswered_first_syncs = 40
+    b = r.backend
+    b.connect()
+    b.enable()
+    traj = move(b, {5: 10.0, 6: 20.0})
+    assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED, b.status().message
+    assert b.supervisor.tripped is None
+
+
 def test_answer_lag_counts_unanswered_syncs_above_the_least_backlog():
     from app.axes.canopen.backend import _AnswerLag
 

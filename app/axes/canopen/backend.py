@@ -807,7 +807,13 @@ class CanopenAxes:
                     f"{ax.label()}: no TPDO (statusword, position) for {age * 1e3:.0f} ms ({unanswered} SYNCs "
                     f"unanswered), limit {self.config.feedback_timeout_ms} ms; check the cable and the drive",
                 )
-        lags = {a: ax.answer_lag.update(self.syncs_sent - ax.tpdo_count) for a, ax in self._axes.items() if ax.pdo}
+        # Counted from a drive's first answer: SYNCs sent before it answered any (a drive
+        # still starting its PDOs after NMT start) are no lag.
+        lags = {
+            a: ax.answer_lag.update(self.syncs_sent - ax.tpdo_count)
+            for a, ax in self._axes.items()
+            if ax.pdo and ax.feedback_count
+        }
         allowed = self.supervisor.allow_setpoints()
         stream = self._stream
         frames: list[tuple[int, bytes]] = []
@@ -828,7 +834,7 @@ class CanopenAxes:
                         # The latest TPDO answers the setpoint sent with the SYNC it answers:
                         # the previous one, or older while the drive or this host runs late
                         # (stale feedback says nothing; the feedback timeout covers it).
-                        answered = ax.answered_setpoint(lags[ax.axis])
+                        answered = ax.answered_setpoint(lags.get(ax.axis, 0))
                         self.supervisor.check_following_error(ax.axis, answered, ax.position)
                         if not self.supervisor.allow_setpoints():
                             return

@@ -187,6 +187,9 @@ class EmulatedDrive:
         #: Send each synchronous TPDO this many SYNCs late, its content latched at the SYNC
         #: it answers (a slow drive, a backed-up bus or a busy master).
         self.tpdo_latency_syncs = 0
+        #: Answer none of the first N SYNCs received while OPERATIONAL (a drive slow to
+        #: start its synchronous PDOs after NMT start).
+        self.unanswered_first_syncs = 0
         self._late_tpdos: collections.deque[list[tuple[int, bytes]]] = collections.deque()
         # PDO runtime
         self._rpdo: dict[int, tuple[list[tuple[int, int, int]], int]] = {}  # cob -> (entries, type)
@@ -392,6 +395,8 @@ class EmulatedDrive:
                     self._apply_rpdo(self._rpdo[cob][0], data)
         self.step(time.monotonic())
         self._sync_count += 1
+        if self._sync_count <= self.unanswered_first_syncs:
+            return
         frames = []
         with self.lock:
             for cob, ttype, entries in self._tpdo:
