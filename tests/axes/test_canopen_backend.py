@@ -265,8 +265,8 @@ def test_a_stall_still_trips_when_tpdos_are_late(rig):
 
 def test_syncs_sent_before_a_drive_first_answers_are_no_lag(rig):
     # A drive slow to start its PDOs after NMT start leaves the first SYNCs unanswered. Counted
-    # as lag, those 40 SYNCs would have each TPDO of the move compared with a setpoint sent up
-    # to the feedback timeout (25 SYNCs) earlier: axis 6 at 20 mm/s would "trail" by ~1.9 mm.
+    # as lag, those 40 SYNCs would have each TPDO of the move compared with the setpoint sent
+    # 40 SYNCs earlier: at 20 mm/s axis 6 would seem up to 3 mm ahead of its setpoint.
     r = rig()
     for nid in (5, 6):
         r.bank[nid].unanswered_first_syncs = 40

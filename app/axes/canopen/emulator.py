@@ -899,6 +899,8 @@ def write_canopen_toml(
         # Generous: the test machine is shared and a loaded scheduler delays heartbeats.
         "heartbeat_timeout_ms": 250,
         "feedback_timeout_ms": 250,
+        # Emulated drives answer SDOs from this process's threads, late when it is starved.
+        "sdo_timeout_s": 1.0,
         "state_timeout_s": 0.5,
         "mode_timeout_s": 0.5,
         "homing_order": sorted(axes, reverse=True),
