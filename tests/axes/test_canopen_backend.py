@@ -523,6 +523,31 @@ def test_sdo_abort_on_configuration_is_a_clear_error_and_nothing_moves(rig):
     assert decode_controlwords(frames, 5) == [] and decode_targets(frames, 5) == []
 
 
+def test_optional_objects_missing_or_read_only_are_skipped(rig, caplog):
+    # Another drive: no communication cycle period, no drive-side following error window,
+    # and a fixed interpolation period and software limits. The host's own checks remain.
+    r = rig(start=False)
+    aborts = r.bank[6].sdo_aborts
+    aborts[(0x1006, 0)] = aborts[(0x6065, 0)] = 0x06020000  # object does not exist
+    aborts[(0x60C2, 1)] = aborts[(0x607D, 1)] = aborts[(0x607D, 2)] = 0x06010002  # read-only
+    r.bank.start()
+    b = r.backend
+    b.connect()
+    assert "axis 6 (node 6): optional object 0x607D:01" in caplog.text and "read-only" in caplog.text
+    b.enable()
+    traj = move(b, {5: 2.0, 6: 3.0})
+    assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED, b.status().message
+
+
+def test_a_read_only_required_object_is_a_clear_error(rig):
+    r = rig(start=False)
+    r.bank[6].sdo_aborts[(0x1017, 0)] = 0x06010002  # heartbeat producer time fixed: no supervision
+    r.bank.start()
+    with pytest.raises(AxisFaultError, match=r"axis 6 \(node 6\).*0x1017.*0x06010002"):
+        r.backend.connect()
+    assert r.bank[5].state is Cia402State.SWITCH_ON_DISABLED
+
+
 def test_wrong_node_id_times_out_naming_the_axis(rig):
     r = rig(node_ids={5: 5, 6: 16}, bank_nodes=[5, 6])
     t0 = time.monotonic()

@@ -90,6 +90,8 @@ _OPTIONAL_OBJECTS = {
     Od.HOMING_ACCELERATION,
 }
 _NOT_IN_OD = {0x06020000, 0x06090011}
+#: "Attempt to write a read only object": an optional object the drive fixes itself.
+_READ_ONLY = 0x06010002
 #: Controlwords that only stop or reset, allowed while supervision is tripped.
 _ALWAYS_ALLOWED_CW = {int(Command.DISABLE_VOLTAGE), int(Command.QUICK_STOP), int(Command.FAULT_RESET)}
 #: Drive following error window 0x6065 = this x the host's following_error_limit.
@@ -608,6 +610,9 @@ class CanopenAxes:
         except SdoAbortedError as exc:
             if optional and exc.code in _NOT_IN_OD:
                 logger.info("%s: optional object %s not supported", ax.label(), where)
+                return False
+            if optional and exc.code == _READ_ONLY:
+                logger.warning("%s: optional object %s is read-only; the drive keeps its own value", ax.label(), where)
                 return False
             name = SDO_ABORT_NAMES.get(exc.code, "unknown abort code")
             raise AxisFaultError(
