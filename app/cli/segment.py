@@ -1,6 +1,6 @@
 """``venibot segment``: segment the veins of a frame source into an ``.npz``.
 
-Output arrays (one row per frame read; frames a source drops as doubtful are absent):
+Output arrays (one row per frame of the source, in order):
 
 ``masks``         (N, H, W) uint8 in {0, 1}, at the input frame size
 ``centroids``     (N, 2) float64, x = column, y = row in input pixels; NaN row = no vein
@@ -13,6 +13,10 @@ Output arrays (one row per frame read; frames a source drops as doubtful are abs
 ``backend``, ``weights``  0-d str arrays
 ``uncertainty``   (N, H, W) float16 ``|p_teacher - p_student|`` at the masks' size, only
                   with ``--uncertainty`` and a teacher/student weights file
+
+A file's frame with NaN/inf pixels, or a damaged image file, keeps its row: an empty mask, a
+NaN centroid, confidence 0, not accepted, reason ``invalid_input`` (a live source drops such
+frames, as it does for every view).
 
 Frames are segmented at the size the source read them in (``Frame.meta["native_image"]``),
 not at the 70 x 70 the sources deliver to views. A file whose frames differ in size gets
@@ -73,7 +77,7 @@ class _Row:
 
     index: int
     timestamp_s: float
-    mask: Any  # (H, W) uint8 at the input size
+    mask: Any  # (H, W) uint8 at the input size; None for a doubtful frame (blank at save)
     centroid_px: tuple[float, float] | None
     confidence: float
     accepted: bool
@@ -89,6 +93,11 @@ class _Row:
         unc = None if result.uncertainty is None else _resized(result.uncertainty, shape_hw).astype(np.float16)
         return cls(frame.index, frame.timestamp_s, mask, centroid, float(result.confidence), bool(result.accepted),
                    str(result.reason), float(result.timings_ms.get("total", np.nan)), unc)  # fmt: skip
+
+    @classmethod
+    def doubtful(cls, frame) -> _Row:
+        """A frame the source flagged (NaN/inf pixels, a damaged file): no vein, confidence 0."""
+        return cls(frame.index, frame.timestamp_s, None, None, 0.0, False, "invalid_input", 0.0, None)
 
 
 def _rescale(mask, centroid_px, shape_hw: tuple[int, int]):
@@ -123,13 +132,22 @@ def _save(path: Path, rows: list[_Row], backend: str, weights: str) -> None:
     from app.errors import RecordingError
     from app.imaging.source import FRAME_SHAPE
 
-    if len({r.mask.shape for r in rows}) > 1:
+    shapes = {r.mask.shape for r in rows if r.mask is not None}
+    if len(shapes) > 1:
         # Files with frames of several sizes: every mask at the delivered frame size (70 x 70).
         rows = [
             replace(r, **dict(zip(("mask", "centroid_px"), _rescale(r.mask, r.centroid_px, FRAME_SHAPE), strict=True)),
                     uncertainty=None if r.uncertainty is None else _resized(r.uncertainty, FRAME_SHAPE))
+            if r.mask is not None else r
             for r in rows
         ]  # fmt: skip
+    shape = shapes.pop() if len(shapes) == 1 else FRAME_SHAPE
+    with_uncertainty = any(r.uncertainty is not None for r in rows)
+    rows = [
+        r if r.mask is not None else
+        replace(r, mask=np.zeros(shape, np.uint8), uncertainty=np.zeros(shape, np.float16) if with_uncertainty else None)
+        for r in rows
+    ]  # fmt: skip
     n = len(rows)
     masks = np.stack([r.mask for r in rows]).astype(np.uint8) if n else np.zeros((0, *FRAME_SHAPE), np.uint8)
     centroids = np.full((n, 2), np.nan)
@@ -184,7 +202,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--timeout must be > 0 s, got {args.timeout}")
     # Create (not open) the source first: a bad URI fails before the model is built.
     is_file = ":" not in args.source.split("/")[0] or Path(args.source.split("?")[0]).exists()
-    source = make_source(args.source, **({"fps": 0} if is_file else {}))
+    # A file keeps one row per frame: a doubtful one comes flagged, not dropped.
+    source = make_source(args.source, **({"fps": 0, "keep_doubtful": True} if is_file else {}))
     if not is_file and args.frames is None:
         raise ConfigError(f"{args.source} is a live source with no end: give --frames N")
     segmenter = Segmenter(
@@ -214,8 +233,12 @@ def run(args: argparse.Namespace) -> int:
         try:
             frames = segmenter.segment_stream(source, max_frames=args.frames, timeout_s=args.timeout, native=True)
             for frame, result in frames:
-                shape = frame.meta.get("original_shape", result.mask.shape) if isinstance(frame.meta, dict) else None
-                rows.append(_Row.of(frame, result, tuple(shape or result.mask.shape)))
+                meta = frame.meta if isinstance(frame.meta, dict) else {}
+                if meta.get("doubtful"):
+                    rows.append(_Row.doubtful(frame))
+                else:
+                    shape = meta.get("original_shape", result.mask.shape)
+                    rows.append(_Row.of(frame, result, tuple(shape)))
                 bar.update(1)
         except (VenibotError, KeyboardInterrupt) as exc:
             error = exc

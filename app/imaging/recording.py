@@ -845,9 +845,23 @@ class RecordingSource(ReplaySource):
     ``centroid_px`` when they were recorded.
     """
 
-    def __init__(self, path: str | Path, fps: float | None = None, loop: bool = False, paused: bool = False):
+    def __init__(
+        self,
+        path: str | Path,
+        fps: float | None = None,
+        loop: bool = False,
+        paused: bool = False,
+        keep_doubtful: bool = False,
+    ):
         path = Path(path)
-        super().__init__(str(path), lambda: _RecordingFrameReader(path), fps=fps, loop=loop, paused=paused)
+        super().__init__(
+            str(path),
+            lambda: _RecordingFrameReader(path),
+            fps=fps,
+            loop=loop,
+            paused=paused,
+            keep_doubtful=keep_doubtful,
+        )
 
     @property
     def reader(self) -> RecordingReader | None:

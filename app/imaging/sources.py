@@ -292,6 +292,7 @@ class BaseSource:
         self._frames_read = 0
         self._dropped_nonfinite = 0
         self._dropped_damaged = 0
+        self._keep_doubtful = False  # deliver doubtful frames flagged instead of dropping them
         self._rate = _RateMeter()
         self._listeners: Listeners[SourceStatus] = Listeners("source")
 
@@ -330,10 +331,12 @@ class BaseSource:
 
     def _status_message(self) -> str:
         parts = [self._message] if self._message else []
+        kept = self._keep_doubtful
         if self._dropped_nonfinite:
-            parts.append(f"dropped {self._dropped_nonfinite} frame(s) with NaN/inf pixels")
+            what = "delivered blank, flagged doubtful:" if kept else "dropped"
+            parts.append(f"{what} {self._dropped_nonfinite} frame(s) with NaN/inf pixels")
         if self._dropped_damaged:
-            parts.append(f"skipped {self._dropped_damaged} damaged frame(s)")
+            parts.append(f"{'flagged' if kept else 'skipped'} {self._dropped_damaged} damaged frame(s)")
         return "; ".join(parts)
 
     def status(self) -> SourceStatus:
@@ -514,6 +517,11 @@ class ReplaySource(BaseSource):
         Start again at frame 0 after the last frame (timestamps keep increasing).
     paused : bool
         Open paused at frame 0 (``step`` / ``resume`` to go on).
+    keep_doubtful : bool
+        Deliver a frame with NaN/inf pixels or a damaged file as a blank (black) frame
+        flagged ``meta["doubtful"]`` (why), instead of dropping it: tools that need one
+        row per frame of the file (``venibot segment``). Off by default, so views and the
+        robot never see such a frame.
 
     Notes
     -----
@@ -528,9 +536,11 @@ class ReplaySource(BaseSource):
         fps: float | None = None,
         loop: bool = False,
         paused: bool = False,
+        keep_doubtful: bool = False,
     ):
         super().__init__(uri)
         self._reader_factory = reader_factory
+        self._keep_doubtful = bool(keep_doubtful)
         self._reader: FrameReader | None = None
         self._fps = self._check_fps(fps)
         self._loop = bool(loop)
@@ -742,23 +752,28 @@ class ReplaySource(BaseSource):
                         self._cond.wait(min(due, deadline) - now)
                         continue
                 self._pending = None
+                doubtful = None
+                then = "delivered blank, flagged doubtful" if self._keep_doubtful else "skipped"
                 if item.image is None:
                     self._dropped_damaged += 1
-                    log.warning("%s: frame %d is damaged; skipped (%s)", self.uri, index, item.meta.get("damaged", ""))
-                    self._next = index + 1
-                    continue
-                try:
-                    image, notes = self._normalizer(item.image)
-                except NonFiniteFrameError:
-                    self._dropped_nonfinite += 1
-                    if self._dropped_nonfinite == 1:
-                        log.warning("%s: frame %d has NaN/inf pixels; dropped (doubtful data)", self.uri, index)
-                    self._next = index + 1
-                    continue
-                except SourceError as exc:
-                    self._set_state(SourceState.ERROR, str(exc))
-                    raise SourceError(f"{self.uri}: frame {index}: {exc}") from None
+                    doubtful = f"damaged frame ({item.meta.get('damaged', '')})"
+                    log.warning("%s: frame %d is damaged; %s (%s)", self.uri, index, then, item.meta.get("damaged", ""))
+                else:
+                    try:
+                        image, notes = self._normalizer(item.image)
+                    except NonFiniteFrameError:
+                        self._dropped_nonfinite += 1
+                        doubtful = "NaN/inf pixels"
+                        if self._dropped_nonfinite == 1:
+                            log.warning("%s: frame %d has NaN/inf pixels; %s (doubtful data)", self.uri, index, then)
+                    except SourceError as exc:
+                        self._set_state(SourceState.ERROR, str(exc))
+                        raise SourceError(f"{self.uri}: frame {index}: {exc}") from None
                 self._next = index + 1
+                if doubtful is not None:
+                    if not self._keep_doubtful:
+                        continue
+                    image, notes = np.zeros(FRAME_SHAPE, np.uint8), {"doubtful": doubtful}
                 if stepping:
                     self._steps -= 1
                 truth = item.truth
@@ -1105,25 +1120,52 @@ class FolderReader(FrameReader):
 class NpzSource(ReplaySource):
     """Replay of an ``.npz`` file (see :class:`NpzReader`)."""
 
-    def __init__(self, path: str | Path, fps: float | None = None, loop: bool = False, paused: bool = False):
+    def __init__(
+        self,
+        path: str | Path,
+        fps: float | None = None,
+        loop: bool = False,
+        paused: bool = False,
+        keep_doubtful: bool = False,
+    ):
         path = Path(path)
-        super().__init__(str(path), lambda: NpzReader(path), fps=fps, loop=loop, paused=paused)
+        super().__init__(
+            str(path), lambda: NpzReader(path), fps=fps, loop=loop, paused=paused, keep_doubtful=keep_doubtful
+        )
 
 
 class VideoSource(ReplaySource):
     """Replay of a video file at its own fps (see :class:`VideoReader`)."""
 
-    def __init__(self, path: str | Path, fps: float | None = None, loop: bool = False, paused: bool = False):
+    def __init__(
+        self,
+        path: str | Path,
+        fps: float | None = None,
+        loop: bool = False,
+        paused: bool = False,
+        keep_doubtful: bool = False,
+    ):
         path = Path(path)
-        super().__init__(str(path), lambda: VideoReader(path), fps=fps, loop=loop, paused=paused)
+        super().__init__(
+            str(path), lambda: VideoReader(path), fps=fps, loop=loop, paused=paused, keep_doubtful=keep_doubtful
+        )
 
 
 class FolderSource(ReplaySource):
     """Replay of a folder of images (see :class:`FolderReader`), at 30 fps unless told."""
 
-    def __init__(self, path: str | Path, fps: float | None = None, loop: bool = False, paused: bool = False):
+    def __init__(
+        self,
+        path: str | Path,
+        fps: float | None = None,
+        loop: bool = False,
+        paused: bool = False,
+        keep_doubtful: bool = False,
+    ):
         path = Path(path)
-        super().__init__(str(path), lambda: FolderReader(path), fps=fps, loop=loop, paused=paused)
+        super().__init__(
+            str(path), lambda: FolderReader(path), fps=fps, loop=loop, paused=paused, keep_doubtful=keep_doubtful
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -1318,7 +1360,7 @@ def _parse_query(uri: str, query: str) -> dict[str, Any]:
                 options["fps"] = float(value)
             except ValueError:
                 raise SourceError(f"{uri}: fps={value!r} is not a number") from None
-        elif key in ("loop", "paused"):
+        elif key in ("loop", "paused", "keep_doubtful"):
             options[key] = _parse_bool(uri, key, value)
         else:
             options[key] = value
@@ -1344,10 +1386,11 @@ def is_recording(path: Path) -> bool:
 
 
 def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
-    replay_keys = {"fps", "loop", "paused"}
+    replay_keys = {"fps", "loop", "paused", "keep_doubtful"}
     unknown = set(options) - replay_keys
     if unknown:
-        raise SourceError(f"{uri}: unknown option(s) {sorted(unknown)} for a file source; known: fps, loop, paused")
+        known = ", ".join(sorted(replay_keys))
+        raise SourceError(f"{uri}: unknown option(s) {sorted(unknown)} for a file source; known: {known}")
     if not path.exists():
         raise SourceError(f"{uri}: no such file or folder; supported sources: {SUPPORTED_URIS}")
     if is_recording(path):
@@ -1374,7 +1417,7 @@ def make_source(uri: str | Path, **options: Any) -> FrameSource:
     uri : str or Path
         See the module docstring for the forms.
     **options
-        Passed to the source: ``fps``, ``loop``, ``paused`` for files; ``device`` and
+        Passed to the source: ``fps``, ``loop``, ``paused``, ``keep_doubtful`` for files; ``device`` and
         timeouts for ``igtl://``; the simulator's own options for ``sim:``. Options in the
         URI query (``?fps=10``) are overridden by keyword arguments.
 

@@ -155,6 +155,11 @@ def test_zero_filled_tail_and_damaged_middle_record(tmp_path):
     reader = RecordingReader(path)
     assert len(reader) == 8 and reader.verify() == 1
     reader.close()
+    # Asked to keep one frame per record (venibot segment), the damaged one comes flagged.
+    with open_source(path, fps=0, keep_doubtful=True) as src:
+        got = list(src)
+        assert "flagged 1 damaged frame" in src.status().message
+    assert len(got) == 8 and "damaged" in got[3].meta["doubtful"] and not got[3].image.any()
 
 
 @pytest.mark.parametrize(

@@ -212,6 +212,22 @@ def test_nan_frames_are_dropped_never_passed_on(tmp_path):
         np.testing.assert_array_equal(f.image, np.rint(frames[f.index] * 255).astype(np.uint8))
 
 
+def test_keep_doubtful_delivers_flagged_blank_frames_in_file_order(tmp_path):
+    # Tools that need one row per frame of the file (venibot segment) ask for doubtful frames.
+    frames = np.random.default_rng(1).random((4, 70, 70)).astype(np.float32)
+    frames[2, 10, 10] = np.inf
+    path = tmp_path / "f.npz"
+    np.savez(path, frames=frames)
+    for options, uri in (({"keep_doubtful": True}, path), ({}, f"{path}?keep_doubtful=1")):
+        with open_source(uri, fps=0, **options) as src:
+            got = list(src)
+            assert "flagged doubtful" in src.status().message
+        assert [f.index for f in got] == [0, 1, 2, 3]
+        assert "NaN/inf" in got[2].meta["doubtful"] and not got[2].image.any()
+        assert got[2].image.shape == FRAME_SHAPE and got[2].image.dtype == np.uint8
+        assert all("doubtful" not in got[i].meta for i in (0, 1, 3))
+
+
 # -- normalisation --------------------------------------------------------------------------
 
 

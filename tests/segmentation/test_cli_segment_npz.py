@@ -139,6 +139,24 @@ def test_uncertainty_maps_are_written(pair, tmp_path):
     assert d["uncertainty"].shape == (2, 140, 140) and d["masks"].shape == (2, 140, 140)
 
 
+def test_a_frame_with_nan_pixels_keeps_its_row(pair, tmp_path, caplog):
+    # One row per frame of the file, so the output lines up with the file's own masks.
+    frames = np.stack([np.kron(f, np.ones((2, 2), np.uint8)) for f in simulated_calibration_frames(3, seed=25)])
+    frames = frames.astype(np.float32)
+    frames[1, 5, 5] = np.nan
+    src = tmp_path / "in.npz"
+    np.savez(src, frames=frames)
+    out = tmp_path / "o.npz"
+    args = ["segment", "--source", str(src), "--output", str(out), "--weights", str(pair), "--backend", "torch-fp32"]
+    assert main([*args, "--uncertainty"]) == 0
+    d = np.load(out)
+    assert d["indices"].tolist() == [0, 1, 2] and d["masks"].shape == (3, 140, 140)
+    assert d["reason"][1] == "invalid_input" and np.isnan(d["centroids"][1]).all()
+    assert d["confidence"][1] == 0.0 and not d["accepted"][1] and not d["masks"][1].any()
+    assert d["uncertainty"].shape == (3, 140, 140) and not d["uncertainty"][1].any()
+    assert "frame 1 has NaN/inf pixels; delivered blank, flagged doubtful" in caplog.text
+
+
 def test_frames_of_several_sizes_come_back_on_one_grid(pair, tmp_path):
     import cv2
 
