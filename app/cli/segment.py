@@ -14,9 +14,10 @@ Output arrays (one row per frame of the source, in order):
 ``uncertainty``   (N, H, W) float16 ``|p_teacher - p_student|`` at the masks' size, only
                   with ``--uncertainty`` and a teacher/student weights file
 
-A file's frame with NaN/inf pixels, or a damaged image file, keeps its row: an empty mask, a
-NaN centroid, confidence 0, not accepted, reason ``invalid_input`` (a live source drops such
-frames, as it does for every view).
+A file's frame with NaN/inf pixels, or a damaged record of a recording, keeps its row: an
+empty mask, a NaN centroid, confidence 0, not accepted, reason ``invalid_input`` (a live
+source drops such frames, as it does for every view). An image file that cannot be decoded
+stops the command with an error naming it, after writing the frames before it.
 
 Frames are segmented at the size the source read them in (``Frame.meta["native_image"]``),
 not at the 70 x 70 the sources deliver to views. A file whose frames differ in size gets
@@ -96,7 +97,7 @@ class _Row:
 
     @classmethod
     def doubtful(cls, frame) -> _Row:
-        """A frame the source flagged (NaN/inf pixels, a damaged file): no vein, confidence 0."""
+        """A frame the source flagged (NaN/inf pixels, a damaged record): no vein, confidence 0."""
         return cls(frame.index, frame.timestamp_s, None, None, 0.0, False, "invalid_input", 0.0, None)
 
 
