@@ -845,23 +845,10 @@ class RecordingSource(ReplaySource):
     ``centroid_px`` when they were recorded.
     """
 
-    def __init__(
-        self,
-        path: str | Path,
-        fps: float | None = None,
-        loop: bool = False,
-        paused: bool = False,
-        keep_doubtful: bool = False,
-    ):
+    def __init__(self, path: str | Path, **options: Any):
+        """``options``: :class:`ReplaySource`'s (``fps``, ``loop``, ``paused``, ``keep_doubtful``)."""
         path = Path(path)
-        super().__init__(
-            str(path),
-            lambda: _RecordingFrameReader(path),
-            fps=fps,
-            loop=loop,
-            paused=paused,
-            keep_doubtful=keep_doubtful,
-        )
+        super().__init__(str(path), lambda: _RecordingFrameReader(path), **options)
 
     @property
     def reader(self) -> RecordingReader | None:

@@ -1120,52 +1120,28 @@ class FolderReader(FrameReader):
 class NpzSource(ReplaySource):
     """Replay of an ``.npz`` file (see :class:`NpzReader`)."""
 
-    def __init__(
-        self,
-        path: str | Path,
-        fps: float | None = None,
-        loop: bool = False,
-        paused: bool = False,
-        keep_doubtful: bool = False,
-    ):
+    def __init__(self, path: str | Path, **options: Any):
+        """``options``: :class:`ReplaySource`'s (``fps``, ``loop``, ``paused``, ``keep_doubtful``)."""
         path = Path(path)
-        super().__init__(
-            str(path), lambda: NpzReader(path), fps=fps, loop=loop, paused=paused, keep_doubtful=keep_doubtful
-        )
+        super().__init__(str(path), lambda: NpzReader(path), **options)
 
 
 class VideoSource(ReplaySource):
     """Replay of a video file at its own fps (see :class:`VideoReader`)."""
 
-    def __init__(
-        self,
-        path: str | Path,
-        fps: float | None = None,
-        loop: bool = False,
-        paused: bool = False,
-        keep_doubtful: bool = False,
-    ):
+    def __init__(self, path: str | Path, **options: Any):
+        """``options``: :class:`ReplaySource`'s (``fps``, ``loop``, ``paused``, ``keep_doubtful``)."""
         path = Path(path)
-        super().__init__(
-            str(path), lambda: VideoReader(path), fps=fps, loop=loop, paused=paused, keep_doubtful=keep_doubtful
-        )
+        super().__init__(str(path), lambda: VideoReader(path), **options)
 
 
 class FolderSource(ReplaySource):
     """Replay of a folder of images (see :class:`FolderReader`), at 30 fps unless told."""
 
-    def __init__(
-        self,
-        path: str | Path,
-        fps: float | None = None,
-        loop: bool = False,
-        paused: bool = False,
-        keep_doubtful: bool = False,
-    ):
+    def __init__(self, path: str | Path, **options: Any):
+        """``options``: :class:`ReplaySource`'s (``fps``, ``loop``, ``paused``, ``keep_doubtful``)."""
         path = Path(path)
-        super().__init__(
-            str(path), lambda: FolderReader(path), fps=fps, loop=loop, paused=paused, keep_doubtful=keep_doubtful
-        )
+        super().__init__(str(path), lambda: FolderReader(path), **options)
 
 
 # --------------------------------------------------------------------------------------------
