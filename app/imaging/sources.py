@@ -331,12 +331,12 @@ class BaseSource:
 
     def _status_message(self) -> str:
         parts = [self._message] if self._message else []
-        kept = self._keep_doubtful
         if self._dropped_nonfinite:
-            what = "delivered blank, flagged doubtful:" if kept else "dropped"
+            what = "delivered blank, flagged doubtful:" if self._keep_doubtful else "dropped"
             parts.append(f"{what} {self._dropped_nonfinite} frame(s) with NaN/inf pixels")
         if self._dropped_damaged:
-            parts.append(f"{'flagged' if kept else 'skipped'} {self._dropped_damaged} damaged frame(s)")
+            what = "flagged" if self._keep_doubtful else "skipped"
+            parts.append(f"{what} {self._dropped_damaged} damaged frame(s)")
         return "; ".join(parts)
 
     def status(self) -> SourceStatus:
