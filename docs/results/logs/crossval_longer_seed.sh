@@ -24,6 +24,13 @@
 # so that one "yes" is also tried at a second seed. Readings as above: (a) unchanged; (b) if (a)
 # gives "no", fold 3's verdict is called seed-dependent; if "yes", replicated (at two seeds).
 # Fixed before any figure of fold 4 at seed 1 had been read.
+# Session 36 starts fold 2 with seed 1 (`crossval_longer_seed.sh 2 1`), one of the two folds with
+# the largest lead at seed 0 (+0.173), so that a large "yes" is also tried at a second seed.
+# Readings as above: (a) unchanged; (b) if (a) gives "no", fold 2's verdict is called
+# seed-dependent; if "yes", replicated (at two seeds). Fixed before any figure of this run.
+# Data on this host: `venibot dataset simulate` gives md5 0facd9a0 here (numpy 2.4.6, OpenCV
+# 5.1), not session 30's 7907f6a8: masks, centroids and labels are byte-identical across the
+# numpy/OpenCV versions tried, while 1.6 % of frame pixels differ (mean |diff| 0.02 grey levels).
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
 K=${1:?fold}
