@@ -59,8 +59,8 @@ FRAME_KEYS = ("frames", "images", "image", "imgs", "frame", "bmode", "b_mode", "
 IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"})
 #: What ``open_source`` understands, for error messages.
 SUPPORTED_URIS = (
-    "sim:..., a .npz or .npy file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), a folder of images, "
-    "a recording folder, igtl://HOST[:PORT][?device=NAME], camera:N"
+    "sim:..., a .npz or .npy file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), an image file or "
+    "multi-page TIFF, a folder of images, a recording folder, igtl://HOST[:PORT][?device=NAME], camera:N"
 )
 
 StatusListener = Callable[[SourceStatus], None]
@@ -1042,6 +1042,9 @@ class FolderReader(FrameReader):
     folder, or beside it when the folder is an image folder (:data:`IMAGE_DIRS`):
     ``ROOT/images/a.png`` with ``ROOT/masks/a.png``, given ``ROOT`` or ``ROOT/images``.
     Mask folders are never read as frames.
+
+    A multi-page TIFF (an ImageJ or simulator stack) gives one frame per page, in page
+    order; its mask, when it has one, is a TIFF with the same number of pages.
     """
 
     channel_order = "bgr"
@@ -1071,6 +1074,11 @@ class FolderReader(FrameReader):
             raise SourceError(
                 f"{path}: no image files ({', '.join(sorted(IMAGE_EXTENSIONS))}) in this folder or below it"
             )
+        # (file, page): a multi-page TIFF contributes one entry per page
+        self._page_counts: dict[Path, int] = {f: self._page_count(f) for f in self.files}
+        self.pages = [(f, page) for f in self.files for page in range(self._page_counts[f])]
+        if len(self.pages) > len(self.files):
+            log.info("%s: %d frames from %d files (multi-page TIFF stacks)", path, len(self.pages), len(self.files))
         self.root = root
         beside = [root.parent] if root.name.lower() in IMAGE_DIRS else []
         self.mask_roots = [d for base in (root, *beside) if base.is_dir() for d in sorted(base.iterdir())
@@ -1079,12 +1087,26 @@ class FolderReader(FrameReader):
             log.info("%s: masks from %s", path, ", ".join(str(d) for d in self.mask_roots))
 
     def __len__(self) -> int:
-        return len(self.files)
+        return len(self.pages)
 
-    def _imread(self, path: Path) -> np.ndarray:
-        image = self._cv2.imread(str(path), self._cv2.IMREAD_UNCHANGED)
+    def _page_count(self, path: Path) -> int:
+        """Pages of a TIFF (1 for other files, and for a TIFF too damaged to count: read errors later)."""
+        if path.suffix.lower() not in (".tif", ".tiff"):
+            return 1
+        try:
+            return max(1, int(self._cv2.imcount(str(path))))
+        except self._cv2.error:
+            return 1
+
+    def _imread(self, path: Path, page: int = 0) -> np.ndarray:
+        if page == 0:
+            image = self._cv2.imread(str(path), self._cv2.IMREAD_UNCHANGED)
+        else:
+            ok, images = self._cv2.imreadmulti(str(path), start=page, count=1, flags=self._cv2.IMREAD_UNCHANGED)
+            image = images[0] if ok and images else None
         if image is None:
-            raise SourceError(f"{path}: cannot decode this image file (corrupt or unsupported format)")
+            where = f" (page {page + 1})" if page else ""
+            raise SourceError(f"{path}{where}: cannot decode this image file (corrupt or unsupported format)")
         return image
 
     def _mask_file(self, path: Path, rel: Path) -> Path | None:
@@ -1103,14 +1125,26 @@ class FolderReader(FrameReader):
         return None
 
     def get(self, index: int) -> RawItem | None:
-        if index >= len(self.files):
+        if index >= len(self.pages):
             return None
-        path = self.files[index]
-        image = self._imread(path)
+        path, page = self.pages[index]
+        image = self._imread(path, page)
         rel = path.relative_to(self.root)
         mask_file = self._mask_file(path, rel)
-        mask = None if mask_file is None else self._imread(mask_file)
+        mask = None
+        pages = self._page_counts[path]
+        if mask_file is not None:
+            if pages > 1:
+                mask_pages = self._page_counts.setdefault(mask_file, self._page_count(mask_file))
+                if mask_pages != pages:
+                    raise SourceError(
+                        f"{mask_file}: the mask has {mask_pages} page(s) and its image {rel} {pages}; "
+                        "a stack's mask needs one page per frame"
+                    )
+            mask = self._imread(mask_file, page)
         meta: dict = {"file": str(rel)}
+        if pages > 1:
+            meta["page"] = page
         folders = [part for part in rel.parts[:-1] if part.lower() not in IMAGE_DIRS]
         if folders:
             meta["volunteer"] = folders[0]

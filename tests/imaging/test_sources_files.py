@@ -363,6 +363,34 @@ def test_corrupt_image_in_folder_is_a_source_error(tmp_path):
         assert src.status().state is SourceState.ERROR
 
 
+def test_multi_page_tiff_gives_every_page_with_its_mask_page(tmp_path):
+    frames = _frames(4)
+    masks = np.zeros_like(frames)
+    for i in range(4):
+        masks[i, 10 + 5 * i : 20 + 5 * i, 30:40] = 1
+    assert cv2.imwritemulti(str(tmp_path / "stack.tif"), list(frames))
+    assert cv2.imwritemulti(str(tmp_path / "stack_mask.tif"), list(masks * 255))
+    cv2.imwrite(str(tmp_path / "z_single.tif"), frames[0])
+    with open_source(tmp_path / "stack.tif", fps=0) as src:
+        got = list(src)
+    assert [f.meta["page"] for f in got] == [0, 1, 2, 3]
+    for i, frame in enumerate(got):
+        np.testing.assert_array_equal(frame.image, frames[i])
+        np.testing.assert_array_equal(frame.truth.mask, masks[i])
+    with open_source(tmp_path, fps=0) as src:  # a folder: the stack's pages, then the single file
+        assert [(f.meta["file"], f.meta.get("page")) for f in src] == [("stack.tif", p) for p in range(4)] + [
+            ("z_single.tif", None)
+        ]
+
+
+def test_tiff_stack_whose_mask_has_other_page_count_is_a_source_error(tmp_path):
+    frames = _frames(3)
+    assert cv2.imwritemulti(str(tmp_path / "s.tif"), list(frames))
+    assert cv2.imwritemulti(str(tmp_path / "s_mask.tif"), [np.zeros(FRAME_SHAPE, np.uint8)] * 2)
+    with open_source(tmp_path / "s.tif", fps=0) as src, pytest.raises(SourceError, match="2 page"):
+        src.read(1.0)
+
+
 def test_empty_folder_is_a_source_error(tmp_path):
     with pytest.raises(SourceError, match="no image files"):
         open_source(tmp_path)
