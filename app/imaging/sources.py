@@ -9,6 +9,8 @@ URI                       Source
 ``PATH.npz``              ``frames`` (N, H, W[, C]), optional ``masks``, ``timestamps_s``, ``fps``
 ``PATH.npy``              one array of frames (N, H, W[, C]) or one frame (H, W)
 ``PATH.mp4`` (any video)  OpenCV ``VideoCapture``, replayed at the file's fps
+``PATH.mha`` / ``.nrrd``  a MetaImage / NRRD sequence (PLUS, Slicer; ``app.imaging.sequences``)
+``PATH.png`` / ``.tif``   one image; a multi-page TIFF gives one frame per page
 ``DIR/``                  a folder of images (recursively, natural order; ``X_mask.png`` = mask)
 ``DIR/`` with manifest    a session recording (``app.imaging.recording``)
 ``igtl://HOST[:PORT]``    an OpenIGTLink client (``app.imaging.igtl``), ``?device=NAME``
@@ -57,10 +59,13 @@ VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".mpg", ".mpeg", "
 FRAME_KEYS = ("frames", "images", "image", "imgs", "frame", "bmode", "b_mode", "ultrasound", "us", "data", "x", "arr_0")
 #: Image file extensions read by the folder source (``cv2.imread``).
 IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"})
+#: Image sequence files (PLUS, 3D Slicer, ITK) read by ``app.imaging.sequences``.
+SEQUENCE_EXTENSIONS = (".mha", ".mhd", ".nrrd", ".nhdr")
 #: What ``open_source`` understands, for error messages.
 SUPPORTED_URIS = (
-    "sim:..., a .npz or .npy file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), an image file or "
-    "multi-page TIFF, a folder of images, a recording folder, igtl://HOST[:PORT][?device=NAME], camera:N"
+    "sim:..., a .npz or .npy file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), a MetaImage or NRRD "
+    "sequence (" + ", ".join(SEQUENCE_EXTENSIONS) + "), an image file or multi-page TIFF, a folder of images, "
+    "a recording folder, igtl://HOST[:PORT][?device=NAME], camera:N"
 )
 
 StatusListener = Callable[[SourceStatus], None]
@@ -1416,6 +1421,10 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
         return VideoSource(path, **options)
     if suffix in IMAGE_EXTENSIONS:
         return FolderSource(path, **options)
+    if suffix in SEQUENCE_EXTENSIONS:
+        from app.imaging.sequences import SequenceSource
+
+        return SequenceSource(path, **options)
     raise SourceError(f"{uri}: unknown file type {suffix or '(none)'!r}; supported sources: {SUPPORTED_URIS}")
 
 
