@@ -224,6 +224,29 @@ def run(quick: bool) -> list[Measurement]:
             )
         )
 
+        # A PLUS-style sequence metafile (640 x 480, raw: memory-mapped) and a multi-page TIFF stack.
+        n_seq = n // 5
+        big = np.repeat(np.repeat(frames[:n_seq], 7, axis=1), 10, axis=2)[:, :480, :640]
+        mha = tmp_path / "clip.igs.mha"
+        header = f"ObjectType = Image\nNDims = 3\nDimSize = 640 480 {n_seq}\nElementType = MET_UCHAR\n"
+        header += "".join(f"Seq_Frame{i:04d}_Timestamp = {i / 30:.4f}\n" for i in range(n_seq))
+        mha.write_bytes((header + "ElementDataFile = LOCAL\n").encode() + np.ascontiguousarray(big).tobytes())
+        rate, _ = _drain_rate(mha, n_seq)
+        out.append(
+            Measurement(
+                SUITE, "MetaImage sequence frames/s (640x480)", rate, "frames/s", SOURCE_TARGET_FPS, False,
+                f"{n_seq} frames, raw, memory-mapped, INTER_AREA to 70x70",
+            )
+        )  # fmt: skip
+        tiff = tmp_path / "stack.tif"
+        cv2.imwritemulti(str(tiff), list(frames[:n_png]))
+        rate, _ = _drain_rate(tiff, n_png)
+        out.append(
+            Measurement(
+                SUITE, "multi-page TIFF frames/s", rate, "frames/s", SOURCE_TARGET_FPS, False, f"{n_png} 70x70 pages"
+            )
+        )
+
     n_igtl = 500 if quick else 3000
     rate, received, dropped = _igtl_rate(n_igtl, deadline_s=30.0)
     out.append(

@@ -59,6 +59,8 @@ VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".mpg", ".mpeg", "
 FRAME_KEYS = ("frames", "images", "image", "imgs", "frame", "bmode", "b_mode", "ultrasound", "us", "data", "x", "arr_0")
 #: Image file extensions read by the folder source (``cv2.imread``).
 IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"})
+#: Decoded bytes of a multi-page TIFF read at once (a chunk of pages, kept until the next chunk).
+STACK_CHUNK_BYTES = 32 * 2**20
 #: Image sequence files (PLUS, 3D Slicer, ITK) read by ``app.imaging.sequences``.
 SEQUENCE_EXTENSIONS = (".mha", ".mhd", ".nrrd", ".nhdr")
 #: What ``open_source`` understands, for error messages.
@@ -1081,6 +1083,8 @@ class FolderReader(FrameReader):
             )
         # (file, page): a multi-page TIFF contributes one entry per page
         self._page_counts: dict[Path, int] = {f: self._page_count(f) for f in self.files}
+        self._chunks: dict[Path, tuple[int, list[np.ndarray]]] = {}  # TIFF stack -> (first page, pages)
+        self._chunk_pages: dict[Path, int] = {}
         self.pages = [(f, page) for f in self.files for page in range(self._page_counts[f])]
         if len(self.pages) > len(self.files):
             log.info("%s: %d frames from %d files (multi-page TIFF stacks)", path, len(self.pages), len(self.files))
@@ -1104,15 +1108,28 @@ class FolderReader(FrameReader):
             return 1
 
     def _imread(self, path: Path, page: int = 0) -> np.ndarray:
-        if page == 0:
+        if self._page_counts.get(path, 1) == 1:
             image = self._cv2.imread(str(path), self._cv2.IMREAD_UNCHANGED)
         else:
-            ok, images = self._cv2.imreadmulti(str(path), start=page, count=1, flags=self._cv2.IMREAD_UNCHANGED)
-            image = images[0] if ok and images else None
+            image = self._stack_page(path, page)
         if image is None:
             where = f" (page {page + 1})" if page else ""
             raise SourceError(f"{path}{where}: cannot decode this image file (corrupt or unsupported format)")
         return image
+
+    def _stack_page(self, path: Path, page: int) -> np.ndarray | None:
+        """One page of a TIFF stack, read in chunks: each read walks the stack's directory
+        from its first page, so page-by-page reading of a long stack would be quadratic."""
+        cached = self._chunks.get(path)
+        if cached is None or not cached[0] <= page < cached[0] + len(cached[1]):
+            count = self._chunk_pages.get(path, 1)
+            ok, images = self._cv2.imreadmulti(str(path), start=page, count=count, flags=self._cv2.IMREAD_UNCHANGED)
+            if not ok or not images:
+                return None
+            # chunks of about STACK_CHUNK_BYTES once the page size is known
+            self._chunk_pages[path] = int(np.clip(STACK_CHUNK_BYTES // max(1, images[0].nbytes), 1, 8192))
+            cached = self._chunks[path] = (page, images)
+        return cached[1][page - cached[0]]
 
     def _mask_file(self, path: Path, rel: Path) -> Path | None:
         for candidate in (path.with_name(f"{path.stem}_mask{path.suffix}"), path.with_name(f"{path.stem}_mask.png")):

@@ -383,6 +383,20 @@ def test_multi_page_tiff_gives_every_page_with_its_mask_page(tmp_path):
         ]
 
 
+def test_long_tiff_stack_is_read_in_chunks_in_order_and_after_seeks(tmp_path, monkeypatch):
+    import app.imaging.sources as sources
+
+    monkeypatch.setattr(sources, "STACK_CHUNK_BYTES", 7 * FRAME_SHAPE[0] * FRAME_SHAPE[1])  # 7 pages a chunk
+    frames = _frames(40)
+    assert cv2.imwritemulti(str(tmp_path / "long.tif"), list(frames))
+    with open_source(tmp_path / "long.tif", fps=0) as src:
+        got = [f.image for f in src]
+        assert len(got) == 40 and all((g == f).all() for g, f in zip(got, frames, strict=True))
+        for index in (3, 38, 0, 21):  # backwards and forwards across chunks
+            src.seek(index)
+            np.testing.assert_array_equal(src.read(1.0).image, frames[index])
+
+
 def test_tiff_stack_whose_mask_has_other_page_count_is_a_source_error(tmp_path):
     frames = _frames(3)
     assert cv2.imwritemulti(str(tmp_path / "s.tif"), list(frames))
