@@ -186,7 +186,7 @@ def _read_metaimage(path: Path) -> ImageSequence:
     lower = {k.lower(): v for k, v in fields.items()}
     if "elementdatafile" not in lower or "dimsize" not in lower:
         raise SourceError(f"{path}: not a MetaImage file (no DimSize / ElementDataFile in its header)")
-    element = lower.get("elementtype", "").upper()
+    element = lower.get("elementtype", "").upper().removesuffix("_ARRAY")  # MET_UCHAR_ARRAY: channels
     if element not in _MET_TYPES:
         raise SourceError(f"{path}: ElementType {element or '(none)'!r} is not supported; known: {sorted(_MET_TYPES)}")
     msb = any(lower.get(k, "false").lower() == "true" for k in ("binarydatabyteordermsb", "elementbyteordermsb"))
@@ -200,7 +200,9 @@ def _read_metaimage(path: Path) -> ImageSequence:
     elif target.upper() == "LIST" or "%" in target or len(target.split()) > 1:
         raise SourceError(f"{path}: ElementDataFile {target!r} splits the data over several files; not supported")
     else:
-        source, offset = path.parent / target, 0
+        source, offset = path.parent / target, int(lower.get("headersize", "0"))
+        if offset == -1:  # the data is the file's last bytes
+            offset = source.stat().st_size - count * dtype.itemsize
     if lower.get("binarydata", "true").lower() == "false":
         encoding = "ascii"
     elif lower.get("compresseddata", "false").lower() == "true":

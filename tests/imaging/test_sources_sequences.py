@@ -151,3 +151,14 @@ def test_timestamps_that_go_back_are_dropped_not_trusted(tmp_path, caplog):
     _plus_mha(tmp_path / "t.mha", _stack(3, FRAME_SHAPE), [5.0, 4.0, 6.0])
     seq = read_sequence(tmp_path / "t.mha")
     assert seq.timestamps_s is None and "not increasing" in caplog.text
+
+
+@pytest.mark.parametrize("header_size", ["10", "-1"])
+def test_metaimage_raw_file_with_a_header_of_its_own(tmp_path, header_size):
+    frames = _stack(2, (30, 40))
+    (tmp_path / "h.raw").write_bytes(b"JUNKHEADER" + frames.tobytes())
+    (tmp_path / "h.mhd").write_text(
+        f"NDims = 3\nDimSize = 40 30 2\nElementType = MET_UCHAR_ARRAY\nHeaderSize = {header_size}\n"
+        "ElementDataFile = h.raw\n"
+    )
+    np.testing.assert_array_equal(read_sequence(tmp_path / "h.mhd").frames, frames)
