@@ -28,6 +28,9 @@
 # the largest lead at seed 0 (+0.173), so that a large "yes" is also tried at a second seed.
 # Readings as above: (a) unchanged; (b) if (a) gives "no", fold 2's verdict is called
 # seed-dependent; if "yes", replicated (at two seeds). Fixed before any figure of this run.
+# Fold 2 ended 15:42; then fold 5 with seed 1 (`crossval_longer_seed.sh 5 1`), the other fold
+# with the largest lead at seed 0 (+0.185), with the same readings; fixed before any figure of
+# fold 2 or fold 5 at seed 1 had been read.
 # Data on this host: `venibot dataset simulate` gives md5 0facd9a0 here (numpy 2.4.6, OpenCV
 # 5.1), not session 30's 7907f6a8: masks, centroids and labels are byte-identical across the
 # numpy/OpenCV versions tried, while 1.6 % of frame pixels differ (mean |diff| 0.02 grey levels).
