@@ -105,7 +105,7 @@ def _header_lines(raw, path: Path, end) -> list[str]:
             return lines
 
 
-def _frame_fields(fields: dict[str, str], n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _frame_fields(path: Path, fields: dict[str, str], n: int) -> tuple[np.ndarray | None, np.ndarray | None]:
     """PLUS per-frame timestamps (when every frame has one) and image status."""
     stamps: dict[int, float] = {}
     status: dict[int, str] = {}
@@ -124,13 +124,17 @@ def _frame_fields(fields: dict[str, str], n: int) -> tuple[np.ndarray | None, np
         if np.isfinite(ts).all() and (np.diff(ts) >= 0).all():
             timestamps = ts
         else:
-            log.warning("frame timestamps missing for some frames or not increasing; replayed at a fixed rate")
+            log.warning(
+                "%s: frame timestamps missing for some frames or not increasing; replayed at a fixed rate", path
+            )
     valid = np.array([status.get(i, "OK") == "OK" for i in range(n)]) if status else None
     return timestamps, valid
 
 
 def _data_array(path: Path, source: Path, offset: int, dtype: np.dtype, count: int, encoding: str) -> np.ndarray:
     """``count`` values of ``dtype`` from ``source`` at ``offset``: memory-mapped when raw."""
+    if count <= 0:
+        raise SourceError(f"{path}: the header declares an empty image")
     if encoding == "raw":
         available = source.stat().st_size - offset
         if available < count * dtype.itemsize:
@@ -169,8 +173,6 @@ def _as_frames(path: Path, flat: np.ndarray, sizes: list[int], channels: int) ->
         raise SourceError(f"{path}: {len(sizes)}-D data; expected a 2-D image or a 3-D stack of frames")
     width, height, n = sizes
     shape = (n, height, width, channels) if channels > 1 else (n, height, width)
-    if n == 0 or height == 0 or width == 0:
-        raise SourceError(f"{path}: the header declares an empty image {tuple(sizes)}")
     return flat.reshape(shape)
 
 
@@ -210,7 +212,7 @@ def _read_metaimage(path: Path) -> ImageSequence:
     else:
         encoding = "raw"
     frames = _as_frames(path, _data_array(path, source, offset, dtype, count, encoding), sizes, channels)
-    timestamps, valid = _frame_fields(fields, frames.shape[0])
+    timestamps, valid = _frame_fields(path, fields, frames.shape[0])
     return ImageSequence(frames, timestamps, valid, lower.get("ultrasoundimageorientation"))
 
 
@@ -266,7 +268,7 @@ def _read_nrrd(path: Path) -> ImageSequence:
     if len(sizes) == 4 or (len(sizes) == 3 and kinds and kinds[0] in _COLOUR_KINDS and sizes[0] in (3, 4)):
         channels, sizes = sizes[0], sizes[1:]  # colour (or single-channel) axis first: (C, x, y[, frames])
     frames = _as_frames(path, _data_array(path, source, max(offset, 0), dtype, count, encoding), sizes, channels)
-    timestamps, valid = _frame_fields(pairs, frames.shape[0])
+    timestamps, valid = _frame_fields(path, pairs, frames.shape[0])
     return ImageSequence(frames, timestamps, valid, pairs.get("UltrasoundImageOrientation"))
 
 
