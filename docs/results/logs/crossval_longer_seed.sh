@@ -31,6 +31,11 @@
 # Fold 2 ended 15:42; then fold 5 with seed 1 (`crossval_longer_seed.sh 5 1`), the other fold
 # with the largest lead at seed 0 (+0.185), with the same readings; fixed before any figure of
 # fold 2 or fold 5 at seed 1 had been read.
+# After fold 5 and the baselines (crossval_longer_baselines.sh 2 1, 5 1): fold 1 with a third
+# seed (`crossval_longer_seed.sh 1 2`, then `crossval_longer_baselines.sh 1 2`), the fold whose
+# verdict turned with the seed (seed 0 "no", seed 1 "yes"). Readings: (a) unchanged; (b) with
+# three seeds, fold 1's verdict is the majority of the three (a) verdicts, said with the count
+# (2 of 3); (c) of crossval_longer_baselines.sh for its six rows. Fixed before any figure of it.
 # Data on this host: `venibot dataset simulate` gives md5 0facd9a0 here (numpy 2.4.6, OpenCV
 # 5.1), not session 30's 7907f6a8: masks, centroids and labels are byte-identical across the
 # numpy/OpenCV versions tried, while 1.6 % of frame pixels differ (mean |diff| 0.02 grey levels).
