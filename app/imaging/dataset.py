@@ -40,6 +40,7 @@ import numpy as np
 
 from app.errors import SourceError
 from app.imaging.anatomy import POPULATIONS
+from app.imaging.intensity import IntensityMap
 from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
 from app.imaging.source import FRAME_SHAPE
 
@@ -360,10 +361,20 @@ def simulate_dataset(
 
 
 # --------------------------------------------------------------------------- import
-def _read_png(path: Path, mask: bool) -> np.ndarray:
+#: Image files read by ``import_folder`` (one image each; PNG is the documented layout).
+IMPORT_EXTENSIONS = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".pgm")
+
+
+def _read_image(path: Path, mask: bool, intensity: IntensityMap | None = None) -> np.ndarray:
+    """One frame (0-255 grey, 70x70) or mask ({0, 1}) from an image file.
+
+    Frames wider than 8 bits go through ``intensity``, the mapping the frame sources use
+    (a 12-bit frame in a 16-bit PNG has full scale 4095), shared over the import so that
+    brightness does not change from file to file.
+    """
     data = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if data is None:
-        raise SourceError(f"{path}: not a readable PNG image (corrupt or truncated); fix or remove the file")
+        raise SourceError(f"{path}: not a readable image (corrupt or truncated); fix or remove the file")
     if data.ndim == 3:
         if data.shape[2] == 4:
             data = cv2.cvtColor(data, cv2.COLOR_BGRA2GRAY)
@@ -371,16 +382,19 @@ def _read_png(path: Path, mask: bool) -> np.ndarray:
             data = cv2.cvtColor(data, cv2.COLOR_BGR2GRAY)
         else:
             data = data[..., 0]
-    if data.dtype == np.uint16:
-        data = (data >> 8).astype(np.uint8) if not mask else (data > 0).astype(np.uint8)
+    if mask:
+        data = (data > 0).astype(np.uint8)
     elif data.dtype != np.uint8:
-        raise SourceError(f"{path}: unsupported pixel type {data.dtype}; save as 8- or 16-bit PNG")
+        if not (np.issubdtype(data.dtype, np.integer) or np.issubdtype(data.dtype, np.floating)):
+            raise SourceError(f"{path}: unsupported pixel type {data.dtype}; save as an 8- or 16-bit image")
+        if not np.isfinite(data).all():
+            raise SourceError(f"{path}: NaN or inf pixels; fix or remove the file")
+        data, _ = (intensity or IntensityMap())(data)
+        data = np.clip(np.rint(data), 0, 255).astype(np.uint8)
     if data.shape != FRAME_SHAPE:
         log.info("%s: resized from %dx%d to %dx%d", path, data.shape[1], data.shape[0], FRAME_SHAPE[1], FRAME_SHAPE[0])
         interp = cv2.INTER_NEAREST if mask else (cv2.INTER_AREA if data.shape[0] > FRAME_SHAPE[0] else cv2.INTER_LINEAR)
         data = cv2.resize(data, (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=interp)
-    if mask:
-        data = (data > 0).astype(np.uint8)
     return data
 
 
@@ -397,9 +411,9 @@ def scan_folder(root: str | os.PathLike) -> list[tuple[str, Path, Path | None]]:
         raise SourceError(f"{root}: not a folder; expected VOLUNTEER/NAME.png [+ NAME_mask.png]")
     items: list[tuple[str, Path, Path | None]] = []
     for vdir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
-        pngs = sorted(p for p in vdir.iterdir() if p.suffix.lower() == ".png" and p.is_file())
-        frames = [p for p in pngs if not p.stem.endswith("_mask")]
-        masks = {p.stem[: -len("_mask")]: p for p in pngs if p.stem.endswith("_mask")}
+        images = sorted(p for p in vdir.iterdir() if p.suffix.lower() in IMPORT_EXTENSIONS and p.is_file())
+        frames = [p for p in images if not p.stem.endswith("_mask")]
+        masks = {p.stem[: -len("_mask")]: p for p in images if p.stem.endswith("_mask")}
         names = {p.stem for p in frames}
         orphans = sorted(set(masks) - names)
         if orphans:
@@ -435,9 +449,10 @@ def import_folder(root: str | os.PathLike, out: str | os.PathLike, progress: boo
     with NpzStreamWriter(out, members) as writer, progress_bar(n, progress, "import") as bar:
         writer.append("condition_names", np.array([c.name.lower() for c in Condition]))
         writer.append("volunteer_names", np.array(vnames))
+        intensity = IntensityMap()
         for vname, fpath, mpath in items:
-            frame = _read_png(fpath, mask=False)
-            mask = _read_png(mpath, mask=True) if mpath is not None else empty
+            frame = _read_image(fpath, mask=False, intensity=intensity)
+            mask = _read_image(mpath, mask=True) if mpath is not None else empty
             writer.append("frames", frame[None])
             writer.append("masks", mask[None])
             writer.append("volunteer", np.array([vid[vname]], np.int32))

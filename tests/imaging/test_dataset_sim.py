@@ -170,6 +170,24 @@ def test_import_folder(tmp_path):
     assert np.all(np.isnan(d.centroid_px[1]))
 
 
+def test_import_12_bit_frames_at_full_scale_and_other_image_types(tmp_path):
+    root = tmp_path / "real"
+    ramp = np.tile(np.linspace(0, 4095, 70).astype(np.uint16), (70, 1))  # 12-bit data in 16-bit PNGs
+    _png(root / "v1" / "a.png", ramp)
+    _png(root / "v1" / "b.png", ramp // 2)
+    tif = np.full((70, 70), 90, np.uint8)
+    _png(root / "v1" / "c.tif", tif)
+    mask = np.zeros((70, 70), np.uint8)
+    mask[20:30, 20:30] = 1
+    _png(root / "v1" / "c_mask.png", mask)
+    d = load_dataset(import_folder(root, tmp_path / "out.npz", progress=False))
+    assert len(d) == 3 and d.frames[0].max() == 255  # was 15 when 16-bit PNGs were cut to their top byte
+    # one mapping for the whole import: half the signal is half as bright, not stretched again
+    assert abs(int(d.frames[1].max()) - 128) <= 1
+    np.testing.assert_array_equal(d.frames[2], tif)
+    np.testing.assert_array_equal(d.labeled, [False, False, True])
+
+
 def test_import_corrupt_png_names_the_file(tmp_path):
     root = tmp_path / "real"
     _png(root / "v1" / "a.png", np.zeros((70, 70), np.uint8))
