@@ -9,18 +9,21 @@ an exit code). Modules import heavy dependencies (torch, pinocchio) inside ``fun
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
 import pkgutil
+import signal
 import sys
+import threading
 
 from app import __version__
 from app.errors import VenibotError
 
 #: Exit code for a VenibotError (bad input, fault, unreachable target).
 EXIT_ERROR = 2
-#: Exit code for an interrupted command (Ctrl-C); the axes were quick-stopped.
+#: Exit code for an interrupted command (Ctrl-C or SIGTERM); the axes were quick-stopped.
 EXIT_INTERRUPTED = 130
 #: Exit code when stdout was closed by its reader (as a shell reports SIGPIPE).
 EXIT_BROKEN_PIPE = 141
@@ -41,6 +44,37 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where Ctrl-C would be: a command stops the same clean way (axes
+    quick-stopped, recordings closed, emulated drives' report written)."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """Handle SIGTERM as Ctrl-C while a command runs; restores the previous handler.
+
+    A shell starts background jobs with SIGINT ignored, and a supervisor stops a
+    process with SIGTERM: either way a long command (``record``, ``axes emulate``) must
+    still end cleanly. A SIGTERM the parent chose to ignore stays ignored.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(signum, frame):
+        raise Terminated
+
+    previous = signal.getsignal(signal.SIGTERM)
+    if previous is signal.SIG_IGN:
+        yield
+        return
+    signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -53,12 +87,14 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_ERROR
     try:
-        return int(args.func(args) or 0)
+        with _sigterm_as_interrupt():
+            return int(args.func(args) or 0)
     except VenibotError as exc:
         print(f"venibot {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
-    except KeyboardInterrupt:
-        print(f"venibot {args.command}: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        print(f"venibot {args.command}: {how}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:
         # The reader (e.g. `| head`) went away: the command itself finished; say nothing more.

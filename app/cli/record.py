@@ -3,7 +3,7 @@
 ``venibot record --source URI [--out DIR] [--frames N | --seconds S]`` writes every frame
 (with its ground-truth mask and centroid when the source has them) and the source's
 state changes as events, in the folder format of ``docs/recording-format.md``. Without
-``--frames``/``--seconds`` it records until the source ends or Ctrl-C; either way the
+``--frames``/``--seconds`` it records until the source ends, Ctrl-C or SIGTERM; either way the
 recording is closed cleanly, and a crash loses at most the last half second.
 """
 

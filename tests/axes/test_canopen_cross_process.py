@@ -71,7 +71,7 @@ def drives_elsewhere(tmp_path):
         yield can_config, toml, child
     finally:
         if child.poll() is None:
-            child.send_signal(signal.SIGINT)
+            child.send_signal(signal.SIGTERM)
         try:
             child.wait(10)
         except subprocess.TimeoutExpired:
@@ -95,7 +95,9 @@ def test_move_drives_in_another_process_over_udp_multicast(drives_elsewhere):
         positions = backend.status().positions()
         assert abs(positions[5] - 10.0) <= 0.01 and abs(positions[6] - 20.0) <= 0.01
     # The child's own account: it was commanded over the bus and stands where the host says.
-    child.send_signal(signal.SIGINT)
+    # SIGTERM, not SIGINT: a job started in the background (as CI may run the tests) inherits
+    # SIGINT ignored, and the child would then run to --seconds.
+    child.send_signal(signal.SIGTERM)
     out, _ = child.communicate(timeout=10)
     report = json.loads(out)
     assert report["interrupted"] is True

@@ -1,8 +1,11 @@
-"""The `venibot` entry point: exit codes and a reader that goes away."""
+"""The `venibot` entry point: exit codes, a reader that goes away, SIGTERM."""
 
+import json
 import os
+import signal
 import subprocess
 import sys
+import time
 
 from app.cli import EXIT_BROKEN_PIPE, EXIT_ERROR, main
 
@@ -21,3 +24,38 @@ def test_closed_stdout_ends_quietly_with_the_sigpipe_code(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == EXIT_BROKEN_PIPE
     assert b"Traceback" not in err
+
+
+def test_main_restores_the_sigterm_handler_it_installs(capsys):
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["kinematics", "info"]) == 0
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def _sigint_ignored() -> None:
+    # As a shell starts a background job: SIGINT ignored, inherited by the child.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def test_sigterm_ends_a_long_command_cleanly_even_with_sigint_ignored(tmp_path):
+    env = {**os.environ, "VENIBOT_STATE_DIR": str(tmp_path)}
+    cmd = [sys.executable, "-m", "app", "axes", "emulate", "5", "--can-interface", "virtual",
+           "--can-channel", f"sigterm-{os.getpid()}", "--seconds", "60"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=_sigint_ignored)  # fmt: skip
+    try:
+        while "emulating nodes" not in (line := proc.stderr.readline()):
+            assert line, "the emulator ended before it was ready"
+        proc.send_signal(signal.SIGINT)  # ignored, as the parent chose
+        time.sleep(0.5)
+        assert proc.poll() is None
+        started = time.monotonic()
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0 and time.monotonic() - started < 15
+    report = json.loads(out)
+    assert report["interrupted"] is True and report["duration_s"] < 30  # stopped, not run to --seconds
