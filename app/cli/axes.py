@@ -161,7 +161,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "that crosses processes (udp_multicast, socketcan on a vcan channel), or use --emulate on the other verbs.",
     )
     em.add_argument("axes_list", nargs="*", type=_axis, metavar="AXIS", help="axes to emulate (default: all)")
-    em.add_argument("--seconds", type=_positive, metavar="S", help="stop after S seconds (default: at Ctrl-C or SIGTERM)")
+    em.add_argument(
+        "--seconds", type=_positive, metavar="S", help="stop after S seconds (default: at Ctrl-C or SIGTERM)"
+    )
     p.set_defaults(func=run)
 
 
