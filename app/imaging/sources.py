@@ -1128,6 +1128,9 @@ class FolderReader(FrameReader):
                 return None
             # chunks of about STACK_CHUNK_BYTES once the page size is known
             self._chunk_pages[path] = int(np.clip(STACK_CHUNK_BYTES // max(1, images[0].nbytes), 1, 8192))
+            self._chunks.pop(path, None)
+            while len(self._chunks) >= 2:  # a stack and its mask stack are held, no more
+                self._chunks.pop(next(iter(self._chunks)))
             cached = self._chunks[path] = (page, images)
         return cached[1][page - cached[0]]
 

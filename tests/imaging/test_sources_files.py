@@ -395,6 +395,14 @@ def test_long_tiff_stack_is_read_in_chunks_in_order_and_after_seeks(tmp_path, mo
         for index in (3, 38, 0, 21):  # backwards and forwards across chunks
             src.seek(index)
             np.testing.assert_array_equal(src.read(1.0).image, frames[index])
+    # a folder of stacks holds the chunks of one stack (and its mask stack) at a time
+    assert cv2.imwritemulti(str(tmp_path / "long2.tif"), list(frames[::-1]))
+    assert cv2.imwritemulti(str(tmp_path / "long2_mask.tif"), [(f > 128).astype(np.uint8) for f in frames[::-1]])
+    with open_source(tmp_path, fps=0) as src:
+        got = list(src)
+        assert len(src._reader._chunks) <= 2
+    last = {(f.meta["file"], f.meta["page"]): f for f in got}[("long2.tif", 39)]
+    assert len(got) == 80 and (last.image == frames[0]).all() and last.truth is not None
 
 
 def test_tiff_stack_whose_mask_has_other_page_count_is_a_source_error(tmp_path):
