@@ -265,7 +265,9 @@ def _read_nrrd(path: Path) -> ImageSequence:
         offset += skip
     kinds = spec.get("kinds", "").lower().split()
     channels = 1
-    if len(sizes) == 4 or (len(sizes) == 3 and kinds and kinds[0] in _COLOUR_KINDS and sizes[0] in (3, 4)):
+    if (len(sizes) == 4 and sizes[0] in (1, 3, 4)) or (
+        len(sizes) == 3 and kinds and kinds[0] in _COLOUR_KINDS and sizes[0] in (3, 4)
+    ):
         channels, sizes = sizes[0], sizes[1:]  # colour (or single-channel) axis first: (C, x, y[, frames])
     frames = _as_frames(path, _data_array(path, source, max(offset, 0), dtype, count, encoding), sizes, channels)
     timestamps, valid = _frame_fields(path, pairs, frames.shape[0])
