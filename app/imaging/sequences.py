@@ -317,9 +317,7 @@ class SequenceReader(FrameReader):
         ts = None if self.timestamps_s is None else float(self.timestamps_s[index])
         if self.valid is not None and not self.valid[index]:
             return RawItem(image=None, timestamp_s=ts, meta={"damaged": "ImageStatus is not OK"})
-        image = self.frames[index]
-        if not image.dtype.isnative:  # big-endian data: OpenCV takes native byte order only
-            image = image.astype(image.dtype.newbyteorder("="))
+        image = self.frames[index]  # any byte order: the source's ImageNormalizer converts it
         mask = None if self.masks is None else (np.asarray(self.masks[index]) != 0).astype(np.uint8)
         return RawItem(image=image, timestamp_s=ts, mask=mask)
 
