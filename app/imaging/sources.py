@@ -10,6 +10,7 @@ URI                       Source
 ``PATH.npy``              one array of frames (N, H, W[, C]) or one frame (H, W)
 ``PATH.mp4`` (any video)  OpenCV ``VideoCapture``, replayed at the file's fps
 ``PATH.mha`` / ``.nrrd``  a MetaImage / NRRD sequence (PLUS, Slicer; ``app.imaging.sequences``)
+``PATH.mat``              a MATLAB / Octave file of frames (``app.imaging.matfile``), ``?layout=``
 ``PATH.png`` / ``.tif``   one image; a multi-page TIFF gives one frame per page
 ``DIR/``                  a folder of images (recursively, natural order; ``X_mask.png`` = mask)
 ``DIR/`` with manifest    a session recording (``app.imaging.recording``)
@@ -66,7 +67,8 @@ SEQUENCE_EXTENSIONS = (".mha", ".mhd", ".nrrd", ".nhdr")
 #: What ``open_source`` understands, for error messages.
 SUPPORTED_URIS = (
     "sim:..., a .npz or .npy file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), a MetaImage or NRRD "
-    "sequence (" + ", ".join(SEQUENCE_EXTENSIONS) + "), an image file or multi-page TIFF, a folder of images, "
+    "sequence (" + ", ".join(SEQUENCE_EXTENSIONS) + "), a MATLAB .mat file, an image file or multi-page TIFF, "
+    "a folder of images, "
     "a recording folder, igtl://HOST[:PORT][?device=NAME], camera:N"
 )
 
@@ -876,20 +878,10 @@ class NpzReader(FrameReader):
     labelled get no ground truth.
     """
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, arrays: Mapping[str, np.ndarray] | None = None):
+        """``arrays``: the file's arrays already read (frame axis first), for other containers."""
         self.path = path
-        try:
-            if path.suffix.lower() == ".npy":
-                frames = np.load(path, mmap_mode="r", allow_pickle=False)
-                data = {"frames": frames[np.newaxis] if frames.ndim == 2 else frames}
-            else:
-                data = load_npz(path, mmap=("masks", *FRAME_KEYS))
-        except SourceError:
-            raise
-        except FileNotFoundError:
-            raise SourceError(f"{path}: no such file") from None
-        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, struct.error) as exc:
-            raise _truncated_error(path, exc) from None
+        data = dict(arrays) if arrays is not None else self._load(path)
         frames_key = self._frames_key(data)
         self.frames = data[frames_key]
         self.masks = data.get("masks", data.get("mask"))
@@ -905,6 +897,20 @@ class NpzReader(FrameReader):
             arr = getattr(self, name)
             if arr is not None and arr.shape != (n,):
                 raise SourceError(f"{path}: '{name}' has shape {arr.shape}, expected ({n},)")
+
+    @staticmethod
+    def _load(path: Path) -> dict[str, np.ndarray]:
+        try:
+            if path.suffix.lower() == ".npy":
+                frames = np.load(path, mmap_mode="r", allow_pickle=False)
+                return {"frames": frames[np.newaxis] if frames.ndim == 2 else frames}
+            return load_npz(path, mmap=("masks", *FRAME_KEYS))
+        except SourceError:
+            raise
+        except FileNotFoundError:
+            raise SourceError(f"{path}: no such file") from None
+        except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, struct.error) as exc:
+            raise _truncated_error(path, exc) from None
 
     def _frames_key(self, data: Mapping[str, np.ndarray]) -> str:
         """``frames``, else the first of :data:`FRAME_KEYS` present, else the only image stack."""
@@ -1422,7 +1428,11 @@ def is_recording(path: Path) -> bool:
 
 def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     replay_keys = {"fps", "loop", "paused", "keep_doubtful"}
+    options = dict(options)
+    is_mat = path.suffix.lower() == ".mat"
+    layout = options.pop("layout", None) if is_mat else None  # app.imaging.matfile
     unknown = set(options) - replay_keys
+    replay_keys |= {"layout"} if is_mat else set()
     if unknown:
         known = ", ".join(sorted(replay_keys))
         raise SourceError(f"{uri}: unknown option(s) {sorted(unknown)} for a file source; known: {known}")
@@ -1445,6 +1455,10 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
         from app.imaging.sequences import SequenceSource
 
         return SequenceSource(path, **options)
+    if suffix == ".mat":
+        from app.imaging.matfile import MatSource
+
+        return MatSource(path, layout=layout, **options)
     raise SourceError(f"{uri}: unknown file type {suffix or '(none)'!r}; supported sources: {SUPPORTED_URIS}")
 
 

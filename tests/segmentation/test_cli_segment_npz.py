@@ -112,6 +112,19 @@ def test_a_video_file_is_segmented_to_its_end_without_frames(weights, tmp_path, 
     assert np.load(out)["masks"].shape[0] == 4
 
 
+def test_a_matlab_file_is_segmented_at_its_frame_size(weights, tmp_path, capsys):
+    import scipy.io
+
+    frames = np.stack([np.kron(f, np.ones((2, 1), np.uint8)) for f in simulated_calibration_frames(3, seed=24)])
+    path = tmp_path / "sim.mat"  # MATLAB's layout: frames(:, :, k), 140 x 70
+    scipy.io.savemat(path, {"bmode": np.moveaxis(frames, 0, -1)})
+    out = tmp_path / "mat.npz"
+    assert main([*_segment(f"{path}?layout=hwn", out, weights)]) == 0
+    d = np.load(out)
+    assert d["masks"].shape == (3, 140, 70) and d["centroids"].shape == (3, 2)
+    assert "3 frames" in capsys.readouterr().err
+
+
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
     """A teacher/student weights file (two different random networks)."""
