@@ -238,6 +238,18 @@ def run(quick: bool) -> list[Measurement]:
                 f"{n_seq} frames, raw, memory-mapped, INTER_AREA to 70x70",
             )
         )  # fmt: skip
+        # A MATLAB v7 file (compressed, MATLAB's H x W x N order): read whole, then indexed.
+        import scipy.io
+
+        mat = tmp_path / "sweep.mat"
+        scipy.io.savemat(mat, {"bmode": np.moveaxis(frames[:n_png], 0, -1)}, do_compression=True)
+        rate, _ = _drain_rate(f"{mat}?layout=hwn", n_png)
+        out.append(
+            Measurement(
+                SUITE, "MATLAB .mat frames/s", rate, "frames/s", SOURCE_TARGET_FPS, False,
+                f"{n_png} 70x70 frames, compressed; the file is read whole at open (not timed)",
+            )
+        )  # fmt: skip
         tiff = tmp_path / "stack.tif"
         cv2.imwritemulti(str(tiff), list(frames[:n_png]))
         rate, _ = _drain_rate(tiff, n_png)
