@@ -250,6 +250,27 @@ def run(quick: bool) -> list[Measurement]:
                 f"{n_png} 70x70 frames, compressed; the file is read whole at open (not timed)",
             )
         )  # fmt: skip
+        # A DICOM ultrasound cine loop as scanners export it (640 x 480, uncompressed), frame by frame.
+        from pydicom.dataset import Dataset, FileMetaDataset
+        from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+        ds = Dataset()
+        ds.file_meta = FileMetaDataset()
+        ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+        ds.file_meta.MediaStorageSOPClassUID = ds.SOPClassUID = "1.2.840.10008.5.1.4.1.1.3.1"
+        ds.file_meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID = generate_uid()
+        ds.Modality, ds.FrameTime = "US", 33.3
+        ds.set_pixel_data(np.ascontiguousarray(big), "MONOCHROME2", 8)
+        dcm = tmp_path / "loop.dcm"
+        ds.save_as(dcm, enforce_file_format=True)
+        del ds
+        rate, _ = _drain_rate(dcm, n_seq)
+        out.append(
+            Measurement(
+                SUITE, "DICOM cine loop frames/s (640x480)", rate, "frames/s", SOURCE_TARGET_FPS, False,
+                f"{n_seq} frames, uncompressed, decoded one at a time, INTER_AREA to 70x70",
+            )
+        )  # fmt: skip
         tiff = tmp_path / "stack.tif"
         cv2.imwritemulti(str(tiff), list(frames[:n_png]))
         rate, _ = _drain_rate(tiff, n_png)

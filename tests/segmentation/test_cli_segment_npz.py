@@ -125,6 +125,27 @@ def test_a_matlab_file_is_segmented_at_its_frame_size(weights, tmp_path, capsys)
     assert "3 frames" in capsys.readouterr().err
 
 
+def test_a_dicom_cine_loop_is_segmented_at_its_frame_size(weights, tmp_path, capsys):
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+    frames = np.stack([np.kron(f, np.ones((1, 2), np.uint8)) for f in simulated_calibration_frames(3, seed=25)])
+    ds = Dataset()
+    ds.file_meta = FileMetaDataset()
+    ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds.file_meta.MediaStorageSOPClassUID = ds.SOPClassUID = "1.2.840.10008.5.1.4.1.1.3.1"  # US multi-frame
+    ds.file_meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID = generate_uid()
+    ds.Modality, ds.FrameTime = "US", 33.3
+    ds.set_pixel_data(frames, "MONOCHROME2", 8)
+    path = tmp_path / "loop.dcm"
+    ds.save_as(path, enforce_file_format=True)
+    out = tmp_path / "dcm.npz"
+    assert main(_segment(path, out, weights)) == 0
+    d = np.load(out)
+    assert d["masks"].shape == (3, 70, 140) and d["centroids"].shape == (3, 2)
+    assert "3 frames" in capsys.readouterr().err
+
+
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
     """A teacher/student weights file (two different random networks)."""

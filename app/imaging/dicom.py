@@ -1,0 +1,210 @@
+"""DICOM ultrasound files as frame sources: what scanners export (a cine loop, or one image).
+
+An Ultrasound (Multi-frame) Image file holds one frame or a loop of frames, grey
+(``MONOCHROME2``, ``MONOCHROME1``) or colour (``RGB``, ``YBR_FULL``, ``YBR_FULL_422``,
+``PALETTE COLOR``), uncompressed or compressed (RLE; JPEG where ``pydicom`` has a decoder:
+Pillow for baseline JPEG). Frames are decoded one at a time, so a long loop is never held whole.
+
+- **Pace**: ``FrameTimeVector`` (ms between frames), else ``FrameTime`` (ms), else
+  ``CineRate`` or ``RecommendedDisplayFrameRate`` (Hz), else 30 Hz.
+- **Meta**: ``meta["pixel_spacing_mm"]`` (rows, columns) from the tissue region of
+  ``SequenceOfUltrasoundRegions`` (``PhysicalDeltaX/Y`` in cm) or ``PixelSpacing``, and
+  ``meta["us_region"]`` (x0, y0, x1, y1) in pixels: where the B-mode image lies in a frame
+  that also carries the scanner's text and scale bars.
+- **Masks**: DICOM carries none here; ``NAME_mask.npz`` (``masks`` (N, H, W)) or
+  ``NAME_mask.png`` (one frame) beside the file holds them.
+
+A file with a ``.dcm`` / ``.dicom`` name, or with no name suffix and the ``DICM`` marker
+(scanners' exports are often named ``IM_0001``), opens as this source.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from app.errors import SourceError
+from app.imaging.sources import FrameReader, RawItem, ReplaySource, load_npz
+
+log = logging.getLogger(__name__)
+
+#: Name suffixes read as DICOM; a file without a suffix is read when it has the marker.
+DICOM_EXTENSIONS = (".dcm", ".dicom", ".dic")
+#: ``RegionDataType`` of a tissue (B-mode) region in ``SequenceOfUltrasoundRegions``.
+_TISSUE_REGION = 1
+#: ``RegionSpatialFormat`` 1 = 2-D; ``PhysicalUnitsX/YDirection`` 3 = cm.
+_CM = 3
+
+
+def is_dicom(path: Path) -> bool:
+    """Whether ``path`` is a DICOM Part 10 file (``DICM`` at byte 128)."""
+    try:
+        with open(path, "rb") as f:
+            f.seek(128)
+            return f.read(4) == b"DICM"
+    except OSError:
+        return False
+
+
+def _import_pydicom():
+    try:
+        import pydicom
+        from pydicom import pixels
+    except ImportError:  # pragma: no cover - a dependency of the project
+        raise SourceError("DICOM files need pydicom: pip install 'pydicom>=3'") from None
+    return pydicom, pixels
+
+
+class DicomReader(FrameReader):
+    """Random access to the frames of one DICOM file (see the module docstring)."""
+
+    channel_order = "rgb"
+
+    def __init__(self, path: Path):
+        pydicom, self._pixels = _import_pydicom()
+        self.path = path
+        if not path.is_file():
+            raise SourceError(f"{path}: no such file")
+        try:
+            # large elements (the pixel data) stay on disk until a frame is asked for
+            self.ds = pydicom.dcmread(path, defer_size="1 KB")
+            if "PixelData" not in self.ds:
+                raise SourceError(f"{path}: a DICOM file without pixel data (a report or structured document?)")
+            self._n = int(getattr(self.ds, "NumberOfFrames", 1) or 1)
+            rows, cols = int(self.ds.Rows), int(self.ds.Columns)
+        except (pydicom.errors.InvalidDicomError, AttributeError, ValueError, EOFError, OSError, KeyError) as exc:
+            raise SourceError(
+                f"{path}: not a readable DICOM image ({type(exc).__name__}: {exc}); re-export it from the scanner"
+            ) from None
+        self.photometric = str(getattr(self.ds, "PhotometricInterpretation", "MONOCHROME2")).strip()
+        self.shape = (rows, cols)
+        self.native_fps, self._times_s = self._timing()
+        self.meta = self._geometry()
+        self._masks = self._find_masks()
+        self._file = open(path, "rb")  # noqa: SIM115 - kept open for frame-by-frame decoding, closed in close()
+        try:
+            self.get(0)  # a codec without a decoder, or a truncated file, is said at open
+        except SourceError:
+            self.close()
+            raise
+
+    # -- header ------------------------------------------------------------------------
+    def _timing(self) -> tuple[float | None, np.ndarray | None]:
+        ds = self.ds
+        vector = getattr(ds, "FrameTimeVector", None)
+        if vector is not None:  # ms since the previous frame; the first entry is 0
+            try:
+                steps_ms = np.asarray(list(vector) if not isinstance(vector, str | float | int) else [vector], float)
+            except (TypeError, ValueError):
+                steps_ms = np.empty(0)
+            if steps_ms.shape == (self._n,) and np.isfinite(steps_ms).all() and (steps_ms[1:] > 0).all():
+                times_s = np.cumsum(steps_ms) / 1000.0
+                return None, times_s - times_s[0]
+            log.warning("%s: FrameTimeVector has %d usable entries for %d frames; ignored", self.path,
+                        steps_ms.size, self._n)  # fmt: skip
+        for name, to_hz in (("FrameTime", lambda v: 1000.0 / v), ("CineRate", float),
+                            ("RecommendedDisplayFrameRate", float)):  # fmt: skip
+            value = getattr(ds, name, None)
+            try:
+                hz = to_hz(float(value)) if value not in (None, "") else None
+            except (TypeError, ValueError, ZeroDivisionError):
+                hz = None
+            if hz is not None and np.isfinite(hz) and 0 < hz < 10_000:
+                return hz, None
+        return None, None
+
+    def _geometry(self) -> dict[str, Any]:
+        meta: dict[str, Any] = {}
+        regions = getattr(self.ds, "SequenceOfUltrasoundRegions", None) or []
+        tissue = [r for r in regions if int(getattr(r, "RegionDataType", 0) or 0) == _TISSUE_REGION] or list(regions)
+        if tissue:
+            r = tissue[0]
+            with contextlib.suppress(AttributeError, TypeError, ValueError):
+                meta["us_region"] = tuple(
+                    int(getattr(r, f"RegionLocation{k}")) for k in ("MinX0", "MinY0", "MaxX1", "MaxY1")
+                )
+            ux, uy = getattr(r, "PhysicalUnitsXDirection", None), getattr(r, "PhysicalUnitsYDirection", None)
+            dx, dy = getattr(r, "PhysicalDeltaX", None), getattr(r, "PhysicalDeltaY", None)
+            if ux == _CM and uy == _CM and dx and dy:
+                meta["pixel_spacing_mm"] = (abs(float(dy)) * 10.0, abs(float(dx)) * 10.0)
+        spacing = getattr(self.ds, "PixelSpacing", None)
+        if "pixel_spacing_mm" not in meta and spacing is not None and len(spacing) == 2:
+            meta["pixel_spacing_mm"] = (float(spacing[0]), float(spacing[1]))
+        return meta
+
+    def _find_masks(self) -> np.ndarray | None:
+        import cv2
+
+        stem = self.path.with_suffix("") if self.path.suffix.lower() in DICOM_EXTENSIONS else self.path
+        npz, png = stem.with_name(stem.name + "_mask.npz"), stem.with_name(stem.name + "_mask.png")
+        masks = None
+        if npz.is_file():
+            try:
+                masks = np.asarray(load_npz(npz).get("masks"))
+            except Exception as exc:  # noqa: BLE001 - any failure to read the mask file is the same error
+                raise SourceError(f"{npz}: cannot read the masks ({type(exc).__name__}: {exc})") from None
+        elif png.is_file():
+            image = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
+            if image is None:
+                raise SourceError(f"{png}: cannot decode the mask image")
+            masks = image[np.newaxis]
+        if masks is not None and (masks.ndim != 3 or masks.shape != (self._n, *self.shape)):
+            raise SourceError(
+                f"{self.path}: its masks have shape {masks.shape}; expected ({self._n}, {self.shape[0]}, "
+                f"{self.shape[1]}), one per frame"
+            )
+        return None if masks is None else (masks > 0).astype(np.uint8)
+
+    # -- frames ------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return self._n
+
+    def get(self, index: int) -> RawItem | None:
+        if index >= self._n:
+            return None
+        try:
+            self._file.seek(0)
+            image = self._pixels.pixel_array(self._file, index=index)
+        except Exception as exc:  # noqa: BLE001 - decoders raise many types; all mean this frame is unreadable
+            raise SourceError(
+                f"{self.path}: frame {index} cannot be decoded ({type(exc).__name__}: {exc}); the file may be "
+                "truncated, or compressed with a codec pydicom has no decoder for (pip install pylibjpeg)"
+            ) from None
+        image = self._to_display(image)
+        ts = None
+        if self._times_s is not None:
+            ts = float(self._times_s[index])
+        meta = dict(self.meta)
+        if self._n > 1:
+            meta["frame"] = index
+        mask = None if self._masks is None else self._masks[index]
+        return RawItem(image=image, timestamp_s=ts, mask=mask, meta=meta)
+
+    def _to_display(self, image: np.ndarray) -> np.ndarray:
+        if self.photometric == "MONOCHROME1":  # 0 is white
+            top = np.iinfo(image.dtype).max if np.issubdtype(image.dtype, np.integer) else float(image.max())
+            bits = int(getattr(self.ds, "BitsStored", 0) or 0)
+            if np.issubdtype(image.dtype, np.integer) and 0 < bits < image.dtype.itemsize * 8:
+                top = 2**bits - 1
+            return (top - image).astype(image.dtype)
+        if self.photometric == "PALETTE COLOR":
+            return self._pixels.apply_color_lut(image, self.ds)
+        return image
+
+    def close(self) -> None:
+        f, self._file = getattr(self, "_file", None), None
+        if f is not None:
+            f.close()
+
+
+class DicomSource(ReplaySource):
+    """Replay of a DICOM ultrasound file (see :class:`DicomReader`), at its frame time or 30 fps."""
+
+    def __init__(self, path: str | Path, **options: Any):
+        """``options``: :class:`ReplaySource`'s (``fps``, ``loop``, ``paused``, ``keep_doubtful``)."""
+        path = Path(path)
+        super().__init__(str(path), lambda: DicomReader(path), **options)

@@ -1,0 +1,157 @@
+"""DICOM ultrasound images and cine loops as frame sources.
+
+Files are written by ``pydicom`` (and JPEG frames by Pillow), as a scanner's export is laid
+out: Ultrasound Multi-frame Image Storage, frame timing, ultrasound regions.
+"""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+from pydicom.dataset import Dataset, FileMetaDataset
+from pydicom.encaps import encapsulate
+from pydicom.uid import ExplicitVRLittleEndian, JPEGBaseline8Bit, RLELossless, generate_uid
+
+from app.errors import SourceError
+from app.imaging.dicom import DicomSource
+from app.imaging.source import FRAME_SHAPE
+from app.imaging.sources import open_source
+
+US_MULTIFRAME = "1.2.840.10008.5.1.4.1.1.3.1"
+
+
+def _us(frames: np.ndarray, photometric: str = "MONOCHROME2", bits: int = 8) -> Dataset:
+    ds = Dataset()
+    ds.file_meta = FileMetaDataset()
+    ds.file_meta.MediaStorageSOPClassUID = US_MULTIFRAME
+    ds.file_meta.MediaStorageSOPInstanceUID = generate_uid()
+    ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds.SOPClassUID, ds.SOPInstanceUID = US_MULTIFRAME, ds.file_meta.MediaStorageSOPInstanceUID
+    ds.Modality = "US"
+    ds.set_pixel_data(frames, photometric, bits)
+    return ds
+
+
+def _region(x0: int, y0: int, x1: int, y1: int, delta_cm: tuple[float, float]) -> Dataset:
+    r = Dataset()
+    r.RegionSpatialFormat, r.RegionDataType, r.RegionFlags = 1, 1, 0
+    r.RegionLocationMinX0, r.RegionLocationMinY0, r.RegionLocationMaxX1, r.RegionLocationMaxY1 = x0, y0, x1, y1
+    r.PhysicalUnitsXDirection = r.PhysicalUnitsYDirection = 3  # cm
+    r.PhysicalDeltaX, r.PhysicalDeltaY = delta_cm
+    return r
+
+
+def _loop(n: int = 5, shape=(60, 80), seed: int = 0) -> np.ndarray:
+    return (np.random.default_rng(seed).random((n, *shape)) * 255).astype(np.uint8)
+
+
+def test_grey_cine_loop_replays_every_frame_at_its_frame_time(tmp_path):
+    frames = _loop()
+    ds = _us(frames)
+    ds.FrameTime = 40.0  # ms: 25 Hz
+    path = tmp_path / "loop.dcm"
+    ds.save_as(path, enforce_file_format=True)
+    with open_source(path, fps=0) as src:
+        assert isinstance(src, DicomSource)
+        got = list(src)
+    assert [f.meta["frame"] for f in got] == list(range(5))
+    for k, f in enumerate(got):
+        assert f.image.shape == FRAME_SHAPE and f.meta["original_shape"] == (60, 80)
+        np.testing.assert_array_equal(f.meta["native_image"], frames[k])
+    with open_source(path) as src:  # paced at the file's own rate
+        stamps = [f.timestamp_s for f in src]
+    assert np.diff(stamps) == pytest.approx([0.04] * 4)
+
+
+def test_rle_loop_with_frame_time_vector_regions_and_masks_beside(tmp_path):
+    frames = _loop(4, seed=1)
+    ds = _us(frames)
+    ds.FrameTimeVector = [0, 30, 35, 40]  # ms since the previous frame
+    ds.SequenceOfUltrasoundRegions = [_region(5, 8, 74, 57, (0.02, 0.03))]
+    ds.compress(RLELossless)
+    path = tmp_path / "IM_0001"  # a scanner's export: no suffix, the DICM marker
+    ds.save_as(path, enforce_file_format=True)
+    masks = np.zeros(frames.shape, np.uint8)
+    for k in range(4):
+        masks[k, 20 + 2 * k : 30 + 2 * k, 30:45] = 1
+    np.savez(tmp_path / "IM_0001_mask.npz", masks=masks)
+    with open_source(path, fps=0) as src:
+        got = list(src)
+    assert [round(f.timestamp_s, 3) for f in got] == [0.0, 0.03, 0.065, 0.105]
+    np.testing.assert_array_equal(got[3].meta["native_image"], frames[3])
+    assert got[0].meta["us_region"] == (5, 8, 74, 57)
+    assert got[0].meta["pixel_spacing_mm"] == pytest.approx((0.3, 0.2))  # (rows, columns)
+    rows = [np.nonzero(f.truth.mask)[0].min() for f in got]
+    assert rows == sorted(rows) and len(set(rows)) == 4  # each mask stays with its frame
+    np.savez(tmp_path / "IM_0001_mask.npz", masks=masks[:3])
+    with pytest.raises(SourceError, match=r"masks have shape \(3, 60, 80\); expected \(4, 60, 80\)"):
+        open_source(path)
+
+
+def test_jpeg_colour_loop_as_scanners_export_it(tmp_path):
+    from PIL import Image
+
+    frames = _loop(3, seed=2)
+    rgb = np.repeat(frames[..., np.newaxis], 3, axis=-1)
+    ds = _us(rgb, "RGB")
+    encoded = []
+    for frame in rgb:
+        buf = io.BytesIO()
+        Image.fromarray(frame).save(buf, format="JPEG", quality=95)
+        encoded.append(buf.getvalue())
+    ds.PixelData = encapsulate(encoded)
+    ds["PixelData"].VR = "OB"
+    ds.file_meta.TransferSyntaxUID = JPEGBaseline8Bit
+    ds.PhotometricInterpretation = "YBR_FULL_422"
+    path = tmp_path / "colour.dcm"
+    ds.save_as(path, enforce_file_format=True)
+    with open_source(path, fps=0) as src:
+        got = [f.meta["native_image"] for f in src]
+    assert len(got) == 3
+    for k in range(3):  # grey again, within JPEG's loss
+        assert got[k].shape == (60, 80) and np.abs(got[k].astype(int) - frames[k]).mean() < 4
+
+
+def test_monochrome1_and_12_bit_single_images(tmp_path):
+    frame = _loop(1, seed=3)[0]
+    inverted = _us(255 - frame, "MONOCHROME1")
+    inverted.save_as(tmp_path / "m1.dcm", enforce_file_format=True)
+    twelve = _us((frame.astype(np.uint16) * 16), "MONOCHROME2", bits=12)
+    twelve.save_as(tmp_path / "b12.dcm", enforce_file_format=True)
+    for name in ("m1.dcm", "b12.dcm"):
+        with open_source(tmp_path / name, fps=0) as src:
+            (got,) = list(src)
+        assert "frame" not in got.meta
+        assert np.abs(got.meta["native_image"].astype(int) - frame).max() <= 1, name
+
+
+def test_bad_dicom_files_are_source_errors(tmp_path):
+    ds = _us(_loop(3))
+    good = tmp_path / "good.dcm"
+    ds.save_as(good, enforce_file_format=True)
+    data = good.read_bytes()
+    (tmp_path / "cut.dcm").write_bytes(data[: len(data) - 60 * 80 * 2])  # the last two frames lost
+    (tmp_path / "junk.dcm").write_bytes(b"not DICOM " * 50)
+    report = Dataset()
+    report.file_meta = FileMetaDataset()
+    report.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    report.file_meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.88.11"
+    report.file_meta.MediaStorageSOPInstanceUID = generate_uid()
+    report.Modality = "SR"
+    report.save_as(tmp_path / "report.dcm", enforce_file_format=True)
+    with pytest.raises(SourceError, match="not a readable DICOM image"):
+        open_source(tmp_path / "junk.dcm")
+    with pytest.raises(SourceError, match="without pixel data"):
+        open_source(tmp_path / "report.dcm")
+    got = []
+    with (
+        pytest.raises(SourceError, match="frame 1 cannot be decoded.*truncated"),
+        open_source(tmp_path / "cut.dcm", fps=0) as src,
+    ):
+        got.extend(src)
+    assert len(got) == 1  # the frame that is whole was delivered first
+    (tmp_path / "plain.bin").write_bytes(b"\0" * 200)
+    with pytest.raises(SourceError, match="unknown file type '.bin'"):  # no marker: not taken for DICOM
+        open_source(tmp_path / "plain.bin")
