@@ -363,6 +363,50 @@ def simulate_dataset(
 # --------------------------------------------------------------------------- import
 #: Image files read by ``import_folder`` (one image each; PNG is the documented layout).
 IMPORT_EXTENSIONS = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".pgm")
+#: Files of several frames, imported frame by frame through the frame sources (a multi-page
+#: TIFF too): DICOM loops, MATLAB files, MetaImage / NRRD sequences.
+STACK_EXTENSIONS = (".dcm", ".dicom", ".mat", ".mha", ".mhd", ".nrrd", ".nhdr")
+
+
+def _is_stack(path: Path) -> bool:
+    suffix = path.suffix.lower()
+    if suffix in (".tif", ".tiff"):
+        try:
+            return cv2.imcount(str(path)) > 1
+        except cv2.error:
+            return False  # not a readable TIFF: _read_image names it
+    return suffix in STACK_EXTENSIONS
+
+
+def _stack_length(path: Path) -> int:
+    from app.imaging.sources import open_source
+
+    with open_source(path, fps=0, keep_doubtful=True) as src:
+        n = src.length
+    if not isinstance(n, int) or n < 1:
+        raise SourceError(f"{path}: holds no frames")
+    return n
+
+
+def _stack_frames(path: Path, n: int) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+    """``(frame, mask | None)`` for each of the ``n`` frames of a multi-frame file, 70 x 70.
+
+    A damaged frame (NaN pixels, a status other than OK) stops the import, naming it, as a
+    damaged image file does: a dataset never holds a frame that was not what the file says.
+    """
+    from app.imaging.sources import open_source
+
+    count = 0
+    with open_source(path, fps=0, keep_doubtful=True) as src:
+        for frame in src:
+            if frame.meta.get("doubtful"):
+                raise SourceError(
+                    f"{path}: frame {frame.index} is damaged ({frame.meta['doubtful']}); fix or remove it"
+                )
+            count += 1
+            yield frame.image, (None if frame.truth is None else frame.truth.mask.astype(np.uint8))
+    if count != n:
+        raise SourceError(f"{path}: gave {count} frames, its header says {n}")
 
 
 def _read_image(path: Path, mask: bool, intensity: IntensityMap | None = None) -> np.ndarray:
@@ -410,8 +454,9 @@ def scan_folder(root: str | os.PathLike) -> list[tuple[str, Path, Path | None]]:
     if not root.is_dir():
         raise SourceError(f"{root}: not a folder; expected VOLUNTEER/NAME.png [+ NAME_mask.png]")
     items: list[tuple[str, Path, Path | None]] = []
+    kinds = IMPORT_EXTENSIONS + STACK_EXTENSIONS
     for vdir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
-        images = sorted(p for p in vdir.iterdir() if p.suffix.lower() in IMPORT_EXTENSIONS and p.is_file())
+        images = sorted(p for p in vdir.iterdir() if p.suffix.lower() in kinds and p.is_file())
         frames = [p for p in images if not p.stem.endswith("_mask")]
         masks = {p.stem[: -len("_mask")]: p for p in images if p.stem.endswith("_mask")}
         names = {p.stem for p in frames}
@@ -431,6 +476,10 @@ def import_folder(root: str | os.PathLike, out: str | os.PathLike, progress: boo
     masks (any non-zero pixel = vein). A frame with a mask is labeled. Colour is
     converted to grey; other sizes are resized to 70x70 (logged). ``condition`` is 255.
 
+    A file of several frames in a volunteer's folder (a multi-page TIFF, a DICOM loop, a
+    ``.mat``, a MetaImage / NRRD sequence) gives all its frames, in order, with the masks its
+    frame source finds (``NAME_mask.tif`` pages, ``masks`` in the file, ...).
+
     Raises
     ------
     SourceError
@@ -440,7 +489,8 @@ def import_folder(root: str | os.PathLike, out: str | os.PathLike, progress: boo
     items = scan_folder(root)
     vnames = sorted({v for v, _, _ in items})
     vid = {name: i for i, name in enumerate(vnames)}
-    n = len(items)
+    stacks = {fpath: _stack_length(fpath) for _, fpath, _ in items if _is_stack(fpath)}
+    n = len(items) - len(stacks) + sum(stacks.values())
     members = dataset_members(n)
     width = max(len(s) for s in vnames)
     members["condition_names"] = ((len(Condition),), np.dtype("<U16"))
@@ -451,15 +501,19 @@ def import_folder(root: str | os.PathLike, out: str | os.PathLike, progress: boo
         writer.append("volunteer_names", np.array(vnames))
         intensity = IntensityMap()
         for vname, fpath, mpath in items:
-            frame = _read_image(fpath, mask=False, intensity=intensity)
-            mask = _read_image(mpath, mask=True) if mpath is not None else empty
-            writer.append("frames", frame[None])
-            writer.append("masks", mask[None])
-            writer.append("volunteer", np.array([vid[vname]], np.int32))
-            writer.append("labeled", np.array([mpath is not None]))
-            writer.append("centroid_px", mask_centroids(mask[None]))
-            writer.append("condition", np.array([CONDITION_UNKNOWN], np.uint8))
-            bar.update(1)
+            if fpath in stacks:
+                pairs = _stack_frames(fpath, stacks[fpath])
+            else:
+                mask = _read_image(mpath, mask=True) if mpath is not None else None
+                pairs = iter([(_read_image(fpath, mask=False, intensity=intensity), mask)])
+            for frame, mask in pairs:
+                writer.append("frames", frame[None])
+                writer.append("masks", (empty if mask is None else mask)[None])
+                writer.append("volunteer", np.array([vid[vname]], np.int32))
+                writer.append("labeled", np.array([mask is not None]))
+                writer.append("centroid_px", mask_centroids((empty if mask is None else mask)[None]))
+                writer.append("condition", np.array([CONDITION_UNKNOWN], np.uint8))
+                bar.update(1)
         return writer.finish()
 
 

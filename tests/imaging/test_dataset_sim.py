@@ -188,6 +188,43 @@ def test_import_12_bit_frames_at_full_scale_and_other_image_types(tmp_path):
     np.testing.assert_array_equal(d.labeled, [False, False, True])
 
 
+def test_import_multi_frame_files_gives_every_frame_with_its_masks(tmp_path):
+    import scipy.io
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+    root = tmp_path / "real"
+    rng = np.random.default_rng(3)
+    stack = rng.integers(0, 255, (3, 70, 70), dtype=np.uint8)
+    masks = np.zeros_like(stack)
+    for k in range(3):
+        masks[k, 10 + 5 * k : 20 + 5 * k, 30:40] = 255
+    (root / "v1").mkdir(parents=True)
+    _png(root / "v1" / "a.png", stack[0])
+    assert cv2.imwritemulti(str(root / "v1" / "loop.tif"), list(stack))
+    assert cv2.imwritemulti(str(root / "v1" / "loop_mask.tif"), list(masks))
+    ds = Dataset()  # a scanner's cine loop, no masks
+    ds.file_meta = FileMetaDataset()
+    ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds.file_meta.MediaStorageSOPClassUID = ds.SOPClassUID = "1.2.840.10008.5.1.4.1.1.3.1"
+    ds.file_meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID = generate_uid()
+    ds.Modality = "US"
+    ds.set_pixel_data(stack[:2], "MONOCHROME2", 8)
+    ds.save_as(root / "v1" / "cine.dcm", enforce_file_format=True)
+    (root / "v2").mkdir()
+    scipy.io.savemat(root / "v2" / "sweep.mat", {"frames": stack[1:], "masks": (masks[1:] > 0)})
+    d = load_dataset(import_folder(root, tmp_path / "out.npz", progress=False))
+    assert len(d) == 8  # was 2: the first page of the TIFF and a.png; the DICOM and .mat files unread
+    np.testing.assert_array_equal(d.volunteer, [0, 0, 0, 0, 0, 0, 1, 1])
+    np.testing.assert_array_equal(d.labeled, [False, False, False, True, True, True, True, True])
+    np.testing.assert_array_equal(d.frames[1:3], stack[:2])  # cine.dcm
+    np.testing.assert_array_equal(d.frames[3:6], stack)  # loop.tif, every page in order
+    np.testing.assert_array_equal(d.masks[3:6], (masks > 0).astype(np.uint8))
+    np.testing.assert_array_equal(d.frames[6:], stack[1:])  # sweep.mat
+    np.testing.assert_array_equal(d.masks[6:], (masks[1:] > 0).astype(np.uint8))
+    assert d.centroid_px[4] == pytest.approx([34.5, 19.5])
+
+
 def test_import_corrupt_png_names_the_file(tmp_path):
     root = tmp_path / "real"
     _png(root / "v1" / "a.png", np.zeros((70, 70), np.uint8))
