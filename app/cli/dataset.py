@@ -48,7 +48,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     h.add_argument("--no-progress", action="store_true", help="no progress bar")
     h.set_defaults(func=_phantom)
 
-    i = sub.add_parser("import", help="convert a folder VOLUNTEER/NAME.png [+ NAME_mask.png] to a dataset")
+    i = sub.add_parser(
+        "import",
+        help="convert a folder VOLUNTEER/NAME.png [+ NAME_mask.png] (also .tif stacks, .dcm, .mat) to a dataset",
+    )
     i.add_argument("folder", help="folder with one sub-folder per volunteer")
     i.add_argument("--out", required=True, help="output .npz file")
     i.add_argument("--no-progress", action="store_true", help="no progress bar")
