@@ -250,6 +250,19 @@ def run(quick: bool) -> list[Measurement]:
                 f"{n_png} 70x70 frames, compressed; the file is read whole at open (not timed)",
             )
         )  # fmt: skip
+        # An HDF5 file as a Python simulator writes one (640 x 480, chunked per frame), read frame by frame.
+        import h5py
+
+        h5 = tmp_path / "sim.h5"
+        with h5py.File(h5, "w") as f:
+            f.create_dataset("frames", data=big, chunks=(1, *big.shape[1:]))
+        rate, _ = _drain_rate(h5, n_seq)
+        out.append(
+            Measurement(
+                SUITE, "HDF5 frames/s (640x480)", rate, "frames/s", SOURCE_TARGET_FPS, False,
+                f"{n_seq} frames, one chunk a frame, read one at a time, INTER_AREA to 70x70",
+            )
+        )  # fmt: skip
         # A DICOM ultrasound cine loop as scanners export it (640 x 480, uncompressed), frame by frame.
         from pydicom.dataset import Dataset, FileMetaDataset
         from pydicom.uid import ExplicitVRLittleEndian, generate_uid

@@ -364,8 +364,8 @@ def simulate_dataset(
 #: Image files read by ``import_folder`` (one image each; PNG is the documented layout).
 IMPORT_EXTENSIONS = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".pgm")
 #: Files of several frames, imported frame by frame through the frame sources (a multi-page
-#: TIFF too): DICOM loops, MATLAB files, MetaImage / NRRD sequences.
-STACK_EXTENSIONS = (".dcm", ".dicom", ".mat", ".mha", ".mhd", ".nrrd", ".nhdr")
+#: TIFF too): DICOM loops, MATLAB and HDF5 files, MetaImage / NRRD sequences.
+STACK_EXTENSIONS = (".dcm", ".dicom", ".mat", ".h5", ".hdf5", ".mha", ".mhd", ".nrrd", ".nhdr")
 
 
 def _is_stack(path: Path) -> bool:

@@ -13,9 +13,9 @@ The header says which program wrote the file (scipy writes ``Platform: posix`` o
 the layout follows from it, logged; ``layout=hwn`` or ``layout=nhw`` (URI option
 ``?layout=...``) says it outright. A 2-D array at least 8 × 8 is one frame, a vector (``N × 1``) a
 column of per-frame values. Cells, structs, strings and complex data (IQ or RF, not B-mode) are not
-frames. MATLAB v7.3 files are HDF5 and are refused with what to do instead.
+frames. MATLAB v7.3 files are HDF5 and are read frame by frame by ``app.imaging.hdf5``.
 
-The file is read whole (MATLAB compresses each variable), so it must fit in memory.
+A v4–v7 file is read whole (MATLAB compresses each variable), so it must fit in memory.
 """
 
 from __future__ import annotations
@@ -66,8 +66,7 @@ def read_mat(path: Path, layout: str | None = None) -> dict[str, np.ndarray]:
         raise SourceError(f"{path}: no such file") from None
     except NotImplementedError:
         raise SourceError(
-            f"{path}: a MATLAB v7.3 (HDF5) file, which is not read; save it with save(FILE, 'frames', '-v7') "
-            "(up to 2 GB a variable) or as an .npz / a folder of PNGs"
+            f"{path}: a MATLAB v7.3 (HDF5) file; open it as a source (app.imaging.hdf5 reads it frame by frame)"
         ) from None
     except (MatReadError, ValueError, TypeError, OSError, EOFError, zlib.error, IndexError) as exc:
         raise SourceError(
@@ -120,4 +119,18 @@ class MatSource(ReplaySource):
         path = Path(path)
         if layout is not None and layout not in LAYOUTS:
             raise SourceError(f"{path}: layout={layout!r}; expected one of {', '.join(LAYOUTS)}")
-        super().__init__(str(path), lambda: NpzReader(path, read_mat(path, layout)), **options)
+        super().__init__(str(path), lambda: _mat_reader(path, layout), **options)
+
+
+def _mat_reader(path: Path, layout: str | None):
+    from app.imaging.hdf5 import HdfReader, is_matlab_v73
+
+    try:
+        v73 = is_matlab_v73(path)
+    except OSError:
+        v73 = False  # read_mat names what is wrong
+    if v73:  # HDF5 behind a MAT header: read frame by frame; the axis order is MATLAB's
+        if layout is not None:
+            log.warning("%s: a MATLAB v7.3 file is always in MATLAB's order; layout=%s ignored", path, layout)
+        return HdfReader(path)
+    return NpzReader(path, read_mat(path, layout))

@@ -12,6 +12,7 @@ URI                       Source
 ``PATH.mha`` / ``.nrrd``  a MetaImage / NRRD sequence (PLUS, Slicer; ``app.imaging.sequences``)
 ``PATH.mat``              a MATLAB / Octave file of frames (``app.imaging.matfile``), ``?layout=``
 ``PATH.dcm``              a DICOM ultrasound image or cine loop (``app.imaging.dicom``)
+``PATH.h5`` / ``.hdf5``   an HDF5 file of frames, also MATLAB v7.3 ``.mat`` (``app.imaging.hdf5``)
 ``PATH.png`` / ``.tif``   one image; a multi-page TIFF gives one frame per page
 ``DIR/``                  a folder of images (recursively, natural order; ``X_mask.png`` = mask)
 ``DIR/`` with manifest    a session recording (``app.imaging.recording``)
@@ -68,10 +69,9 @@ SEQUENCE_EXTENSIONS = (".mha", ".mhd", ".nrrd", ".nhdr")
 #: What ``open_source`` understands, for error messages.
 SUPPORTED_URIS = (
     "sim:..., a .npz or .npy file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), a MetaImage or NRRD "
-    "sequence (" + ", ".join(SEQUENCE_EXTENSIONS) + "), a MATLAB .mat file, a DICOM file (.dcm), an image file or "
-    "multi-page TIFF, "
-    "a folder of images, "
-    "a recording folder, igtl://HOST[:PORT][?device=NAME], camera:N"
+    "sequence (" + ", ".join(SEQUENCE_EXTENSIONS) + "), a MATLAB .mat file, an HDF5 file (.h5), a DICOM file (.dcm), "
+    "an image file or multi-page TIFF, a folder of images, a recording folder, igtl://HOST[:PORT][?device=NAME], "
+    "camera:N"
 )
 
 StatusListener = Callable[[SourceStatus], None]
@@ -1461,6 +1461,10 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
         from app.imaging.matfile import MatSource
 
         return MatSource(path, layout=layout, **options)
+    from app.imaging.hdf5 import HDF5_EXTENSIONS, HdfSource
+
+    if suffix in HDF5_EXTENSIONS:
+        return HdfSource(path, **options)
     from app.imaging.dicom import DICOM_EXTENSIONS, DicomSource, is_dicom
 
     if suffix in DICOM_EXTENSIONS or is_dicom(path):  # scanners' exports often have no suffix

@@ -101,7 +101,7 @@ def test_bad_mat_files_are_source_errors(tmp_path, caplog):
     cases = {
         "truncated.mat": data[: len(data) // 2],
         "junk.mat": b"not a MATLAB file " * 20,
-        # a v7.3 file: the MATLAB header with version 0x0200, then HDF5
+        # a v7.3 header (version 0x0200) and a broken HDF5 file behind it
         "v73.mat": MATLAB_HEADER.replace(b"5.0", b"7.3").ljust(116) + bytes(8) + b"\x00\x02IM" + b"\x89HDF\r\n\x1a\n"
         + bytes(400),
     }  # fmt: skip
@@ -111,7 +111,7 @@ def test_bad_mat_files_are_source_errors(tmp_path, caplog):
         open_source(tmp_path / "truncated.mat")
     with pytest.raises(SourceError, match="not a MATLAB file"):
         open_source(tmp_path / "junk.mat")
-    with pytest.raises(SourceError, match=r"v7\.3 \(HDF5\).*'-v7'"):
+    with pytest.raises(SourceError, match="cannot read this HDF5 file"):  # v7.3 is HDF5: read as such
         open_source(tmp_path / "v73.mat")
     iq = tmp_path / "iq.mat"
     scipy.io.savemat(iq, {"IQ": np.ones((40, 30, 2), np.complex128)})
