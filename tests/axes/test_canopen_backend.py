@@ -470,7 +470,9 @@ def test_reconnect_after_the_drives_vanish(rig):
     assert b.status().state is BackendState.DISABLED
     b.enable()
     traj = move(b, {5: 0.5})
-    assert b.wait(traj.duration_s + 3.0) is MotionOutcome.SUCCEEDED
+    # A generous bound (wait returns when the move ends): once, with the full suite and a
+    # training run on two cores, 3 s were not enough for the emulated drives' threads.
+    assert b.wait(traj.duration_s + 15.0) is MotionOutcome.SUCCEEDED
 
 
 def test_adapter_loss_is_a_bus_error_and_connect_recovers(rig):
