@@ -50,9 +50,9 @@ def pooled(runs: list[dict], row: str) -> dict:
 def main(pairs: list[str]) -> None:
     keys = [tuple(p.split(":")) for p in pairs]
     runs = [load(k, s) for k, s in keys]
-    out: dict = {"runs": pairs, "kept_by_fold": {f"{k}:{s}": r["_kept"] for (k, s), r in zip(keys, runs)},
+    out: dict = {"runs": pairs, "kept_by_fold": {f"{k}:{s}": r["_kept"] for (k, s), r in zip(keys, runs, strict=True)},
                  "rows": {}, "frame_dice": {}}  # fmt: skip
-    print("runs (fold:seed): " + ", ".join(f"{p} kept {r['_kept']}" for p, r in zip(pairs, runs)))
+    print("runs (fold:seed): " + ", ".join(f"{p} kept {r['_kept']}" for p, r in zip(pairs, runs, strict=True)))
     print("\n| row | DSC | failures | FP on vein-free |\n|---|---|---|---|")
     for row in ROWS:
         p = out["rows"][row] = pooled(runs, row)
