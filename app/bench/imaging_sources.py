@@ -224,74 +224,14 @@ def run(quick: bool) -> list[Measurement]:
             )
         )
 
-        # A PLUS-style sequence metafile (640 x 480, raw: memory-mapped) and a multi-page TIFF stack.
+        # Files from other tools at a scanner's 640 x 480 (raw MetaImage memory-mapped; HDF5 and
+        # DICOM read a frame at a time), a MATLAB v7 file and a multi-page TIFF at 70 x 70.
         n_seq = n // 5
-        big = np.repeat(np.repeat(frames[:n_seq], 7, axis=1), 10, axis=2)[:, :480, :640]
-        mha = tmp_path / "clip.igs.mha"
-        header = f"ObjectType = Image\nNDims = 3\nDimSize = 640 480 {n_seq}\nElementType = MET_UCHAR\n"
-        header += "".join(f"Seq_Frame{i:04d}_Timestamp = {i / 30:.4f}\n" for i in range(n_seq))
-        mha.write_bytes((header + "ElementDataFile = LOCAL\n").encode() + np.ascontiguousarray(big).tobytes())
-        rate, _ = _drain_rate(mha, n_seq)
-        out.append(
-            Measurement(
-                SUITE, "MetaImage sequence frames/s (640x480)", rate, "frames/s", SOURCE_TARGET_FPS, False,
-                f"{n_seq} frames, raw, memory-mapped, INTER_AREA to 70x70",
-            )
-        )  # fmt: skip
-        # A MATLAB v7 file (compressed, MATLAB's H x W x N order): read whole, then indexed.
-        import scipy.io
-
-        mat = tmp_path / "sweep.mat"
-        scipy.io.savemat(mat, {"bmode": np.moveaxis(frames[:n_png], 0, -1)}, do_compression=True)
-        rate, _ = _drain_rate(f"{mat}?layout=hwn", n_png)
-        out.append(
-            Measurement(
-                SUITE, "MATLAB .mat frames/s", rate, "frames/s", SOURCE_TARGET_FPS, False,
-                f"{n_png} 70x70 frames, compressed; the file is read whole at open (not timed)",
-            )
-        )  # fmt: skip
-        # An HDF5 file as a Python simulator writes one (640 x 480, chunked per frame), read frame by frame.
-        import h5py
-
-        h5 = tmp_path / "sim.h5"
-        with h5py.File(h5, "w") as f:
-            f.create_dataset("frames", data=big, chunks=(1, *big.shape[1:]))
-        rate, _ = _drain_rate(h5, n_seq)
-        out.append(
-            Measurement(
-                SUITE, "HDF5 frames/s (640x480)", rate, "frames/s", SOURCE_TARGET_FPS, False,
-                f"{n_seq} frames, one chunk a frame, read one at a time, INTER_AREA to 70x70",
-            )
-        )  # fmt: skip
-        # A DICOM ultrasound cine loop as scanners export it (640 x 480, uncompressed), frame by frame.
-        from pydicom.dataset import Dataset, FileMetaDataset
-        from pydicom.uid import ExplicitVRLittleEndian, generate_uid
-
-        ds = Dataset()
-        ds.file_meta = FileMetaDataset()
-        ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
-        ds.file_meta.MediaStorageSOPClassUID = ds.SOPClassUID = "1.2.840.10008.5.1.4.1.1.3.1"
-        ds.file_meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID = generate_uid()
-        ds.Modality, ds.FrameTime = "US", 33.3
-        ds.set_pixel_data(np.ascontiguousarray(big), "MONOCHROME2", 8)
-        dcm = tmp_path / "loop.dcm"
-        ds.save_as(dcm, enforce_file_format=True)
-        del ds
-        rate, _ = _drain_rate(dcm, n_seq)
-        out.append(
-            Measurement(
-                SUITE, "DICOM cine loop frames/s (640x480)", rate, "frames/s", SOURCE_TARGET_FPS, False,
-                f"{n_seq} frames, uncompressed, decoded one at a time, INTER_AREA to 70x70",
-            )
-        )  # fmt: skip
-        tiff = tmp_path / "stack.tif"
-        cv2.imwritemulti(str(tiff), list(frames[:n_png]))
-        rate, _ = _drain_rate(tiff, n_png)
-        out.append(
-            Measurement(
-                SUITE, "multi-page TIFF frames/s", rate, "frames/s", SOURCE_TARGET_FPS, False, f"{n_png} 70x70 pages"
-            )
-        )
+        big = np.ascontiguousarray(np.repeat(np.repeat(frames[:n_seq], 7, axis=1), 10, axis=2)[:, :480, :640])
+        written = _other_tool_files(tmp_path, big, frames[:n_png])
+        for name, uri, count, detail in written:
+            rate, _ = _drain_rate(uri, count)
+            out.append(Measurement(SUITE, name, rate, "frames/s", SOURCE_TARGET_FPS, False, detail))
 
     n_igtl = 500 if quick else 3000
     rate, received, dropped = _igtl_rate(n_igtl, deadline_s=30.0)
@@ -307,3 +247,43 @@ def run(quick: bool) -> list[Measurement]:
         )
     )
     return out
+
+
+def _other_tool_files(tmp_path: Path, big: np.ndarray, small: np.ndarray) -> list[tuple[str, str, int, str]]:
+    """Write the files other tools make; ``(measurement, uri, frames, detail)`` for each."""
+    import cv2
+    import h5py
+    import scipy.io
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+    n_big, n_small = len(big), len(small)
+    mha = tmp_path / "clip.igs.mha"  # PLUS's sequence metafile
+    header = f"ObjectType = Image\nNDims = 3\nDimSize = 640 480 {n_big}\nElementType = MET_UCHAR\n"
+    header += "".join(f"Seq_Frame{i:04d}_Timestamp = {i / 30:.4f}\n" for i in range(n_big))
+    mha.write_bytes((header + "ElementDataFile = LOCAL\n").encode() + big.tobytes())
+    h5 = tmp_path / "sim.h5"  # as a Python simulator writes one, one chunk a frame
+    with h5py.File(h5, "w") as f:
+        f.create_dataset("frames", data=big, chunks=(1, *big.shape[1:]))
+    ds = Dataset()  # a scanner's DICOM cine loop, uncompressed
+    ds.file_meta = FileMetaDataset()
+    ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds.file_meta.MediaStorageSOPClassUID = ds.SOPClassUID = "1.2.840.10008.5.1.4.1.1.3.1"
+    ds.file_meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID = generate_uid()
+    ds.Modality, ds.FrameTime = "US", 33.3
+    ds.set_pixel_data(big, "MONOCHROME2", 8)
+    dcm = tmp_path / "loop.dcm"
+    ds.save_as(dcm, enforce_file_format=True)
+    mat = tmp_path / "sweep.mat"  # MATLAB's H x W x N, compressed
+    scipy.io.savemat(mat, {"bmode": np.moveaxis(small, 0, -1)}, do_compression=True)
+    tiff = tmp_path / "stack.tif"
+    cv2.imwritemulti(str(tiff), list(small))
+    to70 = "INTER_AREA to 70x70"
+    return [
+        ("MetaImage sequence frames/s (640x480)", str(mha), n_big, f"{n_big} frames, raw, memory-mapped, {to70}"),
+        ("HDF5 frames/s (640x480)", str(h5), n_big, f"{n_big} frames, read one at a time, {to70}"),
+        ("DICOM cine loop frames/s (640x480)", str(dcm), n_big, f"{n_big} frames, decoded one at a time, {to70}"),
+        ("MATLAB .mat frames/s", f"{mat}?layout=hwn", n_small,
+         f"{n_small} 70x70 frames, compressed; the file is read whole at open (not timed)"),
+        ("multi-page TIFF frames/s", str(tiff), n_small, f"{n_small} 70x70 pages"),
+    ]  # fmt: skip
