@@ -1048,6 +1048,21 @@ MASK_DIRS = frozenset(
 IMAGE_DIRS = frozenset({"images", "image", "imgs", "frames"})
 
 
+def _other_sources_in(folder: Path, limit: int = 3) -> list[str]:
+    """Names of up to ``limit`` files in ``folder`` that open as sources themselves (DICOM, .mat, ...)."""
+    from app.imaging.dicom import DICOM_EXTENSIONS, is_dicom
+    from app.imaging.hdf5 import HDF5_EXTENSIONS
+
+    kinds = (".npz", ".npy", ".mat", *SEQUENCE_EXTENSIONS, *HDF5_EXTENSIONS, *DICOM_EXTENSIONS, *VIDEO_EXTENSIONS)
+    found = []
+    for p in sorted(folder.iterdir(), key=lambda q: natural_key(q.name)):
+        if p.is_file() and (p.suffix.lower() in kinds or (not p.suffix and is_dicom(p))):
+            found.append(p.name)
+            if len(found) == limit:
+                break
+    return found
+
+
 class FolderReader(FrameReader):
     """A folder of image files, read recursively in natural order.
 
@@ -1086,9 +1101,12 @@ class FolderReader(FrameReader):
                 key=lambda p: natural_key(str(p.relative_to(path))),
             )
         if not self.files:
+            others = _other_sources_in(path) if path.is_dir() else []
             raise SourceError(
                 f"{path}: no image files ({', '.join(sorted(IMAGE_EXTENSIONS))}) in this folder or below it"
-            )
+                + (f"; it holds files that are sources of their own ({', '.join(others)}): open one of them as the source"
+                   if others else "")
+            )  # fmt: skip
         # (file, page): a multi-page TIFF contributes one entry per page
         self._page_counts: dict[Path, int] = {f: self._page_count(f) for f in self.files}
         self._chunks: dict[Path, tuple[int, list[np.ndarray]]] = {}  # TIFF stack -> (first page, pages)

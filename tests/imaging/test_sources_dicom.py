@@ -152,6 +152,11 @@ def test_bad_dicom_files_are_source_errors(tmp_path):
     ):
         got.extend(src)
     assert len(got) == 1  # the frame that is whole was delivered first
+    export = tmp_path / "export"  # a scanner's export folder: the loops are sources of their own
+    export.mkdir()
+    good.rename(export / "IM_0001")
+    with pytest.raises(SourceError, match=r"no image files.*sources of their own \(IM_0001\)"):
+        open_source(export)
     (tmp_path / "plain.bin").write_bytes(b"\0" * 200)
     with pytest.raises(SourceError, match="unknown file type '.bin'"):  # no marker: not taken for DICOM
         open_source(tmp_path / "plain.bin")
