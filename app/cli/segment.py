@@ -20,7 +20,8 @@ source drops such frames, as it does for every view). An image file that cannot 
 stops the command with an error naming it, after writing the frames before it.
 
 Frames are segmented at the size the source read them in (``Frame.meta["native_image"]``),
-not at the 70 x 70 the sources deliver to views. A file whose frames differ in size gets
+not at the 70 x 70 the sources deliver to views. A frame the source cut from a larger one (a
+DICOM frame cut to its ultrasound region) gets its mask and centroid on the whole frame. A file whose frames differ in size gets
 every mask (and uncertainty map) at 70 x 70 instead; centroids on that grid too.
 
 The file is written atomically; if the source fails or the command is interrupted
@@ -94,6 +95,20 @@ class _Row:
         unc = None if result.uncertainty is None else _resized(result.uncertainty, shape_hw).astype(np.float16)
         return cls(frame.index, frame.timestamp_s, mask, centroid, float(result.confidence), bool(result.accepted),
                    str(result.reason), float(result.timings_ms.get("total", np.nan)), unc)  # fmt: skip
+
+    def uncropped(self, offset_xy: tuple[int, int], shape_hw: tuple[int, int]) -> _Row:
+        """This row on the whole frame a crop at ``offset_xy`` (x0, y0) was cut from."""
+        import numpy as np
+
+        (x0, y0), (h, w) = offset_xy, self.mask.shape
+        mask = np.zeros(shape_hw, self.mask.dtype)
+        mask[y0 : y0 + h, x0 : x0 + w] = self.mask
+        unc = None
+        if self.uncertainty is not None:
+            unc = np.zeros(shape_hw, self.uncertainty.dtype)
+            unc[y0 : y0 + h, x0 : x0 + w] = self.uncertainty
+        c = None if self.centroid_px is None else (self.centroid_px[0] + x0, self.centroid_px[1] + y0)
+        return replace(self, mask=mask, centroid_px=c, uncertainty=unc)
 
     @classmethod
     def doubtful(cls, frame) -> _Row:
@@ -239,7 +254,10 @@ def run(args: argparse.Namespace) -> int:
                     rows.append(_Row.doubtful(frame))
                 else:
                     shape = meta.get("original_shape", result.mask.shape)
-                    rows.append(_Row.of(frame, result, tuple(shape)))
+                    row = _Row.of(frame, result, tuple(shape))
+                    if "crop_px" in meta:  # a frame cut from a larger one (a scanner's DICOM): back onto it
+                        row = row.uncropped(tuple(meta["crop_px"]), tuple(meta["uncropped_shape"]))
+                    rows.append(row)
                 bar.update(1)
         except (VenibotError, KeyboardInterrupt) as exc:
             error = exc

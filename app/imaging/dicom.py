@@ -11,8 +11,12 @@ Pillow for baseline JPEG). Frames are decoded one at a time, so a long loop is n
   ``SequenceOfUltrasoundRegions`` (``PhysicalDeltaX/Y`` in cm) or ``PixelSpacing``, and
   ``meta["us_region"]`` (x0, y0, x1, y1) in pixels: where the B-mode image lies in a frame
   that also carries the scanner's text and scale bars.
+- **Crop**: a scanner's frame carries text, scale bars and a TGC curve around the B-mode image.
+  With ``crop=True`` (the default; URI ``?crop=0`` turns it off) each frame is cut to the tissue
+  region, and ``meta["crop_px"]`` (x0, y0) and ``meta["uncropped_shape"]`` say where it lay, so
+  that ``venibot segment`` returns masks and centroids on the file's whole frame.
 - **Masks**: DICOM carries none here; ``NAME_mask.npz`` (``masks`` (N, H, W)) or
-  ``NAME_mask.png`` (one frame) beside the file holds them.
+  ``NAME_mask.png`` (one frame) beside the file holds them, on the whole frame.
 
 A file with a ``.dcm`` / ``.dicom`` name, or with no name suffix and the ``DICM`` marker
 (scanners' exports are often named ``IM_0001``), opens as this source.
@@ -64,7 +68,7 @@ class DicomReader(FrameReader):
 
     channel_order = "rgb"
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, crop: bool = True):
         pydicom, self._pixels = _import_pydicom()
         self.path = path
         if not path.is_file():
@@ -84,6 +88,7 @@ class DicomReader(FrameReader):
         self.shape = (rows, cols)
         self.native_fps, self._times_s = self._timing()
         self.meta = self._geometry()
+        self._crop = self._crop_box() if crop else None
         self._masks = self._find_masks()
         self._file = open(path, "rb")  # noqa: SIM115 - kept open for frame-by-frame decoding, closed in close()
         try:
@@ -136,6 +141,22 @@ class DicomReader(FrameReader):
             meta["pixel_spacing_mm"] = (float(spacing[0]), float(spacing[1]))
         return meta
 
+    def _crop_box(self) -> tuple[int, int, int, int] | None:
+        """(x0, y0, x1, y1) inclusive of the tissue region, when it is inside and smaller than the frame."""
+        region = self.meta.get("us_region")
+        if region is None:
+            return None
+        x0, y0, x1, y1 = region
+        rows, cols = self.shape
+        if not (0 <= x0 < x1 < cols and 0 <= y0 < y1 < rows) or (x1 - x0 + 1, y1 - y0 + 1) == (cols, rows):
+            if (x1 - x0 + 1, y1 - y0 + 1) != (cols, rows):
+                log.warning("%s: ultrasound region %s lies outside the %dx%d frame; not cropped", self.path, region,
+                            cols, rows)  # fmt: skip
+            return None
+        log.info("%s: frames cut to the ultrasound region x %d-%d, y %d-%d (?crop=0 keeps them whole)", self.path,
+                 x0, x1, y0, y1)  # fmt: skip
+        return region
+
     def _find_masks(self) -> np.ndarray | None:
         import cv2
 
@@ -182,6 +203,11 @@ class DicomReader(FrameReader):
         if self._n > 1:
             meta["frame"] = index
         mask = None if self._masks is None else self._masks[index]
+        if self._crop is not None:
+            x0, y0, x1, y1 = self._crop
+            meta["crop_px"], meta["uncropped_shape"] = (x0, y0), tuple(image.shape[:2])
+            image = image[y0 : y1 + 1, x0 : x1 + 1]
+            mask = None if mask is None else mask[y0 : y1 + 1, x0 : x1 + 1]
         return RawItem(image=image, timestamp_s=ts, mask=mask, meta=meta)
 
     def _to_display(self, image: np.ndarray) -> np.ndarray:
@@ -204,7 +230,7 @@ class DicomReader(FrameReader):
 class DicomSource(ReplaySource):
     """Replay of a DICOM ultrasound file (see :class:`DicomReader`), at its frame time or 30 fps."""
 
-    def __init__(self, path: str | Path, **options: Any):
-        """``options``: :class:`ReplaySource`'s (``fps``, ``loop``, ``paused``, ``keep_doubtful``)."""
+    def __init__(self, path: str | Path, crop: bool = True, **options: Any):
+        """``crop``: cut frames to the ultrasound region; ``options``: :class:`ReplaySource`'s."""
         path = Path(path)
-        super().__init__(str(path), lambda: DicomReader(path), **options)
+        super().__init__(str(path), lambda: DicomReader(path, crop=crop), **options)

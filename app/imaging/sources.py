@@ -1446,13 +1446,22 @@ def is_recording(path: Path) -> bool:
     return (folder / MANIFEST_NAME).is_file()
 
 
+#: Suffixes of the other file sources: such a file is never taken for DICOM by its marker.
+_KNOWN_SUFFIXES = frozenset({".npz", ".npy", ".mat", *VIDEO_EXTENSIONS, *IMAGE_EXTENSIONS, *SEQUENCE_EXTENSIONS})
+
+
 def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
+    from app.imaging.dicom import DICOM_EXTENSIONS, is_dicom
+
     replay_keys = {"fps", "loop", "paused", "keep_doubtful"}
     options = dict(options)
-    is_mat = path.suffix.lower() == ".mat"
+    suffix = path.suffix.lower()
+    is_mat = suffix == ".mat"
+    is_dcm = path.is_file() and (suffix in DICOM_EXTENSIONS or (suffix not in _KNOWN_SUFFIXES and is_dicom(path)))
     layout = options.pop("layout", None) if is_mat else None  # app.imaging.matfile
+    crop = options.pop("crop", None) if is_dcm else None  # app.imaging.dicom
     unknown = set(options) - replay_keys
-    replay_keys |= {"layout"} if is_mat else set()
+    replay_keys |= ({"layout"} if is_mat else set()) | ({"crop"} if is_dcm else set())
     if unknown:
         known = ", ".join(sorted(replay_keys))
         raise SourceError(f"{uri}: unknown option(s) {sorted(unknown)} for a file source; known: {known}")
@@ -1464,7 +1473,6 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
         return RecordingSource(path if path.is_dir() else path.parent, **options)
     if path.is_dir():
         return FolderSource(path, **options)
-    suffix = path.suffix.lower()
     if suffix in (".npz", ".npy"):
         return NpzSource(path, **options)
     if suffix in VIDEO_EXTENSIONS:
@@ -1483,9 +1491,11 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
 
     if suffix in HDF5_EXTENSIONS:
         return HdfSource(path, **options)
-    from app.imaging.dicom import DICOM_EXTENSIONS, DicomSource, is_dicom
+    if is_dcm:  # a .dcm, or a file with the DICM marker (scanners' exports often have no suffix)
+        from app.imaging.dicom import DicomSource
 
-    if suffix in DICOM_EXTENSIONS or is_dicom(path):  # scanners' exports often have no suffix
+        if crop is not None:
+            options["crop"] = crop if isinstance(crop, bool) else _parse_bool(uri, "crop", str(crop))
         return DicomSource(path, **options)
     raise SourceError(f"{uri}: unknown file type {suffix or '(none)'!r}; supported sources: {SUPPORTED_URIS}")
 

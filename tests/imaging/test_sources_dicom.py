@@ -80,11 +80,19 @@ def test_rle_loop_with_frame_time_vector_regions_and_masks_beside(tmp_path):
     with open_source(path, fps=0) as src:
         got = list(src)
     assert [round(f.timestamp_s, 3) for f in got] == [0.0, 0.03, 0.065, 0.105]
-    np.testing.assert_array_equal(got[3].meta["native_image"], frames[3])
+    # cut to the ultrasound region (the scanner's text and scale bars lie outside it)
+    np.testing.assert_array_equal(got[3].meta["native_image"], frames[3][8:58, 5:75])
+    assert got[3].meta["crop_px"] == (5, 8) and got[3].meta["uncropped_shape"] == (60, 80)
     assert got[0].meta["us_region"] == (5, 8, 74, 57)
     assert got[0].meta["pixel_spacing_mm"] == pytest.approx((0.3, 0.2))  # (rows, columns)
     rows = [np.nonzero(f.truth.mask)[0].min() for f in got]
     assert rows == sorted(rows) and len(set(rows)) == 4  # each mask stays with its frame
+    with open_source(f"{path}?crop=0&fps=0") as src:
+        whole = list(src)
+    np.testing.assert_array_equal(whole[3].meta["native_image"], frames[3])
+    assert "crop_px" not in whole[3].meta
+    with pytest.raises(SourceError, match=r"unknown option\(s\) \['crop'\]"):
+        open_source(f"{tmp_path / 'IM_0001_mask.npz'}?crop=1")  # only a DICOM file is cropped
     np.savez(tmp_path / "IM_0001_mask.npz", masks=masks[:3])
     with pytest.raises(SourceError, match=r"masks have shape \(3, 60, 80\); expected \(4, 60, 80\)"):
         open_source(path)

@@ -129,7 +129,9 @@ def test_a_dicom_cine_loop_is_segmented_at_its_frame_size(weights, tmp_path, cap
     from pydicom.dataset import Dataset, FileMetaDataset
     from pydicom.uid import ExplicitVRLittleEndian, generate_uid
 
-    frames = np.stack([np.kron(f, np.ones((1, 2), np.uint8)) for f in simulated_calibration_frames(3, seed=25)])
+    sim = simulated_calibration_frames(3, seed=25)
+    frames = np.full((3, 80, 160), 255, np.uint8)  # the scanner's screen: a white band of text around
+    frames[:, 6:76, 12:152] = np.stack([np.kron(f, np.ones((1, 2), np.uint8)) for f in sim])
     ds = Dataset()
     ds.file_meta = FileMetaDataset()
     ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
@@ -137,12 +139,25 @@ def test_a_dicom_cine_loop_is_segmented_at_its_frame_size(weights, tmp_path, cap
     ds.file_meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID = generate_uid()
     ds.Modality, ds.FrameTime = "US", 33.3
     ds.set_pixel_data(frames, "MONOCHROME2", 8)
+    region = Dataset()  # where the B-mode image lies on the screen
+    region.RegionSpatialFormat, region.RegionDataType, region.RegionFlags = 1, 1, 0
+    region.RegionLocationMinX0, region.RegionLocationMinY0 = 12, 6
+    region.RegionLocationMaxX1, region.RegionLocationMaxY1 = 151, 75
+    ds.SequenceOfUltrasoundRegions = [region]
     path = tmp_path / "loop.dcm"
     ds.save_as(path, enforce_file_format=True)
-    out = tmp_path / "dcm.npz"
+    out, whole = tmp_path / "dcm.npz", tmp_path / "whole.npz"
     assert main(_segment(path, out, weights)) == 0
-    d = np.load(out)
-    assert d["masks"].shape == (3, 70, 140) and d["centroids"].shape == (3, 2)
+    assert main(_segment(f"{path}?crop=0", whole, weights)) == 0
+    d, w = np.load(out), np.load(whole)
+    assert d["masks"].shape == (3, 80, 160) and d["centroids"].shape == (3, 2)  # on the file's whole frame
+    assert d["masks"][:, :6].sum() == d["masks"][:, 76:].sum() == d["masks"][:, :, :12].sum() == 0
+    found = ~np.isnan(d["centroids"][:, 0])
+    assert found.any()
+    for i in np.flatnonzero(found):  # the centroid is the mask's, in the whole frame's pixels
+        rows, cols = np.nonzero(d["masks"][i])
+        assert abs(cols.mean() - d["centroids"][i, 0]) < 2 and abs(rows.mean() - d["centroids"][i, 1]) < 2
+    assert w["masks"].shape == (3, 80, 160)
     assert "3 frames" in capsys.readouterr().err
 
 
