@@ -43,7 +43,7 @@ if TYPE_CHECKING:  # the CLI starts without importing the segmentation stack
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "segment",
-        help="segment veins in a frame source (npz, video, folder, sim:, igtl://, camera:) into an .npz",
+        help="segment veins in a frame source (npz, video, folder, .mha, .mat, .h5, .dcm, sim:, igtl://, camera:) into an .npz",
         description=(__doc__ or "").split("\n\n")[0],
     )
     p.add_argument("--source", required=True, help="frame source URI or path (see `app.imaging.sources`)")
