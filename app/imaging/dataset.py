@@ -40,9 +40,12 @@ import numpy as np
 
 from app.errors import SourceError
 from app.imaging.anatomy import POPULATIONS
+from app.imaging.dicom import DICOM_EXTENSIONS
+from app.imaging.hdf5 import HDF5_EXTENSIONS
 from app.imaging.intensity import IntensityMap
 from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
 from app.imaging.source import FRAME_SHAPE
+from app.imaging.sources import SEQUENCE_EXTENSIONS
 
 log = logging.getLogger(__name__)
 
@@ -365,7 +368,7 @@ def simulate_dataset(
 IMPORT_EXTENSIONS = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".pgm")
 #: Files of several frames, imported frame by frame through the frame sources (a multi-page
 #: TIFF too): DICOM loops, MATLAB and HDF5 files, MetaImage / NRRD sequences.
-STACK_EXTENSIONS = (".dcm", ".dicom", ".mat", ".h5", ".hdf5", ".mha", ".mhd", ".nrrd", ".nhdr")
+STACK_EXTENSIONS = (*DICOM_EXTENSIONS, ".mat", *HDF5_EXTENSIONS, *SEQUENCE_EXTENSIONS)
 
 
 def _is_stack(path: Path) -> bool:
