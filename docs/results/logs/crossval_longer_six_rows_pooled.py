@@ -1,11 +1,11 @@
 """All six rows at the longer budget, pooled over the five folds' test frames (session 37).
 
-Usage: crossval_longer_six_rows_pooled.py FOLD:SEED [FOLD:SEED ...], e.g. 2:1 5:1 1:2 3:2 4:2: the
+Usage: crossval_longer_six_rows_pooled.py FOLD:SEED [FOLD:SEED ...] [--out PATH], e.g. 2:1 5:1 1:2 3:2 4:2: the
 one run per fold that has all six rows (crossval_longer_seed.sh + crossval_longer_baselines.sh).
 Reads runs/crossval_longer_seed<S>/fold<N>/{results.json, mean_teacher/summary.json}; prints the
 pooled DSC, failures and false positives per row and the paired bootstrap of the kept mean-teacher
 role (each fold's own, chosen on validation) minus every other row; writes
-docs/results/crossval_longer/six_rows_pooled.json with the per-frame DSC it pooled, so the figures
+docs/results/crossval_longer/six_rows_pooled.json (or --out PATH, session 38) with the per-frame DSC it pooled, so the figures
 can be recomputed from the repository alone (runs/ is not in git).
 
 Reading (d), fixed in session 37 before any figure of fold 4 at seed 2 or of the pool: pooled over
@@ -47,7 +47,7 @@ def pooled(runs: list[dict], row: str) -> dict:
                 n_vein_free_frames=int((~has).sum()))  # fmt: skip
 
 
-def main(pairs: list[str]) -> None:
+def main(pairs: list[str], out_path: Path = OUT) -> None:
     keys = [tuple(p.split(":")) for p in pairs]
     runs = [load(k, s) for k, s in keys]
     out: dict = {"runs": pairs, "kept_by_fold": {f"{k}:{s}": r["_kept"] for (k, s), r in zip(keys, runs, strict=True)},
@@ -74,11 +74,16 @@ def main(pairs: list[str]) -> None:
         f"\nreading (d): best baseline {best}; the kept role is "
         + (("above every other row, " + ("clearly" if clearly else "not clearly")) if above else "NOT above every row")
     )
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    OUT.write_text(json.dumps(out, indent=1))
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":
     if len(sys.argv) < 2:
         sys.exit("usage: crossval_longer_six_rows_pooled.py FOLD:SEED [FOLD:SEED ...]")
-    main(sys.argv[1:])
+    args = sys.argv[1:]
+    out_path = OUT
+    if "--out" in args:
+        i = args.index("--out")
+        out_path, args = Path(args[i + 1]), args[:i] + args[i + 2 :]
+    main(args, out_path)
