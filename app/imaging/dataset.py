@@ -132,22 +132,24 @@ def mask_centroids(masks: np.ndarray) -> np.ndarray:
 
 # --------------------------------------------------------------------------- writing
 class NpzStreamWriter:
-    """Write a fixed-size ``.npz`` member by member with bounded memory.
+    """Write an ``.npz`` member by member with bounded memory.
 
-    Each member is appended to its own temporary ``.npy`` (format 2.0 header, shape
-    known up front) next to the output; :meth:`finish` checks every member is complete,
-    copies them into a zip64 archive under a temporary name and renames it into place.
-    :meth:`abort` (or leaving the ``with`` block on an exception) deletes everything.
+    Each member's rows are appended to their own temporary file next to the output;
+    :meth:`finish` checks every member is complete, writes each as an ``.npy`` (format 2.0
+    header, then the rows) into a zip64 archive under a temporary name and renames it into
+    place. :meth:`abort` (or leaving the ``with`` block on an exception) deletes everything.
 
     Parameters
     ----------
     path : path-like
         Final ``.npz`` path.
     members : dict
-        ``name -> (shape, dtype)``; axis 0 is filled by successive :meth:`append` calls.
+        ``name -> (shape, dtype)``; axis 0 is filled by successive :meth:`append` calls. A
+        leading size of ``None`` means "as many rows as are appended" (a stream of unknown
+        length); a number is checked.
     """
 
-    def __init__(self, path: str | os.PathLike, members: dict[str, tuple[tuple[int, ...], np.dtype]]):
+    def __init__(self, path: str | os.PathLike, members: dict[str, tuple[tuple[int | None, ...], np.dtype]]):
         self.path = Path(path)
         if not self.path.parent.is_dir():
             raise SourceError(f"cannot write {self.path}: folder {self.path.parent} does not exist")
@@ -156,10 +158,8 @@ class NpzStreamWriter:
         try:
             for name, (shape, dtype) in members.items():
                 dtype = np.dtype(dtype)
-                fpath = self._tmpdir / f"{name}.npy"
+                fpath = self._tmpdir / f"{name}.rows"
                 fh = fpath.open("wb")
-                header = {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False, "shape": tuple(shape)}
-                np.lib.format.write_array_header_2_0(fh, header)
                 self._members[name] = {"shape": tuple(shape), "dtype": dtype, "file": fh, "path": fpath, "rows": 0}
         except OSError as exc:
             self.abort()
@@ -171,7 +171,7 @@ class NpzStreamWriter:
         rows = np.ascontiguousarray(rows, dtype=m["dtype"])
         if rows.shape[1:] != m["shape"][1:]:
             raise ValueError(f"member {name}: rows of shape {rows.shape[1:]}, expected {m['shape'][1:]}")
-        if m["rows"] + rows.shape[0] > m["shape"][0]:
+        if m["shape"][0] is not None and m["rows"] + rows.shape[0] > m["shape"][0]:
             raise ValueError(f"member {name}: more than {m['shape'][0]} rows")
         try:
             m["file"].write(rows.tobytes())
@@ -182,7 +182,7 @@ class NpzStreamWriter:
     def finish(self) -> Path:
         """Check completeness, zip, rename into place; returns the final path."""
         for name, m in self._members.items():
-            if m["rows"] != m["shape"][0]:
+            if m["shape"][0] is not None and m["rows"] != m["shape"][0]:
                 raise ValueError(f"member {name}: {m['rows']} of {m['shape'][0]} rows written")
         partial = self.path.with_name(f".{self.path.name}.partial")
         try:
@@ -190,7 +190,10 @@ class NpzStreamWriter:
                 m["file"].close()
             with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
                 for name, m in self._members.items():
+                    header = {"descr": np.lib.format.dtype_to_descr(m["dtype"]), "fortran_order": False,
+                              "shape": (m["rows"], *m["shape"][1:])}  # fmt: skip
                     with m["path"].open("rb") as src, zf.open(f"{name}.npy", "w", force_zip64=True) as dst:
+                        np.lib.format.write_array_header_2_0(dst, header)
                         shutil.copyfileobj(src, dst, 1 << 20)
             os.replace(partial, self.path)
         except OSError as exc:
@@ -217,8 +220,8 @@ class NpzStreamWriter:
             self.abort()
 
 
-def dataset_members(n: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
-    """The required members of an ``n``-frame dataset file, for :class:`NpzStreamWriter`."""
+def dataset_members(n: int | None) -> dict[str, tuple[tuple[int | None, ...], np.dtype]]:
+    """The required members of an ``n``-frame dataset file (``None``: as many as are written)."""
     h, w = FRAME_SHAPE
     return {
         "frames": ((n, h, w), np.dtype(np.uint8)),
@@ -381,19 +384,10 @@ def _is_stack(path: Path) -> bool:
     return suffix in STACK_EXTENSIONS
 
 
-def _stack_length(path: Path) -> int:
-    from app.imaging.sources import open_source
+def _stack_frames(path: Path, bar) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+    """``(frame, mask | None)`` for each frame of a multi-frame file, 70 x 70, opened once.
 
-    with open_source(path, fps=0, keep_doubtful=True) as src:
-        n = src.length
-    if not isinstance(n, int) or n < 1:
-        raise SourceError(f"{path}: holds no frames")
-    return n
-
-
-def _stack_frames(path: Path, n: int) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
-    """``(frame, mask | None)`` for each of the ``n`` frames of a multi-frame file, 70 x 70.
-
+    The file counted as one frame in ``bar``'s total until now; its length is added on open.
     A damaged frame (NaN pixels, a status other than OK) stops the import, naming it, as a
     damaged image file does: a dataset never holds a frame that was not what the file says.
     """
@@ -401,6 +395,11 @@ def _stack_frames(path: Path, n: int) -> Iterator[tuple[np.ndarray, np.ndarray |
 
     count = 0
     with open_source(path, fps=0, keep_doubtful=True) as src:
+        n = src.length
+        if not isinstance(n, int) or n < 1:
+            raise SourceError(f"{path}: holds no frames")
+        bar.total += n - 1
+        bar.refresh()
         for frame in src:
             if frame.meta.get("doubtful"):
                 raise SourceError(
@@ -492,20 +491,19 @@ def import_folder(root: str | os.PathLike, out: str | os.PathLike, progress: boo
     items = scan_folder(root)
     vnames = sorted({v for v, _, _ in items})
     vid = {name: i for i, name in enumerate(vnames)}
-    stacks = {fpath: _stack_length(fpath) for _, fpath, _ in items if _is_stack(fpath)}
-    n = len(items) - len(stacks) + sum(stacks.values())
-    members = dataset_members(n)
+    stacks = {fpath for _, fpath, _ in items if _is_stack(fpath)}
+    members = dataset_members(None)  # a multi-frame file's length is known once it is open
     width = max(len(s) for s in vnames)
     members["condition_names"] = ((len(Condition),), np.dtype("<U16"))
     members["volunteer_names"] = ((len(vnames),), np.dtype(f"<U{width}"))
     empty = np.zeros(FRAME_SHAPE, np.uint8)
-    with NpzStreamWriter(out, members) as writer, progress_bar(n, progress, "import") as bar:
+    with NpzStreamWriter(out, members) as writer, progress_bar(len(items), progress, "import") as bar:
         writer.append("condition_names", np.array([c.name.lower() for c in Condition]))
         writer.append("volunteer_names", np.array(vnames))
         intensity = IntensityMap()
         for vname, fpath, mpath in items:
             if fpath in stacks:
-                pairs = _stack_frames(fpath, stacks[fpath])
+                pairs = _stack_frames(fpath, bar)
             else:
                 mask = _read_image(mpath, mask=True) if mpath is not None else None
                 pairs = iter([(_read_image(fpath, mask=False, intensity=intensity), mask)])

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -91,8 +92,10 @@ class DicomReader(FrameReader):
         self._crop = self._crop_box() if crop else None
         self._masks = self._find_masks()
         self._file = open(path, "rb")  # noqa: SIM115 - kept open for frame-by-frame decoding, closed in close()
+        self._decode = self._frame_decoder()
         try:
-            self.get(0)  # a codec without a decoder, or a truncated file, is said at open
+            # a codec without a decoder, or a truncated file, is said at open; the frame is kept for the first get
+            self._first: RawItem | None = self.get(0)
         except SourceError:
             self.close()
             raise
@@ -181,15 +184,53 @@ class DicomReader(FrameReader):
         return None if masks is None else (masks > 0).astype(np.uint8)
 
     # -- frames ------------------------------------------------------------------------
+    def _frame_decoder(self) -> Callable[[int], np.ndarray]:
+        """Decode frame ``index``; the header is parsed once here, not again for every frame.
+
+        The pixel data's file offset and the decoding options come from the header read at open
+        (the pixel data itself was deferred). Where that is not at hand, pydicom parses the file's
+        header for each frame instead (slower, same pixels).
+        """
+        pixels, f = self._pixels, self._file
+
+        def reparse(index: int) -> np.ndarray:
+            f.seek(0)
+            return pixels.pixel_array(f, index=index)
+
+        syntax = self.ds.file_meta.get("TransferSyntaxUID")
+        if syntax is not None and syntax.is_deflated:  # pydicom inflated the whole file at open; decode from that
+            return lambda index: pixels.pixel_array(self.ds, index=index)
+        try:
+            elem = self.ds.get_item("PixelData")
+            offset = int(elem.value_tell)
+            options = dict(pixels.as_pixel_options(self.ds), transfer_syntax_uid=syntax, pixel_keyword="PixelData")
+            if not syntax.is_implicit_VR:
+                options["pixel_vr"] = str(elem.VR)
+            decoder = pixels.get_decoder(syntax)
+        except Exception:  # noqa: BLE001 - any gap in the header means the general path
+            return reparse
+        validated = False
+
+        def cached(index: int) -> np.ndarray:
+            nonlocal validated
+            f.seek(offset)
+            image = decoder.as_array(f, index=index, validate=not validated, **options)[0]
+            validated = True
+            return image
+
+        return cached
+
     def __len__(self) -> int:
         return self._n
 
     def get(self, index: int) -> RawItem | None:
         if index >= self._n:
             return None
+        first, self._first = getattr(self, "_first", None), None
+        if index == 0 and first is not None:
+            return first
         try:
-            self._file.seek(0)
-            image = self._pixels.pixel_array(self._file, index=index)
+            image = self._decode(index)
         except Exception as exc:  # noqa: BLE001 - decoders raise many types; all mean this frame is unreadable
             raise SourceError(
                 f"{self.path}: frame {index} cannot be decoded ({type(exc).__name__}: {exc}); the file may be "

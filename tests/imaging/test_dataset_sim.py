@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import zipfile
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -98,6 +99,19 @@ def test_stream_writer_refuses_incomplete_members(tmp_path):
         NpzStreamWriter(tmp_path / "nope" / "z.npz", {})
 
 
+def test_stream_writer_of_unknown_length_takes_the_rows_appended(tmp_path):
+    with NpzStreamWriter(tmp_path / "s.npz", {"a": ((None, 2), np.dtype(np.int16)), "b": ((2,), np.dtype(bool))}) as w:
+        for k in range(5):  # more rows than any header written up front could have said
+            w.append("a", np.full((k, 2), k, np.int16))
+        w.append("b", np.array([True, False]))
+        w.finish()
+    with np.load(tmp_path / "s.npz") as z:
+        assert z["a"].shape == (10, 2) and z["a"].dtype == np.int16
+        np.testing.assert_array_equal(z["a"][:, 0], [1, 2, 2, 3, 3, 3, 4, 4, 4, 4])
+        np.testing.assert_array_equal(z["b"], [True, False])
+    assert [p.name for p in tmp_path.iterdir()] == ["s.npz"]
+
+
 def test_truncated_and_corrupt_files_raise_source_error(small, tmp_path):
     data = small.read_bytes()
     cut = tmp_path / "cut.npz"
@@ -188,10 +202,12 @@ def test_import_12_bit_frames_at_full_scale_and_other_image_types(tmp_path):
     np.testing.assert_array_equal(d.labeled, [False, False, True])
 
 
-def test_import_multi_frame_files_gives_every_frame_with_its_masks(tmp_path):
+def test_import_multi_frame_files_gives_every_frame_with_its_masks(tmp_path, monkeypatch):
     import scipy.io
     from pydicom.dataset import Dataset, FileMetaDataset
     from pydicom.uid import ExplicitVRLittleEndian, generate_uid
+
+    from app.imaging import sources
 
     root = tmp_path / "real"
     rng = np.random.default_rng(3)
@@ -213,7 +229,13 @@ def test_import_multi_frame_files_gives_every_frame_with_its_masks(tmp_path):
     ds.save_as(root / "v1" / "cine.dcm", enforce_file_format=True)
     (root / "v2").mkdir()
     scipy.io.savemat(root / "v2" / "sweep.mat", {"frames": stack[1:], "masks": (masks[1:] > 0)})
-    d = load_dataset(import_folder(root, tmp_path / "out.npz", progress=False))
+    opened: list[str] = []
+    real_open = sources.open_source
+    monkeypatch.setattr(
+        sources, "open_source", lambda uri, **kw: (opened.append(Path(uri).name), real_open(uri, **kw))[1]
+    )
+    d = load_dataset(import_folder(root, tmp_path / "out.npz", progress=True))
+    assert sorted(opened) == ["cine.dcm", "loop.tif", "sweep.mat"]  # each multi-frame file is read once
     assert len(d) == 8  # was 2: the first page of the TIFF and a.png; the DICOM and .mat files unread
     np.testing.assert_array_equal(d.volunteer, [0, 0, 0, 0, 0, 0, 1, 1])
     np.testing.assert_array_equal(d.labeled, [False, False, False, True, True, True, True, True])
@@ -286,7 +308,7 @@ def test_killed_run_leaves_no_file_that_looks_complete(tmp_path):
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             tmp = [p for p in tmp_path.iterdir() if p.name.startswith(".killed.npz.")]
-            if tmp and (tmp[0] / "frames.npy").exists() and (tmp[0] / "frames.npy").stat().st_size > 200_000:
+            if tmp and (tmp[0] / "frames.rows").exists() and (tmp[0] / "frames.rows").stat().st_size > 200_000:
                 break
             if proc.poll() is not None:
                 pytest.fail("the simulation ended before it could be killed")

@@ -168,3 +168,45 @@ def test_bad_dicom_files_are_source_errors(tmp_path):
     (tmp_path / "plain.bin").write_bytes(b"\0" * 200)
     with pytest.raises(SourceError, match="unknown file type '.bin'"):  # no marker: not taken for DICOM
         open_source(tmp_path / "plain.bin")
+
+
+@pytest.mark.parametrize(
+    "syntax",
+    [
+        "ExplicitVRLittleEndian",
+        "ImplicitVRLittleEndian",
+        "ExplicitVRBigEndian",
+        "DeflatedExplicitVRLittleEndian",
+        "RLELossless",
+        "JPEGBaseline8Bit",
+    ],  # fmt: skip
+)
+def test_every_frame_matches_pydicoms_own_decoding(tmp_path, syntax):
+    """The header is parsed once at open; each frame must still be the one pydicom decodes."""
+    import pydicom
+    from PIL import Image
+    from pydicom import uid
+
+    frames = (_loop(6, seed=4).astype(np.uint16) * 16) if syntax == "ExplicitVRBigEndian" else _loop(6, seed=4)
+    ds = _us(frames, bits=12 if frames.dtype == np.uint16 else 8)
+    if syntax == "RLELossless":
+        ds.compress(RLELossless)
+    elif syntax == "JPEGBaseline8Bit":
+        encoded = []
+        for frame in frames:
+            buf = io.BytesIO()
+            Image.fromarray(frame).save(buf, format="JPEG", quality=90)
+            encoded.append(buf.getvalue())
+        ds.PixelData = encapsulate(encoded)
+        ds["PixelData"].VR = "OB"
+        ds.file_meta.TransferSyntaxUID = JPEGBaseline8Bit
+    else:
+        ds.file_meta.TransferSyntaxUID = getattr(uid, syntax)
+    path = tmp_path / "loop.dcm"
+    ds.save_as(path, enforce_file_format=True, little_endian=syntax != "ExplicitVRBigEndian",
+               implicit_vr=syntax == "ImplicitVRLittleEndian")  # fmt: skip
+    expected = pydicom.dcmread(path).pixel_array
+    with open_source(f"{path}?fps=0&loop=1") as src:
+        got = [src.read(timeout_s=5.0).meta["native_image"] for _ in range(9)]  # wraps round: frame 0 again
+    for k, image in enumerate(got):
+        np.testing.assert_array_equal(image, expected[k % 6], err_msg=f"frame {k}")
