@@ -20,11 +20,18 @@ Pillow for baseline JPEG). Frames are decoded one at a time, so a long loop is n
 
 A file with a ``.dcm`` / ``.dicom`` name, or with no name suffix and the ``DICM`` marker
 (scanners' exports are often named ``IM_0001``), opens as this source.
+
+**A folder of single-frame DICOM images of one series** (a scanner's export of a sweep, one
+file a frame, perhaps below ``DICOM/ST000/SE000/``) opens as one source, :class:`DicomSeriesReader`:
+frames in ``InstanceNumber`` order (else acquisition or content time, else file name), paced by
+their acquisition or content times where those rise, each file cut to its own ultrasound region.
+A folder of several series or of cine loops is refused, naming them: open one of them.
 """
 
 from __future__ import annotations
 
 import contextlib
+import datetime
 import logging
 from collections.abc import Callable
 from pathlib import Path
@@ -33,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from app.errors import SourceError
-from app.imaging.sources import FrameReader, RawItem, ReplaySource, load_npz
+from app.imaging.sources import FrameReader, RawItem, ReplaySource, load_npz, natural_key
 
 log = logging.getLogger(__name__)
 
@@ -275,3 +282,160 @@ class DicomSource(ReplaySource):
         """``crop``: cut frames to the ultrasound region; ``options``: :class:`ReplaySource`'s."""
         path = Path(path)
         super().__init__(str(path), lambda: DicomReader(path, crop=crop), **options)
+
+
+# -- a folder of single-frame images of one series -------------------------------------------
+def _moment(ds: Any, date_name: str, time_name: str, datetime_name: str) -> datetime.datetime | None:
+    """A frame's acquisition (or content) date and time, if its header gives them."""
+    from pydicom.valuerep import DA, DT, TM
+
+    try:
+        if getattr(ds, datetime_name, ""):
+            return DT(str(getattr(ds, datetime_name))).replace(tzinfo=None)
+        if getattr(ds, time_name, ""):
+            day = DA(str(getattr(ds, date_name))) if getattr(ds, date_name, "") else datetime.date(2000, 1, 1)
+            return datetime.datetime.combine(day, TM(str(getattr(ds, time_name))))
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return None
+
+
+def dicom_files_in(folder: Path) -> list[Path]:
+    """DICOM files under ``folder`` (``.dcm`` names, or no suffix with the marker), natural order."""
+    return sorted(
+        (p for p in folder.rglob("*") if p.is_file() and not p.name.startswith(".")
+         and (p.suffix.lower() in DICOM_EXTENSIONS or (not p.suffix and is_dicom(p)))),
+        key=lambda p: natural_key(str(p.relative_to(folder))),
+    )  # fmt: skip
+
+
+def series_files(folder: Path) -> tuple[list[Path], np.ndarray | None]:
+    """The image files of the one DICOM series under ``folder``, in frame order, and their times (s).
+
+    Files without pixel data (``DICOMDIR``, reports) are skipped.
+
+    Raises
+    ------
+    SourceError
+        If the folder holds no DICOM image, several series, multi-frame files (cine loops, each
+        a source of its own) or images of different sizes: the message names them.
+    """
+    pydicom, _ = _import_pydicom()
+    headers = []
+    for path in dicom_files_in(folder):
+        try:
+            ds = pydicom.dcmread(path, stop_before_pixels=True, specific_tags=None)
+        except (pydicom.errors.InvalidDicomError, AttributeError, ValueError, EOFError, OSError, KeyError) as exc:
+            raise SourceError(f"{path}: not a readable DICOM file ({type(exc).__name__}: {exc})") from None
+        if "Rows" not in ds or "Columns" not in ds:
+            continue  # DICOMDIR, structured reports, presentation states: no image
+        headers.append((path, ds))
+    if not headers:
+        raise SourceError(f"{folder}: no DICOM image files in this folder or below it")
+    loops = [p.name for p, ds in headers if int(getattr(ds, "NumberOfFrames", 1) or 1) > 1]
+    if len(headers) == 1:  # one image or one cine loop: that file is the source
+        return [headers[0][0]], None
+    series: dict[str, list[Path]] = {}
+    for p, ds in headers:
+        series.setdefault(str(getattr(ds, "SeriesInstanceUID", "") or ""), []).append(p)
+    if loops or len(series) > 1:
+        what = (f"{len(loops)} multi-frame file(s) ({', '.join(loops[:3])})" if loops
+                else f"{len(series)} series (" + "; ".join(f"{len(v)} file(s) from {v[0].relative_to(folder)}"
+                                                          for v in list(series.values())[:3]) + ")")  # fmt: skip
+        raise SourceError(
+            f"{folder}: holds {what}; a folder is read as one series of single-frame images, so open one "
+            "of the files or the series' own folder as the source"
+        )
+    sizes = {(int(ds.Rows), int(ds.Columns)) for _, ds in headers}
+    if len(sizes) > 1:
+        raise SourceError(f"{folder}: its images have different sizes {sorted(sizes)}; one series has one size")
+
+    def number(ds: Any) -> int | None:
+        try:
+            return int(ds.InstanceNumber)
+        except (AttributeError, TypeError, ValueError):
+            return None
+
+    moments = [
+        _moment(ds, "AcquisitionDate", "AcquisitionTime", "AcquisitionDateTime")
+        or _moment(ds, "ContentDate", "ContentTime", "ContentDateTime")
+        for _, ds in headers
+    ]
+    known = [m for m in moments if m is not None]
+    times = [None if m is None else (m - min(known)).total_seconds() for m in moments]
+    numbers = [number(ds) for _, ds in headers]
+    order = list(range(len(headers)))  # natural file-name order
+    if None not in numbers and len(set(numbers)) == len(numbers):
+        order.sort(key=lambda k: numbers[k])
+    elif None not in times and len(set(times)) == len(times):
+        order.sort(key=lambda k: times[k])
+    else:
+        log.warning("%s: no unique InstanceNumber or acquisition time; frames in file-name order", folder)
+    stamps = None
+    if None not in times:
+        t = np.array([times[k] for k in order], float)
+        if len(t) > 1 and (np.diff(t) > 0).all():
+            stamps = t - t[0]
+        elif len(t) > 1:
+            log.info("%s: acquisition times do not rise frame by frame; replayed at the default rate", folder)
+    log.info("%s: one DICOM series of %d images", folder, len(headers))
+    return [headers[k][0] for k in order], stamps
+
+
+class DicomSeriesReader(FrameReader):
+    """The frames of a folder of single-frame DICOM images of one series (see the module docstring)."""
+
+    channel_order = "rgb"
+
+    def __init__(self, folder: Path, crop: bool = True):
+        self.path = folder
+        self.files, self._times_s = series_files(folder)
+        self._crop = crop
+        self._first: DicomReader | None = DicomReader(self.files[0], crop=crop)  # the series' spacing and pace
+        self.meta = dict(self._first.meta)
+        self.native_fps = None if self._times_s is not None else self._first.native_fps
+        self.shape = self._first.shape
+        # a folder holding a single file (perhaps a cine loop) is that file, kept open
+        self._single = self._first if len(self.files) == 1 else None
+        self._n = len(self._single) if self._single is not None else len(self.files)
+
+    def __len__(self) -> int:
+        return self._n
+
+    def get(self, index: int) -> RawItem | None:
+        if index >= self._n:
+            return None
+        if self._single is not None:
+            item = self._single.get(index)
+            assert item is not None
+            item.meta["file"] = self.files[0].name
+            return item
+        if index == 0 and self._first is not None:
+            reader, self._first = self._first, None
+        else:
+            reader = DicomReader(self.files[index], crop=self._crop)
+        try:
+            item = reader.get(0)
+        finally:
+            reader.close()
+        assert item is not None
+        item.meta["frame"], item.meta["file"] = index, str(self.files[index].relative_to(self.path))
+        if self._times_s is not None:
+            item.timestamp_s = float(self._times_s[index])
+        return item
+
+    def close(self) -> None:
+        for name in ("_first", "_single"):
+            reader = getattr(self, name, None)
+            setattr(self, name, None)
+            if reader is not None:
+                reader.close()
+
+
+class DicomSeriesSource(ReplaySource):
+    """Replay of a folder of single-frame DICOM images of one series (:class:`DicomSeriesReader`)."""
+
+    def __init__(self, folder: str | Path, crop: bool = True, **options: Any):
+        """``crop``: cut frames to each file's ultrasound region; ``options``: :class:`ReplaySource`'s."""
+        folder = Path(folder)
+        super().__init__(str(folder), lambda: DicomSeriesReader(folder, crop=crop), **options)

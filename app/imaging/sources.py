@@ -15,6 +15,7 @@ URI                       Source
 ``PATH.h5`` / ``.hdf5``   an HDF5 file of frames, also MATLAB v7.3 ``.mat`` (``app.imaging.hdf5``)
 ``PATH.png`` / ``.tif``   one image; a multi-page TIFF gives one frame per page
 ``DIR/``                  a folder of images (recursively, natural order; ``X_mask.png`` = mask)
+``DIR/`` of DICOM images  one series of single-frame DICOM files (``app.imaging.dicom``), ``?crop=``
 ``DIR/`` with manifest    a session recording (``app.imaging.recording``)
 ``igtl://HOST[:PORT]``    an OpenIGTLink client (``app.imaging.igtl``), ``?device=NAME``
 ``camera:N``              a frame grabber / camera via OpenCV ``VideoCapture(N)``
@@ -70,7 +71,7 @@ SEQUENCE_EXTENSIONS = (".mha", ".mhd", ".nrrd", ".nhdr")
 SUPPORTED_URIS = (
     "sim:..., a .npz or .npy file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), a MetaImage or NRRD "
     "sequence (" + ", ".join(SEQUENCE_EXTENSIONS) + "), a MATLAB .mat file, an HDF5 file (.h5), a DICOM file (.dcm), "
-    "an image file or multi-page TIFF, a folder of images, a recording folder, igtl://HOST[:PORT][?device=NAME], "
+    "an image file or multi-page TIFF, a folder of images or of one DICOM series, a recording folder, igtl://HOST[:PORT][?device=NAME], "
     "camera:N"
 )
 
@@ -1063,6 +1064,21 @@ def _other_sources_in(folder: Path, limit: int = 3) -> list[str]:
     return found
 
 
+def folder_images(path: Path) -> list[Path]:
+    """The frame images under folder ``path`` (not masks, not mask folders), in natural order."""
+    return sorted(
+        (
+            p
+            for p in path.rglob("*")
+            if p.is_file()
+            and p.suffix.lower() in IMAGE_EXTENSIONS
+            and not p.stem.endswith("_mask")
+            and not MASK_DIRS.intersection(part.lower() for part in p.relative_to(path).parts[:-1])
+        ),
+        key=lambda p: natural_key(str(p.relative_to(path))),
+    )
+
+
 class FolderReader(FrameReader):
     """A folder of image files, read recursively in natural order.
 
@@ -1089,17 +1105,7 @@ class FolderReader(FrameReader):
             root = path.parent
         else:
             root = path
-            self.files = sorted(
-                (
-                    p
-                    for p in path.rglob("*")
-                    if p.is_file()
-                    and p.suffix.lower() in IMAGE_EXTENSIONS
-                    and not p.stem.endswith("_mask")
-                    and not MASK_DIRS.intersection(part.lower() for part in p.relative_to(path).parts[:-1])
-                ),
-                key=lambda p: natural_key(str(p.relative_to(path))),
-            )
+            self.files = folder_images(path)
         if not self.files:
             others = _other_sources_in(path) if path.is_dir() else []
             raise SourceError(
@@ -1450,6 +1456,12 @@ def is_recording(path: Path) -> bool:
 _KNOWN_SUFFIXES = frozenset({".npz", ".npy", ".mat", *VIDEO_EXTENSIONS, *IMAGE_EXTENSIONS, *SEQUENCE_EXTENSIONS})
 
 
+def _has_dicom(folder: Path) -> bool:
+    from app.imaging.dicom import dicom_files_in
+
+    return bool(dicom_files_in(folder))
+
+
 def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     from app.imaging.dicom import DICOM_EXTENSIONS, is_dicom
 
@@ -1458,6 +1470,8 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     suffix = path.suffix.lower()
     is_mat = suffix == ".mat"
     is_dcm = path.is_file() and (suffix in DICOM_EXTENSIONS or (suffix not in _KNOWN_SUFFIXES and is_dicom(path)))
+    # a folder of DICOM images and no other images: one series (app.imaging.dicom.DicomSeriesReader)
+    is_dcm = is_dcm or (path.is_dir() and not is_recording(path) and not folder_images(path) and _has_dicom(path))
     layout = options.pop("layout", None) if is_mat else None  # app.imaging.matfile
     crop = options.pop("crop", None) if is_dcm else None  # app.imaging.dicom
     unknown = set(options) - replay_keys
@@ -1471,6 +1485,12 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
         from app.imaging.recording import RecordingSource
 
         return RecordingSource(path if path.is_dir() else path.parent, **options)
+    if is_dcm and crop is not None:
+        options["crop"] = crop if isinstance(crop, bool) else _parse_bool(uri, "crop", str(crop))
+    if path.is_dir() and is_dcm:
+        from app.imaging.dicom import DicomSeriesSource
+
+        return DicomSeriesSource(path, **options)
     if path.is_dir():
         return FolderSource(path, **options)
     if suffix in (".npz", ".npy"):
@@ -1494,8 +1514,6 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     if is_dcm:  # a .dcm, or a file with the DICM marker (scanners' exports often have no suffix)
         from app.imaging.dicom import DicomSource
 
-        if crop is not None:
-            options["crop"] = crop if isinstance(crop, bool) else _parse_bool(uri, "crop", str(crop))
         return DicomSource(path, **options)
     raise SourceError(f"{uri}: unknown file type {suffix or '(none)'!r}; supported sources: {SUPPORTED_URIS}")
 

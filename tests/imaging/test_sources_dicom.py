@@ -160,11 +160,14 @@ def test_bad_dicom_files_are_source_errors(tmp_path):
     ):
         got.extend(src)
     assert len(got) == 1  # the frame that is whole was delivered first
-    export = tmp_path / "export"  # a scanner's export folder: the loops are sources of their own
+    export = tmp_path / "export"  # a scanner's export folder holding one loop: that loop is the source
     export.mkdir()
     good.rename(export / "IM_0001")
-    with pytest.raises(SourceError, match=r"no image files.*sources of their own \(IM_0001\)"):
-        open_source(export)
+    with open_source(export, fps=0) as src:
+        assert [f.meta["file"] for f in src] == ["IM_0001"] * 3
+    (export / "IM_0002").write_bytes((export / "IM_0001").read_bytes())  # two loops: each a source of its own
+    with pytest.raises(SourceError, match=r"holds 2 multi-frame file\(s\) \(IM_0001, IM_0002\)"):
+        open_source(export).open()
     (tmp_path / "plain.bin").write_bytes(b"\0" * 200)
     with pytest.raises(SourceError, match="unknown file type '.bin'"):  # no marker: not taken for DICOM
         open_source(tmp_path / "plain.bin")
@@ -210,3 +213,105 @@ def test_every_frame_matches_pydicoms_own_decoding(tmp_path, syntax):
         got = [src.read(timeout_s=5.0).meta["native_image"] for _ in range(9)]  # wraps round: frame 0 again
     for k, image in enumerate(got):
         np.testing.assert_array_equal(image, expected[k % 6], err_msg=f"frame {k}")
+
+
+def _series_image(frame: np.ndarray, series: str, number: int | None, time: str | None = None) -> Dataset:
+    ds = _us(frame)
+    ds.SOPClassUID = ds.file_meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.6.1"  # US Image Storage
+    ds.SeriesInstanceUID = series
+    if number is not None:
+        ds.InstanceNumber = number
+    if time is not None:
+        ds.AcquisitionDate, ds.AcquisitionTime = "20261221", time
+    return ds
+
+
+def test_a_folder_of_single_frame_images_is_one_series_in_instance_order(tmp_path):
+    frames = _loop(5, seed=5)
+    export = tmp_path / "export"
+    series = export / "DICOM" / "ST000" / "SE000"
+    series.mkdir(parents=True)
+    dicomdir = Dataset()  # the export's index file: DICOM, but no image
+    dicomdir.file_meta = FileMetaDataset()
+    dicomdir.file_meta.MediaStorageSOPClassUID = "1.2.840.10008.1.3.10"
+    dicomdir.file_meta.MediaStorageSOPInstanceUID = generate_uid()
+    dicomdir.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    dicomdir.FileSetID = "EXPORT"
+    dicomdir.save_as(export / "DICOMDIR", enforce_file_format=True)
+    uid = generate_uid()
+    # file names do not follow the frame order (IM_0001 is the fourth frame); times 40-60 ms apart
+    times = ["101500.000", "101500.040", "101500.100", "101500.150", "101500.200"]
+    for name, k in zip(["IM_0004", "IM_0010", "IM_0002", "IM_0001", "IM_0003"], range(5), strict=True):
+        ds = _series_image(frames[k], uid, number=k + 1, time=times[k])
+        ds.SequenceOfUltrasoundRegions = [_region(5, 8, 74, 57, (0.02, 0.03))]
+        ds.save_as(series / name, enforce_file_format=True)
+    mask = np.zeros((60, 80), np.uint8)
+    mask[20:30, 30:45] = 255
+    import cv2
+
+    cv2.imwrite(str(series / "IM_0002_mask.png"), mask)  # the third frame's mask, beside its file
+    with open_source(export, fps=0) as src:
+        assert src.length == 5
+        got = list(src)
+    for k, f in enumerate(got):
+        np.testing.assert_array_equal(f.meta["native_image"], frames[k][8:58, 5:75])  # each cut to its region
+    assert [f.meta["file"] for f in got] == [f"DICOM/ST000/SE000/{n}" for n in
+                                             ("IM_0004", "IM_0010", "IM_0002", "IM_0001", "IM_0003")]  # fmt: skip
+    assert [round(f.timestamp_s, 3) for f in got] == [0.0, 0.04, 0.1, 0.15, 0.2]
+    assert [f.truth is not None for f in got] == [False, False, True, False, False]
+    assert got[2].truth.mask.any() and got[0].meta["pixel_spacing_mm"] == pytest.approx((0.3, 0.2))
+    with open_source(f"{export}?crop=0&fps=0") as src:
+        assert next(iter(src)).meta["native_image"].shape == (60, 80)
+    with open_source(export) as src:  # paced by the acquisition times
+        stamps = [f.timestamp_s for f in src]
+    assert np.diff(stamps) == pytest.approx([0.04, 0.06, 0.05, 0.05])
+
+
+def test_a_series_without_numbers_is_ordered_by_time_then_name(tmp_path):
+    frames = _loop(3, seed=6)
+    uid = generate_uid()
+    for name, k, t in (("c.dcm", 0, "090000"), ("a.dcm", 1, "090001"), ("b.dcm", 2, "090002")):
+        _series_image(frames[k], uid, None, t).save_as(tmp_path / name, enforce_file_format=True)
+    with open_source(tmp_path, fps=0) as src:
+        got = [f.meta["native_image"] for f in src]
+    for k in range(3):
+        np.testing.assert_array_equal(got[k], frames[k])
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    for name, k in (("im2.dcm", 0), ("im10.dcm", 1), ("im1.dcm", 2)):
+        _series_image(frames[k], uid, None).save_as(plain / name, enforce_file_format=True)
+    with open_source(plain, fps=0) as src:  # natural name order: im1, im2, im10
+        got = [f.meta["native_image"] for f in src]
+    for got_k, k in zip(got, (2, 0, 1), strict=True):
+        np.testing.assert_array_equal(got_k, frames[k])
+
+
+def test_folders_that_are_not_one_series_are_refused_naming_what_they_hold(tmp_path):
+    frames = _loop(4, seed=7)
+    two = tmp_path / "two_series"
+    two.mkdir()
+    for k, uid in enumerate((generate_uid(), generate_uid())):
+        _series_image(frames[k], uid, 1).save_as(two / f"s{k}.dcm", enforce_file_format=True)
+    with pytest.raises(SourceError, match=r"holds 2 series .*open one of the files"):
+        open_source(two).open()
+    loops = tmp_path / "loops"
+    loops.mkdir()
+    for k in range(2):
+        _us(frames[2 * k : 2 * k + 2]).save_as(loops / f"IM_000{k}", enforce_file_format=True)
+    with pytest.raises(SourceError, match=r"holds 2 multi-frame file\(s\) \(IM_0000, IM_0001\)"):
+        open_source(loops).open()
+    sizes = tmp_path / "sizes"
+    sizes.mkdir()
+    uid = generate_uid()
+    _series_image(frames[0], uid, 1).save_as(sizes / "a.dcm", enforce_file_format=True)
+    _series_image(frames[1][:50], uid, 2).save_as(sizes / "b.dcm", enforce_file_format=True)
+    with pytest.raises(SourceError, match="different sizes"):
+        open_source(sizes).open()
+    mixed = tmp_path / "mixed"  # images beside DICOM files: the images are the frames, as before
+    mixed.mkdir()
+    import cv2
+
+    cv2.imwrite(str(mixed / "a.png"), frames[0])
+    _series_image(frames[1], uid, 1).save_as(mixed / "b.dcm", enforce_file_format=True)
+    with open_source(mixed, fps=0) as src:
+        assert src.length == 1

@@ -159,6 +159,23 @@ def test_a_dicom_cine_loop_is_segmented_at_its_frame_size(weights, tmp_path, cap
         assert abs(cols.mean() - d["centroids"][i, 0]) < 2 and abs(rows.mean() - d["centroids"][i, 1]) < 2
     assert w["masks"].shape == (3, 80, 160)
     assert "3 frames" in capsys.readouterr().err
+    # the same frames exported one file each, as a series, written in another order
+    series = tmp_path / "export" / "DICOM" / "SE000"
+    series.mkdir(parents=True)
+    uid = generate_uid()
+    for k in (2, 0, 1):
+        one = ds.copy()
+        one.SOPInstanceUID = one.file_meta.MediaStorageSOPInstanceUID = generate_uid()
+        one.SOPClassUID = one.file_meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.6.1"  # US image
+        one.SeriesInstanceUID, one.InstanceNumber = uid, k + 1
+        one.set_pixel_data(frames[k], "MONOCHROME2", 8)
+        one.pop("NumberOfFrames", None)
+        one.save_as(series / f"IM_{5 - k:04d}", enforce_file_format=True)
+    folder_out = tmp_path / "series.npz"
+    assert main(_segment(tmp_path / "export", folder_out, weights)) == 0
+    f = np.load(folder_out)
+    np.testing.assert_array_equal(f["masks"], d["masks"])  # the frames in InstanceNumber order, cut alike
+    np.testing.assert_array_equal(f["centroids"], d["centroids"])
 
 
 @pytest.fixture(scope="module")
