@@ -40,7 +40,7 @@ import numpy as np
 
 from app.errors import SourceError
 from app.imaging.anatomy import POPULATIONS
-from app.imaging.dicom import DICOM_EXTENSIONS
+from app.imaging.dicom import DICOM_EXTENSIONS, is_dicom
 from app.imaging.hdf5 import HDF5_EXTENSIONS
 from app.imaging.intensity import IntensityMap
 from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
@@ -374,7 +374,14 @@ IMPORT_EXTENSIONS = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".pgm")
 STACK_EXTENSIONS = (*DICOM_EXTENSIONS, ".mat", *HDF5_EXTENSIONS, *SEQUENCE_EXTENSIONS)
 
 
+def _is_bare_dicom(path: Path) -> bool:
+    """A scanner's export file: no name suffix (``IM_0001``), the DICOM marker; not the export's index."""
+    return not path.suffix and path.name.upper() != "DICOMDIR" and not path.name.startswith(".") and is_dicom(path)
+
+
 def _is_stack(path: Path) -> bool:
+    if _is_bare_dicom(path):
+        return True
     suffix = path.suffix.lower()
     if suffix in (".tif", ".tiff"):
         try:
@@ -458,7 +465,7 @@ def scan_folder(root: str | os.PathLike) -> list[tuple[str, Path, Path | None]]:
     items: list[tuple[str, Path, Path | None]] = []
     kinds = IMPORT_EXTENSIONS + STACK_EXTENSIONS
     for vdir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
-        images = sorted(p for p in vdir.iterdir() if p.suffix.lower() in kinds and p.is_file())
+        images = sorted(p for p in vdir.iterdir() if p.is_file() and (p.suffix.lower() in kinds or _is_bare_dicom(p)))
         frames = [p for p in images if not p.stem.endswith("_mask")]
         masks = {p.stem[: -len("_mask")]: p for p in images if p.stem.endswith("_mask")}
         names = {p.stem for p in frames}

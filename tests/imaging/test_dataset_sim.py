@@ -229,21 +229,28 @@ def test_import_multi_frame_files_gives_every_frame_with_its_masks(tmp_path, mon
     ds.save_as(root / "v1" / "cine.dcm", enforce_file_format=True)
     (root / "v2").mkdir()
     scipy.io.savemat(root / "v2" / "sweep.mat", {"frames": stack[1:], "masks": (masks[1:] > 0)})
+    ds.set_pixel_data(stack[0], "MONOCHROME2", 8)  # one image as a scanner names it, with its mask beside
+    ds.save_as(root / "v2" / "IM_0001", enforce_file_format=True)
+    _png(root / "v2" / "IM_0001_mask.png", masks[0])
+    ds.FileSetID = "EXPORT"
+    ds.save_as(root / "v2" / "DICOMDIR", enforce_file_format=True)  # the export's index: not a frame
     opened: list[str] = []
     real_open = sources.open_source
     monkeypatch.setattr(
         sources, "open_source", lambda uri, **kw: (opened.append(Path(uri).name), real_open(uri, **kw))[1]
     )
     d = load_dataset(import_folder(root, tmp_path / "out.npz", progress=True))
-    assert sorted(opened) == ["cine.dcm", "loop.tif", "sweep.mat"]  # each multi-frame file is read once
-    assert len(d) == 8  # was 2: the first page of the TIFF and a.png; the DICOM and .mat files unread
-    np.testing.assert_array_equal(d.volunteer, [0, 0, 0, 0, 0, 0, 1, 1])
-    np.testing.assert_array_equal(d.labeled, [False, False, False, True, True, True, True, True])
+    assert sorted(opened) == ["IM_0001", "cine.dcm", "loop.tif", "sweep.mat"]  # each multi-frame file read once
+    assert len(d) == 9  # was 2: the first page of the TIFF and a.png; the DICOM and .mat files unread
+    np.testing.assert_array_equal(d.volunteer, [0, 0, 0, 0, 0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(d.labeled, [False, False, False, True, True, True, True, True, True])
+    np.testing.assert_array_equal(d.frames[6], stack[0])  # IM_0001, sorted before sweep.mat
+    np.testing.assert_array_equal(d.masks[6], (masks[0] > 0).astype(np.uint8))
     np.testing.assert_array_equal(d.frames[1:3], stack[:2])  # cine.dcm
     np.testing.assert_array_equal(d.frames[3:6], stack)  # loop.tif, every page in order
     np.testing.assert_array_equal(d.masks[3:6], (masks > 0).astype(np.uint8))
-    np.testing.assert_array_equal(d.frames[6:], stack[1:])  # sweep.mat
-    np.testing.assert_array_equal(d.masks[6:], (masks[1:] > 0).astype(np.uint8))
+    np.testing.assert_array_equal(d.frames[7:], stack[1:])  # sweep.mat
+    np.testing.assert_array_equal(d.masks[7:], (masks[1:] > 0).astype(np.uint8))
     assert d.centroid_px[4] == pytest.approx([34.5, 19.5])
 
 
