@@ -2,8 +2,10 @@
 
 An Ultrasound (Multi-frame) Image file holds one frame or a loop of frames, grey
 (``MONOCHROME2``, ``MONOCHROME1``) or colour (``RGB``, ``YBR_FULL``, ``YBR_FULL_422``,
-``PALETTE COLOR``), uncompressed or compressed (RLE; JPEG where ``pydicom`` has a decoder:
-Pillow for baseline JPEG). Frames are decoded one at a time, so a long loop is never held whole.
+``PALETTE COLOR``), uncompressed or compressed: RLE, baseline JPEG and JPEG 2000 (through
+Pillow), JPEG-LS (through pyjpegls). Lossless and 12-bit JPEG (processes 2/4 and 14) need a
+further plugin for pydicom (``pip install pylibjpeg pylibjpeg-libjpeg``, or ``python-gdcm``).
+Frames are decoded one at a time, so a long loop is never held whole; the header is parsed once.
 
 - **Pace**: ``FrameTimeVector`` (ms between frames), else ``FrameTime`` (ms), else
   ``CineRate`` or ``RecommendedDisplayFrameRate`` (Hz), else 30 Hz.
@@ -241,7 +243,8 @@ class DicomReader(FrameReader):
         except Exception as exc:  # noqa: BLE001 - decoders raise many types; all mean this frame is unreadable
             raise SourceError(
                 f"{self.path}: frame {index} cannot be decoded ({type(exc).__name__}: {exc}); the file may be "
-                "truncated, or compressed with a codec pydicom has no decoder for (pip install pylibjpeg)"
+                "truncated, or compressed with a codec pydicom has no decoder for here: lossless or 12-bit JPEG "
+                "needs pip install pylibjpeg pylibjpeg-libjpeg (or python-gdcm)"
             ) from None
         image = self._to_display(image)
         ts = None

@@ -182,7 +182,11 @@ def test_bad_dicom_files_are_source_errors(tmp_path):
         "DeflatedExplicitVRLittleEndian",
         "RLELossless",
         "JPEGBaseline8Bit",
-    ],  # fmt: skip
+        "JPEGLSLossless",
+        "JPEGLSNearLossless",
+        "JPEG2000Lossless",
+        "JPEG2000",
+    ],
 )
 def test_every_frame_matches_pydicoms_own_decoding(tmp_path, syntax):
     """The header is parsed once at open; each frame must still be the one pydicom decodes."""
@@ -192,17 +196,25 @@ def test_every_frame_matches_pydicoms_own_decoding(tmp_path, syntax):
 
     frames = (_loop(6, seed=4).astype(np.uint16) * 16) if syntax == "ExplicitVRBigEndian" else _loop(6, seed=4)
     ds = _us(frames, bits=12 if frames.dtype == np.uint16 else 8)
-    if syntax == "RLELossless":
-        ds.compress(RLELossless)
-    elif syntax == "JPEGBaseline8Bit":
+    if syntax in ("RLELossless", "JPEGLSLossless"):  # encoded by pydicom (JPEG-LS through pyjpegls)
+        ds.compress(getattr(uid, syntax))
+    elif syntax == "JPEGLSNearLossless":
+        ds.compress(uid.JPEGLSNearLossless, jls_error=2)
+    elif syntax.startswith("JPEG"):  # frames encoded by Pillow, as a scanner's codec would
         encoded = []
         for frame in frames:
             buf = io.BytesIO()
-            Image.fromarray(frame).save(buf, format="JPEG", quality=90)
+            if syntax == "JPEGBaseline8Bit":
+                Image.fromarray(frame).save(buf, format="JPEG", quality=90)
+            else:
+                lossy = {"quality_mode": "rates", "quality_layers": [2]} if syntax == "JPEG2000" else {}
+                Image.fromarray(frame).save(buf, format="JPEG2000", no_jp2=True, irreversible=bool(lossy), **lossy)
             encoded.append(buf.getvalue())
         ds.PixelData = encapsulate(encoded)
         ds["PixelData"].VR = "OB"
-        ds.file_meta.TransferSyntaxUID = JPEGBaseline8Bit
+        ds.file_meta.TransferSyntaxUID = getattr(uid, syntax)
+        if syntax != "JPEG2000Lossless":
+            ds.LossyImageCompression = "01"
     else:
         ds.file_meta.TransferSyntaxUID = getattr(uid, syntax)
     path = tmp_path / "loop.dcm"
@@ -213,6 +225,13 @@ def test_every_frame_matches_pydicoms_own_decoding(tmp_path, syntax):
         got = [src.read(timeout_s=5.0).meta["native_image"] for _ in range(9)]  # wraps round: frame 0 again
     for k, image in enumerate(got):
         np.testing.assert_array_equal(image, expected[k % 6], err_msg=f"frame {k}")
+        error = np.abs(image.astype(int) - frames[k % 6])  # and the codec gives back what was written
+        if syntax == "JPEGLSNearLossless":
+            assert error.max() <= 2, f"frame {k}"
+        elif syntax in ("JPEGBaseline8Bit", "JPEG2000"):
+            assert error.mean() < 40, f"frame {k}"
+        elif syntax != "ExplicitVRBigEndian":  # pydicom writes big-endian pixels unswapped; both reads agree
+            assert error.max() == 0, f"frame {k}"
 
 
 def _series_image(frame: np.ndarray, series: str, number: int | None, time: str | None = None) -> Dataset:
@@ -315,3 +334,15 @@ def test_folders_that_are_not_one_series_are_refused_naming_what_they_hold(tmp_p
     _series_image(frames[1], uid, 1).save_as(mixed / "b.dcm", enforce_file_format=True)
     with open_source(mixed, fps=0) as src:
         assert src.length == 1
+
+
+def test_a_codec_without_a_decoder_here_is_said_at_open_with_what_to_install(tmp_path):
+    from pydicom import uid
+
+    ds = _us(_loop(2, seed=8))
+    ds.PixelData = encapsulate([b"\xff\xd8\xff\xc3" + bytes(64)] * 2)  # JPEG lossless (process 14) frames
+    ds["PixelData"].VR = "OB"
+    ds.file_meta.TransferSyntaxUID = uid.JPEGLosslessSV1
+    ds.save_as(tmp_path / "lossless.dcm", enforce_file_format=True)
+    with pytest.raises(SourceError, match=r"(?s)frame 0 cannot be decoded.*pip install pylibjpeg pylibjpeg-libjpeg"):
+        open_source(tmp_path / "lossless.dcm")
