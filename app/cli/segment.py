@@ -14,6 +14,18 @@ Output arrays (one row per frame of the source, in order):
 ``uncertainty``   (N, H, W) float16 ``|p_teacher - p_student|`` at the masks' size, only
                   with ``--uncertainty`` and a teacher/student weights file
 
+**Scores** when the source carries masks (an ``.npz`` with ``masks``, ``NAME_mask.png`` beside
+images, a simulator's truth): each frame that has a mask is scored against it at the size the
+source read it in, the summary is printed (DSC over vein frames, centroid error over detected
+vein frames, failures = vein frames with no vein found, false positives = vein-free frames
+with one), ``--report R.json`` writes it, and the output also holds, per frame:
+
+``scored``              (N,) bool, the frame had a mask (frames without one are unlabeled, not vein-free)
+``has_vein``            (N,) bool, its mask is not empty
+``dice``                (N,) float64, DSC; NaN when not scored or vein-free
+``centroid_error_px``   (N,) float64, distance to the mask's mean pixel in the frame's pixels; NaN
+                        when not scored, vein-free, or no vein was found (a failure)
+
 A file's frame with NaN/inf pixels, or a damaged record of a recording, keeps its row: an
 empty mask, a NaN centroid, confidence 0, not accepted, reason ``invalid_input`` (a live
 source drops such frames, as it does for every view). An image file that cannot be decoded
@@ -68,6 +80,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="feed frames with speckle far finer than the simulator's to the network unsmoothed",
     )
+    p.add_argument(
+        "--report", type=Path, default=None, help="write the scores against the source's masks to this .json"
+    )
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for each frame (live sources)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -116,6 +131,80 @@ class _Row:
         return cls(frame.index, frame.timestamp_s, None, None, 0.0, False, "invalid_input", 0.0, None)
 
 
+class _Scorer:
+    """Scores each frame that has a mask against it, on the grid the source read the frame in."""
+
+    def __init__(self) -> None:
+        self.rows: dict[int, tuple[bool, float, float]] = {}  # row -> (has_vein, dice, centroid error)
+        self.detected: dict[int, bool] = {}
+
+    def add(self, position: int, frame, row: _Row) -> None:
+        import cv2
+        import numpy as np
+
+        from app.segmentation.metrics import score_frames
+
+        truth = getattr(frame, "truth", None)
+        if truth is None or truth.mask is None:
+            return
+        meta = frame.meta if isinstance(frame.meta, dict) else {}
+        pred = row.mask if row.mask is not None else np.zeros_like(truth.mask)
+        true = meta.get("native_mask", truth.mask) if row.mask is not None else truth.mask
+        if true.shape != pred.shape:  # a mask file of another size than its frame
+            true = cv2.resize(true.astype(np.uint8), (pred.shape[1], pred.shape[0]), interpolation=cv2.INTER_NEAREST)
+        c = np.array([row.centroid_px if row.centroid_px is not None else (np.nan, np.nan)], np.float64)
+        s = score_frames(pred[None], true[None], pred_centroids_px=c)
+        found = bool(s.detected[0])
+        err = float(s.centroid_error_px[0]) if found else float("nan")
+        self.rows[position] = (bool(s.has_vein[0]), float(s.dice[0]), err)
+        self.detected[position] = found
+
+    def arrays(self, n: int) -> dict:
+        import numpy as np
+
+        if not self.rows:
+            return {}
+        out = {"scored": np.zeros(n, bool), "has_vein": np.zeros(n, bool), "dice": np.full(n, np.nan),
+               "centroid_error_px": np.full(n, np.nan)}  # fmt: skip
+        for i, (vein, d, e) in self.rows.items():
+            out["scored"][i], out["has_vein"][i], out["dice"][i], out["centroid_error_px"][i] = True, vein, d, e
+        return out
+
+    def summary(self) -> dict:
+        import numpy as np
+
+        vein = np.array([v for v, _, _ in self.rows.values()], bool)
+        found = np.array(list(self.detected.values()), bool)
+        dice = np.array([d for _, d, _ in self.rows.values()], float)
+        err = np.array([e for _, _, e in self.rows.values()], float)
+        n_vein, n_free = int(vein.sum()), int((~vein).sum())
+
+        def stat(x):
+            x = x[np.isfinite(x)]
+            return {"mean": float(x.mean()) if x.size else None, "std": float(x.std()) if x.size else None,
+                    "n": int(x.size)}  # fmt: skip
+
+        return {
+            "frames_scored": len(self.rows), "vein_frames": n_vein, "vein_free_frames": n_free,
+            "dice": stat(dice[vein]), "centroid_error_detected_px": stat(err[vein & found]),
+            "failures": int((vein & ~found).sum()), "failure_rate": (vein & ~found).sum() / n_vein if n_vein else None,
+            "false_positives": int((~vein & found).sum()),
+            "false_positive_rate": (~vein & found).sum() / n_free if n_free else None,
+        }  # fmt: skip
+
+
+def _score_line(s: dict) -> str:
+    def pct(num: int, rate) -> str:
+        return f"{num} ({100 * rate:.1f} %)" if rate is not None else "-"
+
+    dice = "-" if s["dice"]["mean"] is None else f"{s['dice']['mean']:.3f} ± {s['dice']['std']:.3f}"
+    c = s["centroid_error_detected_px"]
+    err = "-" if c["mean"] is None else f"{c['mean']:.2f} ± {c['std']:.2f} px over {c['n']} found"
+    return (f"segment: scored against the source's masks on {s['frames_scored']} frames ({s['vein_frames']} with a "
+            f"vein, {s['vein_free_frames']} vein-free): DSC {dice}, centroid error {err}, failures "
+            f"{pct(s['failures'], s['failure_rate'])}, false positives {pct(s['false_positives'], s['false_positive_rate'])}")  # fmt: skip
+
+
 def _rescale(mask, centroid_px, shape_hw: tuple[int, int]):
     """``mask`` and ``centroid_px`` mapped from the mask's grid to ``shape_hw``."""
     import cv2
@@ -142,7 +231,7 @@ def _resized(a, shape_hw: tuple[int, int]):
     return cv2.resize(a.astype(np.float32), (shape_hw[1], shape_hw[0]), interpolation=cv2.INTER_AREA).astype(a.dtype)
 
 
-def _save(path: Path, rows: list[_Row], backend: str, weights: str) -> None:
+def _save(path: Path, rows: list[_Row], backend: str, weights: str, extra: dict | None = None) -> None:
     import numpy as np
 
     from app.errors import RecordingError
@@ -181,6 +270,7 @@ def _save(path: Path, rows: list[_Row], backend: str, weights: str) -> None:
         "total_ms": np.array([r.total_ms for r in rows], np.float64),
         "backend": np.array(backend),
         "weights": np.array(weights),
+        **(extra or {}),
     }
     if rows and all(r.uncertainty is not None for r in rows):
         # Teacher/student disagreement at the masks' size, float16 to keep files small.
@@ -193,6 +283,20 @@ def _save(path: Path, rows: list[_Row], backend: str, weights: str) -> None:
         tmp.replace(path)
     except OSError as exc:
         raise RecordingError(f"cannot write {path}: {exc}; choose a writable --output") from None
+
+
+def _write_report(path: Path, report: dict) -> None:
+    import json
+
+    from app.errors import RecordingError
+
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps(report, indent=1, default=float) + "\n")
+        tmp.replace(path)
+    except OSError as exc:
+        raise RecordingError(f"cannot write {path}: {exc}; choose a writable --report") from None
 
 
 def _print_start(progress: StartProgress) -> None:
@@ -233,7 +337,10 @@ def run(args: argparse.Namespace) -> int:
         f"segment: weights {segmenter.weights_path} ({segmenter.role}), back-end {segmenter.backend.value}",
         file=sys.stderr,
     )
+    if args.report is not None and args.report.suffix.lower() != ".json":
+        raise ConfigError(f"--report must end in .json, got {args.report}")
     rows: list[_Row] = []
+    scorer = _Scorer()
     error: BaseException | None = None
     with source:
         total = args.frames
@@ -251,10 +358,13 @@ def run(args: argparse.Namespace) -> int:
             for frame, result in frames:
                 meta = frame.meta if isinstance(frame.meta, dict) else {}
                 if meta.get("doubtful"):
-                    rows.append(_Row.doubtful(frame))
+                    row = _Row.doubtful(frame)
+                    scorer.add(len(rows), frame, row)  # a frame it could not read is scored as no vein found
+                    rows.append(row)
                 else:
                     shape = meta.get("original_shape", result.mask.shape)
                     row = _Row.of(frame, result, tuple(shape))
+                    scorer.add(len(rows), frame, row)  # on the grid the mask came on (a DICOM's crop)
                     if "crop_px" in meta:  # a frame cut from a larger one (a scanner's DICOM): back onto it
                         row = row.uncropped(tuple(meta["crop_px"]), tuple(meta["uncropped_shape"]))
                     rows.append(row)
@@ -265,11 +375,20 @@ def run(args: argparse.Namespace) -> int:
             bar.close()
     if not rows and error is None:
         raise SegmentationError(f"{args.source} delivered no frames; nothing written")
-    _save(args.output, rows, segmenter.backend.value, segmenter.weights_path)
+    _save(args.output, rows, segmenter.backend.value, segmenter.weights_path, scorer.arrays(len(rows)))
     n = len(rows)
     accepted = sum(r.accepted for r in rows)
     found = sum(r.centroid_px is not None for r in rows)
     print(f"segment: {n} frames -> {args.output} (vein found {found}, accepted {accepted})", file=sys.stderr)
+    if scorer.rows:
+        summary = scorer.summary()
+        print(_score_line(summary), file=sys.stderr)
+        if args.report is not None:
+            _write_report(args.report, {"source": args.source, "output": str(args.output),
+                                        "weights": segmenter.weights_path, "backend": segmenter.backend.value,
+                                        "frames": n, **summary})  # fmt: skip
+    elif args.report is not None:
+        print(f"segment: {args.source} carries no masks; nothing to score, no report written", file=sys.stderr)
     if error is not None:
         print(f"segment: stopped early; the {n} frames segmented before it are in {args.output}", file=sys.stderr)
         raise error

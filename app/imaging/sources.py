@@ -191,7 +191,8 @@ class ImageNormalizer:
         meta : dict
             Notes on what was done (``original_shape``, ``converted``, intensity mapping).
             A resized frame also keeps ``native_image``: the grey uint8 image at its own
-            size, for work that is more exact there (``venibot segment`` output).
+            size, for work that is more exact there (``venibot segment`` output). A replayed
+            file's mask is kept at that size too, as ``native_mask`` ({0, 1} uint8).
 
         Raises
         ------
@@ -242,8 +243,8 @@ class ImageNormalizer:
             )
         return np.ascontiguousarray(a), meta
 
-    def mask(self, array: Any) -> np.ndarray:
-        """Normalise a mask to (70, 70) uint8 in {0, 1} (nearest-neighbour resize)."""
+    def binary_mask(self, array: Any) -> np.ndarray:
+        """A mask as (H, W) uint8 in {0, 1} at its own size (any non-zero pixel is vein)."""
         m = np.asarray(array)
         while m.ndim > 2 and m.shape[0] == 1:
             m = m[0]
@@ -253,7 +254,11 @@ class ImageNormalizer:
             raise SourceError(f"{self.uri}: cannot read a mask of shape {np.asarray(array).shape}")
         if np.issubdtype(m.dtype, np.floating):
             m = np.nan_to_num(m, nan=0.0)
-        m = (m > 0).astype(np.uint8)
+        return (m > 0).astype(np.uint8)
+
+    def mask(self, array: Any) -> np.ndarray:
+        """Normalise a mask to (70, 70) uint8 in {0, 1} (nearest-neighbour resize)."""
+        m = self.binary_mask(array)
         if m.shape != FRAME_SHAPE:
             import cv2
 
@@ -790,8 +795,11 @@ class ReplaySource(BaseSource):
                     self._steps -= 1
                 truth = item.truth
                 if truth is None and item.mask is not None:
-                    mask = self._normalizer.mask(item.mask)
+                    native = self._normalizer.binary_mask(item.mask)
+                    mask = self._normalizer.mask(native)
                     truth = GroundTruth(mask=mask, centroid_px=mask_centroid_px(mask))
+                    if native.shape != FRAME_SHAPE and "native_image" in notes:
+                        notes["native_mask"] = native  # beside native_image, for scoring at the file's size
                 ts = (item.timestamp_s if item.timestamp_s is not None else index / self._file_fps()) + (
                     self._loop_offset_s
                 )

@@ -263,3 +263,69 @@ def test_grain_matching_is_on_unless_switched_off(weights, tmp_path, monkeypatch
     args = ["segment", "--source", str(src), "--output", str(tmp_path / "o.npz"), "--weights", str(weights)]
     assert main([*args, "--backend", "torch-fp32", *flag]) == 0
     assert len(calls) == (0 if flag else 3)
+
+
+def _dice(a, b) -> float:
+    a, b = a > 0, b > 0
+    return 2.0 * (a & b).sum() / (a.sum() + b.sum())
+
+
+def test_frames_with_masks_are_scored_at_the_size_they_were_read(weights, tmp_path, capsys):
+    import json
+
+    import cv2
+
+    frames = simulated_calibration_frames(6, seed=23).astype(np.float32)
+    frames[2] = np.nan  # unreadable: its row is "no vein", and it counts as a miss
+    big = np.stack([cv2.resize(f, (140, 140), interpolation=cv2.INTER_LINEAR) for f in frames])
+    truth = np.zeros((6, 140, 140), np.uint8)
+    truth[:, 50:90, 40:100] = 1  # a broad blob, so that a random network overlaps some of it
+    truth[4] = 0  # vein-free
+    truth[5, 60:62, 70:73] = 1
+    src = tmp_path / "in.npz"
+    np.savez(src, frames=big, masks=truth)
+    out, report = tmp_path / "seg.npz", tmp_path / "r" / "scores.json"
+    assert main([*_segment(src, out, weights), "--report", str(report)]) == 0
+    d = np.load(out)
+    assert d["scored"].all() and d["has_vein"].tolist() == [True, True, True, True, False, True]
+    found = ~np.isnan(d["centroids"][:, 0])
+    assert not found[2] and d["dice"][2] == 0.0 and np.isnan(d["centroid_error_px"][2])
+    assert np.isnan(d["dice"][4]) and np.isnan(d["centroid_error_px"][4])
+    for i in (0, 1, 3, 5):  # on the 140 x 140 grid of the file, against the file's own masks
+        assert d["dice"][i] == pytest.approx(_dice(d["masks"][i], truth[i]) if found[i] else 0.0, abs=1e-9)
+        if found[i]:
+            rows, cols = np.nonzero(truth[i])
+            assert d["centroid_error_px"][i] == pytest.approx(
+                np.hypot(*(d["centroids"][i] - (cols.mean(), rows.mean())))
+            )
+        else:
+            assert np.isnan(d["centroid_error_px"][i])
+    r = json.loads(report.read_text())
+    vein = d["has_vein"]
+    assert r["frames_scored"] == 6 and r["vein_frames"] == 5 and r["vein_free_frames"] == 1
+    assert r["dice"]["mean"] == pytest.approx(np.nanmean(d["dice"][vein]))
+    assert r["failures"] == int((vein & ~found).sum()) and r["false_positives"] == int(found[4])
+    assert r["centroid_error_detected_px"]["n"] == int((vein & found).sum())
+    err = capsys.readouterr().err
+    assert "scored against the source's masks on 6 frames (5 with a vein, 1 vein-free): DSC" in err
+
+
+def test_only_frames_with_a_mask_are_scored_and_no_masks_means_no_scores(weights, tmp_path, capsys):
+    import cv2
+
+    frames = simulated_calibration_frames(3, seed=24)
+    for k, f in enumerate(frames):
+        cv2.imwrite(str(tmp_path / f"f{k}.png"), f)
+    mask = np.zeros((70, 70), np.uint8)
+    cv2.imwrite(str(tmp_path / "f1_mask.png"), mask)  # f1 labeled vein-free; f0 and f2 unlabeled
+    out = tmp_path / "seg.npz"
+    assert main(_segment(tmp_path, out, weights)) == 0
+    d = np.load(out)
+    assert d["scored"].tolist() == [False, True, False] and not d["has_vein"].any()
+    assert "on 1 frames (0 with a vein, 1 vein-free)" in capsys.readouterr().err
+    plain = tmp_path / "plain.npz"
+    np.savez(plain, frames=frames)
+    assert main([*_segment(plain, out, weights), "--report", str(tmp_path / "r.json")]) == 0
+    assert "scored" not in np.load(out) and not (tmp_path / "r.json").exists()
+    assert "carries no masks; nothing to score" in capsys.readouterr().err
+    assert main([*_segment(plain, out, weights), "--report", str(tmp_path / "r.txt")]) == 2
