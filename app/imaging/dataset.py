@@ -45,7 +45,7 @@ from app.imaging.hdf5 import HDF5_EXTENSIONS
 from app.imaging.intensity import IntensityMap
 from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
 from app.imaging.source import FRAME_SHAPE
-from app.imaging.sources import SEQUENCE_EXTENSIONS
+from app.imaging.sources import SEQUENCE_EXTENSIONS, binarize_mask
 
 log = logging.getLogger(__name__)
 
@@ -436,7 +436,7 @@ def _read_image(path: Path, mask: bool, intensity: IntensityMap | None = None) -
         else:
             data = data[..., 0]
     if mask:
-        data = (data > 0).astype(np.uint8)
+        data = binarize_mask(data)
     elif data.dtype != np.uint8:
         if not (np.issubdtype(data.dtype, np.integer) or np.issubdtype(data.dtype, np.floating)):
             raise SourceError(f"{path}: unsupported pixel type {data.dtype}; save as an 8- or 16-bit image")

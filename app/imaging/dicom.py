@@ -190,7 +190,7 @@ class DicomReader(FrameReader):
                 f"{self.path}: its masks have shape {masks.shape}; expected ({self._n}, {self.shape[0]}, "
                 f"{self.shape[1]}), one per frame"
             )
-        return None if masks is None else (masks > 0).astype(np.uint8)
+        return masks  # binarised with the frame (app.imaging.sources.binarize_mask)
 
     # -- frames ------------------------------------------------------------------------
     def _frame_decoder(self) -> Callable[[int], np.ndarray]:

@@ -61,6 +61,10 @@ DEFAULT_FPS = 30.0
 VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".mpg", ".mpeg", ".m4v", ".wmv", ".webm", ".ogv"})
 #: Names an ``.npz`` member holding the frames may have, in order of preference.
 FRAME_KEYS = ("frames", "images", "image", "imgs", "frame", "bmode", "b_mode", "ultrasound", "us", "data", "x", "arr_0")
+#: Names an ``.npz`` (or ``.mat`` / HDF5) member holding the masks may have, in order of preference;
+#: after ``masks`` and ``mask``, a name is taken only when its array has the frames' (N, H, W).
+MASK_KEYS = ("masks", "mask", "labels", "label", "gt", "ground_truth", "segmentations", "segmentation", "seg",
+             "annotations", "vein_masks", "vein_mask", "lumen", "y")  # fmt: skip
 #: Image file extensions read by the folder source (``cv2.imread``).
 IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"})
 #: Decoded bytes of a multi-page TIFF read at once (a chunk of pages, kept until the next chunk).
@@ -252,9 +256,7 @@ class ImageNormalizer:
             m = m.max(axis=-1)
         if m.ndim != 2:
             raise SourceError(f"{self.uri}: cannot read a mask of shape {np.asarray(array).shape}")
-        if np.issubdtype(m.dtype, np.floating):
-            m = np.nan_to_num(m, nan=0.0)
-        return (m > 0).astype(np.uint8)
+        return binarize_mask(m)
 
     def mask(self, array: Any) -> np.ndarray:
         """Normalise a mask to (70, 70) uint8 in {0, 1} (nearest-neighbour resize)."""
@@ -264,6 +266,28 @@ class ImageNormalizer:
 
             m = cv2.resize(m, (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=cv2.INTER_NEAREST)
         return m
+
+
+def binarize_mask(m: np.ndarray) -> np.ndarray:
+    """The vein pixels of a mask as uint8 {0, 1}, whatever tool drew it.
+
+    - Integer and bool masks: every non-zero label is vein (a label map's classes, 0 background),
+      except an 8-bit mask whose edges take values between 0 and its top (255, drawn anti-aliased,
+      resized or saved as JPEG): there a pixel is vein from half its top.
+    - Float masks: a probability map (values within [0, 1]) is vein from 0.5; other floats where
+      non-zero. NaN is background.
+    """
+    m = np.asarray(m)
+    if np.issubdtype(m.dtype, np.floating):
+        m = np.nan_to_num(m, nan=0.0, posinf=0.0, neginf=0.0)
+        if m.size and m.min() >= 0.0 and m.max() <= 1.0:
+            return (m >= 0.5).astype(np.uint8)
+        return (m != 0).astype(np.uint8)
+    if m.dtype == np.uint8 and m.size:
+        top = int(m.max())
+        if top >= 128 and ((m > 0) & (m < top)).any():  # soft edges of a 0..255 drawing
+            return (m >= (top + 1) // 2).astype(np.uint8)
+    return (m != 0).astype(np.uint8)
 
 
 # --------------------------------------------------------------------------------------------
@@ -881,8 +905,9 @@ class NpzReader(FrameReader):
 
     Files from other tools are read too: the frames may be named as in :data:`FRAME_KEYS`
     (``images``, ``arr_0``, ...) or be the file's only image stack (logged), the masks
-    ``mask``; an ``.npy`` holds the frames alone (one frame if 2-D). Several candidate
-    stacks and no ``frames`` is refused rather than guessed.
+    ``mask`` or a name of :data:`MASK_KEYS` (``labels``, ``gt``, ``y``, ...) of the frames'
+    shape; an ``.npy`` holds the frames alone (one frame if 2-D). Several candidate stacks and
+    no ``frames`` is refused rather than guessed. Masks are binarised by :func:`binarize_mask`.
 
     Files written by ``venibot dataset simulate`` also carry ``volunteer`` (N,),
     ``condition`` (N,) and ``labeled`` (N,) bool: they go into ``Frame.meta``, and frames not
@@ -895,7 +920,7 @@ class NpzReader(FrameReader):
         data = dict(arrays) if arrays is not None else self._load(path)
         frames_key = self._frames_key(data)
         self.frames = data[frames_key]
-        self.masks = data.get("masks", data.get("mask"))
+        self.masks = self._masks(data, frames_key)
         timestamps = data.get("timestamps_s")
         fps = data.get("fps")
         self.volunteer = data.get("volunteer")
@@ -915,7 +940,7 @@ class NpzReader(FrameReader):
             if path.suffix.lower() == ".npy":
                 frames = np.load(path, mmap_mode="r", allow_pickle=False)
                 return {"frames": frames[np.newaxis] if frames.ndim == 2 else frames}
-            return load_npz(path, mmap=("masks", *FRAME_KEYS))
+            return load_npz(path, mmap=(*MASK_KEYS, *FRAME_KEYS))
         except SourceError:
             raise
         except FileNotFoundError:
@@ -923,11 +948,25 @@ class NpzReader(FrameReader):
         except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, struct.error) as exc:
             raise _truncated_error(path, exc) from None
 
+    def _masks(self, data: Mapping[str, np.ndarray], frames_key: str) -> np.ndarray | None:
+        """``masks`` or ``mask`` (checked against the frames later), else another name of
+        :data:`MASK_KEYS` whose array is (N, H, W) like the frames (logged)."""
+        for key in ("masks", "mask"):
+            if key in data:
+                return data[key]
+        shape = tuple(data[frames_key].shape[:3])
+        for key in MASK_KEYS[2:]:
+            a = data.get(key)
+            if a is not None and key != frames_key and tuple(a.shape[:3]) == shape and a.ndim in (3, 4):
+                log.info("%s: masks read from %r", self.path, key)
+                return a
+        return None
+
     def _frames_key(self, data: Mapping[str, np.ndarray]) -> str:
         """``frames``, else the first of :data:`FRAME_KEYS` present, else the only image stack."""
         key = next((k for k in FRAME_KEYS if k in data), None)
         if key is None:
-            stacks = [k for k, a in data.items() if a.ndim in (3, 4) and k not in ("masks", "mask")]
+            stacks = [k for k, a in data.items() if a.ndim in (3, 4) and k not in MASK_KEYS]
             if len(stacks) != 1:
                 raise SourceError(
                     f"{self.path}: no 'frames' array (found {sorted(data)}); expected frames (N, H, W)"

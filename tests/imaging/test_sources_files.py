@@ -628,3 +628,30 @@ def test_close_from_another_thread_wakes_a_waiting_reader(tmp_path):
     t.join(2.0)
     assert not t.is_alive() and time.monotonic() - t0 < 1.0
     assert errors and "closed" in str(errors[0])
+
+
+def test_masks_of_other_tools_are_found_and_binarised_as_drawn(tmp_path):
+    from app.imaging.sources import binarize_mask
+
+    hard = np.zeros((3, 70, 70), np.uint8)
+    hard[:, 20:40, 25:45] = 1
+    soft = np.stack([cv2.GaussianBlur(h.astype(np.float32), (5, 5), 2.0) for h in hard])  # in [0, 1]
+    np.savez(tmp_path / "xy.npz", x=_frames(3), y=soft)  # an ML pair: probabilities, not labels
+    with open_source(tmp_path / "xy.npz", fps=0) as src:
+        got = [f.truth.mask for f in src]
+    np.testing.assert_array_equal(got[1], (soft[1] >= 0.5).astype(np.uint8))
+    assert abs(int(got[1].sum()) - int(hard[1].sum())) < 0.1 * hard[1].sum()  # not bloated by the soft rim
+    jpeg_like = (soft * 255).round().astype(np.uint8)  # a 0..255 drawing with anti-aliased edges
+    np.savez(tmp_path / "gt.npz", images=_frames(3), gt=jpeg_like, labels_table=np.arange(3))
+    with open_source(tmp_path / "gt.npz", fps=0) as src:
+        got = [f.truth.mask for f in src]
+    np.testing.assert_array_equal(got[2], (jpeg_like[2] >= 128).astype(np.uint8))
+    np.savez(tmp_path / "none.npz", frames=_frames(3), y=np.arange(3))  # a per-frame vector is not a mask
+    with open_source(tmp_path / "none.npz", fps=0) as src:
+        assert all(f.truth is None for f in src)
+    labels = np.array([[0, 1, 2], [0, 0, 3]], np.uint8)  # a label map: every class is vein
+    np.testing.assert_array_equal(binarize_mask(labels), [[0, 1, 1], [0, 0, 1]])
+    np.testing.assert_array_equal(binarize_mask(np.array([[0, 255], [255, 0]], np.uint8)), [[0, 1], [1, 0]])
+    np.testing.assert_array_equal(binarize_mask(np.array([[0.0, 255.0], [np.nan, 3.0]])), [[0, 1], [0, 1]])
+    np.testing.assert_array_equal(binarize_mask(np.array([[0.2, 0.7], [np.nan, 0.5]])), [[0, 1], [0, 1]])
+    np.testing.assert_array_equal(binarize_mask(np.array([[True, False]])), [[1, 0]])
