@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import re
 import struct
 import threading
@@ -1111,6 +1112,24 @@ def _other_sources_in(folder: Path, limit: int = 3) -> list[str]:
     return found
 
 
+#: Name endings of a frame's mask beside it (``a.png`` and ``a_mask.png``); ``_mask`` is the
+#: project's own, the others are taken when the frame they name is there too.
+MASK_SUFFIXES = ("_mask", "_label", "_labels", "_gt", "_seg", "_segmentation", "_annotation")
+
+
+def is_mask_name(p: Path) -> bool:
+    """``p`` is a mask by its name: ``_mask``, or another :data:`MASK_SUFFIXES` ending beside its frame."""
+    stem = p.stem
+    if stem.endswith("_mask"):
+        return True
+    for end in MASK_SUFFIXES[1:]:
+        if stem.lower().endswith(end) and len(stem) > len(end):
+            base = stem[: -len(end)]
+            if any(p.with_name(base + ext).is_file() for ext in (p.suffix, *sorted(IMAGE_EXTENSIONS))):
+                return True
+    return False
+
+
 def folder_images(path: Path) -> list[Path]:
     """The frame images under folder ``path`` (not masks, not mask folders), in natural order."""
     return sorted(
@@ -1119,8 +1138,8 @@ def folder_images(path: Path) -> list[Path]:
             for p in path.rglob("*")
             if p.is_file()
             and p.suffix.lower() in IMAGE_EXTENSIONS
-            and not p.stem.endswith("_mask")
             and not MASK_DIRS.intersection(part.lower() for part in p.relative_to(path).parts[:-1])
+            and not is_mask_name(p)
         ),
         key=lambda p: natural_key(str(p.relative_to(path))),
     )
@@ -1129,7 +1148,8 @@ def folder_images(path: Path) -> list[Path]:
 class FolderReader(FrameReader):
     """A folder of image files, read recursively in natural order.
 
-    A frame's mask is ``NAME_mask.EXT`` (or ``NAME_mask.png``) beside ``NAME.EXT``, the layout
+    A frame's mask is ``NAME_mask.EXT`` (or ``NAME_mask.png``; also ``_label``, ``_gt``, ``_seg``
+    and the other :data:`MASK_SUFFIXES`) beside ``NAME.EXT``, the layout
     of ``venibot dataset`` real-data folders (``VOLUNTEER/NAME.png``), or the file of the same
     relative path and name (any image type) in a mask folder (:data:`MASK_DIRS`) inside the
     folder, or beside it when the folder is an image folder (:data:`IMAGE_DIRS`):
@@ -1147,6 +1167,7 @@ class FolderReader(FrameReader):
 
         self._cv2 = cv2
         self.path = path
+        self._listings: dict[Path, set[str]] = {}
         if path.is_file():
             self.files = [path]
             root = path.parent
@@ -1213,19 +1234,34 @@ class FolderReader(FrameReader):
             cached = self._chunks[path] = (page, images)
         return cached[1][page - cached[0]]
 
+    def _listed(self, candidate: Path) -> bool:
+        """Whether ``candidate`` is in its folder's listing (read once a folder, not a stat a name)."""
+        folder = candidate.parent
+        names = self._listings.get(folder)
+        if names is None:
+            try:
+                names = self._listings[folder] = set(os.listdir(folder))
+            except OSError:
+                names = self._listings[folder] = set()
+        return candidate.name in names and candidate.is_file()
+
     def _mask_file(self, path: Path, rel: Path) -> Path | None:
-        for candidate in (path.with_name(f"{path.stem}_mask{path.suffix}"), path.with_name(f"{path.stem}_mask.png")):
-            if candidate.is_file():
-                return candidate
-        # ROOT/images/a/b.png -> MASKS/a/b.*, and ROOT/a/b.png -> MASKS/a/b.*
+        suffixes = (path.suffix, ".png", *sorted(IMAGE_EXTENSIONS))
+        for end in MASK_SUFFIXES:  # beside the frame: a_mask.png, a_label.png, a_gt.png, ...
+            for suffix in suffixes:
+                candidate = path.with_name(f"{path.stem}{end}{suffix}")
+                if self._listed(candidate):
+                    return candidate
+        # ROOT/images/a/b.png -> MASKS/a/b.* (or MASKS/a/b_mask.*), and ROOT/a/b.png -> MASKS/a/b.*
         tails = [rel] + ([Path(*rel.parts[1:])] if len(rel.parts) > 1 else [])
         for mask_root in self.mask_roots:
             for tail in tails:
                 stem = mask_root / tail.parent / tail.stem
-                for suffix in (path.suffix, ".png", *sorted(IMAGE_EXTENSIONS)):
-                    candidate = stem.with_name(stem.name + suffix)
-                    if candidate.is_file():
-                        return candidate
+                for end in ("", *MASK_SUFFIXES):
+                    for suffix in suffixes:
+                        candidate = stem.with_name(stem.name + end + suffix)
+                        if self._listed(candidate):
+                            return candidate
         return None
 
     def get(self, index: int) -> RawItem | None:

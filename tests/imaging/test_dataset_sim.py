@@ -170,11 +170,15 @@ def test_import_folder(tmp_path):
     colour = rng.integers(0, 255, (140, 100, 3), dtype=np.uint8)  # other size, colour
     _png(root / "vol_a" / "002.png", colour)
     _png(root / "vol_b" / "x.png", frame)
+    _png(root / "vol_b" / "y.png", frame)
+    _png(root / "vol_b" / "y_gt.png", mask)  # another tool's name for the mask of y.png
+    _png(root / "vol_b" / "z_gt.png", frame)  # no z.png: a frame of its own name
     out = import_folder(root, tmp_path / "real.npz", progress=False)
     d = load_dataset(out)
-    assert len(d) == 3 and d.volunteer_names == ("vol_a", "vol_b")
-    np.testing.assert_array_equal(d.volunteer, [0, 0, 1])
-    np.testing.assert_array_equal(d.labeled, [True, False, False])
+    assert len(d) == 5 and d.volunteer_names == ("vol_a", "vol_b")
+    np.testing.assert_array_equal(d.volunteer, [0, 0, 1, 1, 1])
+    np.testing.assert_array_equal(d.labeled, [True, False, False, True, False])
+    np.testing.assert_array_equal(d.masks[3], (mask > 0).astype(np.uint8))
     np.testing.assert_array_equal(d.frames[0], frame)
     np.testing.assert_array_equal(d.masks[0], (mask > 0).astype(np.uint8))
     assert d.masks[1].sum() == 0

@@ -655,3 +655,28 @@ def test_masks_of_other_tools_are_found_and_binarised_as_drawn(tmp_path):
     np.testing.assert_array_equal(binarize_mask(np.array([[0.0, 255.0], [np.nan, 3.0]])), [[0, 1], [0, 1]])
     np.testing.assert_array_equal(binarize_mask(np.array([[0.2, 0.7], [np.nan, 0.5]])), [[0, 1], [0, 1]])
     np.testing.assert_array_equal(binarize_mask(np.array([[True, False]])), [[1, 0]])
+
+
+def test_folder_masks_under_other_tools_names(tmp_path):
+    frames = _frames(4, seed=3)
+    names = ["a", "b", "c", "d_gt"]  # d_gt has no frame "d": a frame, not a mask
+    for name, frame in zip(names, frames, strict=True):
+        cv2.imwrite(str(tmp_path / f"{name}.png"), frame)
+    for k, (name, end) in enumerate([("a", "_label"), ("b", "_gt"), ("c", "_seg")]):
+        mask = np.zeros(FRAME_SHAPE, np.uint8)
+        mask[10 + 5 * k : 20 + 5 * k, 30:40] = 255
+        cv2.imwrite(str(tmp_path / f"{name}{end}.png"), mask)
+    with open_source(tmp_path, fps=0) as src:
+        got = list(src)
+    assert [f.meta["file"] for f in got] == ["a.png", "b.png", "c.png", "d_gt.png"]
+    for k in range(3):
+        assert np.flatnonzero(got[k].truth.mask.any(axis=1)).min() == 10 + 5 * k
+    assert got[3].truth is None
+    other = tmp_path / "other"  # a mask folder whose files carry the _mask ending
+    (other / "images").mkdir(parents=True)
+    (other / "labels").mkdir()
+    cv2.imwrite(str(other / "images" / "001.png"), frames[0])
+    cv2.imwrite(str(other / "labels" / "001_mask.png"), np.full(FRAME_SHAPE, 255, np.uint8))
+    with open_source(other, fps=0) as src:
+        (only,) = list(src)
+    assert only.truth.mask.all()
