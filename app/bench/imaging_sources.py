@@ -249,6 +249,27 @@ def run(quick: bool) -> list[Measurement]:
     return out
 
 
+def _jpeg_loop(uncompressed, frames: np.ndarray):
+    """``uncompressed`` (a DICOM loop) with its frames as baseline JPEG, as most scanners export."""
+    import io
+
+    from PIL import Image
+    from pydicom.encaps import encapsulate
+    from pydicom.uid import JPEGBaseline8Bit
+
+    ds = uncompressed.copy()
+    encoded = []
+    for frame in frames:
+        buf = io.BytesIO()
+        Image.fromarray(frame).save(buf, format="JPEG", quality=90)
+        encoded.append(buf.getvalue())
+    ds.PixelData = encapsulate(encoded)
+    ds["PixelData"].VR = "OB"
+    ds.file_meta.TransferSyntaxUID = JPEGBaseline8Bit
+    ds.LossyImageCompression = "01"
+    return ds
+
+
 def _other_tool_files(tmp_path: Path, big: np.ndarray, small: np.ndarray) -> list[tuple[str, str, int, str]]:
     """Write the files other tools make; ``(measurement, uri, frames, detail)`` for each."""
     import cv2
@@ -274,6 +295,20 @@ def _other_tool_files(tmp_path: Path, big: np.ndarray, small: np.ndarray) -> lis
     ds.set_pixel_data(big, "MONOCHROME2", 8)
     dcm = tmp_path / "loop.dcm"
     ds.save_as(dcm, enforce_file_format=True)
+    jpeg = _jpeg_loop(ds, big)
+    jpeg_dcm = tmp_path / "jpeg_loop.dcm"
+    jpeg.save_as(jpeg_dcm, enforce_file_format=True)
+    series = tmp_path / "series"  # the same loop exported one file a frame
+    series.mkdir()
+    n_series = min(n_big, 100)
+    for k in range(n_series):
+        one = ds.copy()
+        one.SOPClassUID = one.file_meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.6.1"  # US Image
+        one.SOPInstanceUID = one.file_meta.MediaStorageSOPInstanceUID = generate_uid()
+        one.SeriesInstanceUID, one.InstanceNumber = "1.2.3.4", k + 1
+        one.set_pixel_data(big[k], "MONOCHROME2", 8)
+        one.pop("NumberOfFrames", None)
+        one.save_as(series / f"IM_{k + 1:04d}", enforce_file_format=True)
     mat = tmp_path / "sweep.mat"  # MATLAB's H x W x N, compressed
     scipy.io.savemat(mat, {"bmode": np.moveaxis(small, 0, -1)}, do_compression=True)
     tiff = tmp_path / "stack.tif"
@@ -283,6 +318,10 @@ def _other_tool_files(tmp_path: Path, big: np.ndarray, small: np.ndarray) -> lis
         ("MetaImage sequence frames/s (640x480)", str(mha), n_big, f"{n_big} frames, raw, memory-mapped, {to70}"),
         ("HDF5 frames/s (640x480)", str(h5), n_big, f"{n_big} frames, read one at a time, {to70}"),
         ("DICOM cine loop frames/s (640x480)", str(dcm), n_big, f"{n_big} frames, decoded one at a time, {to70}"),
+        ("DICOM JPEG cine loop frames/s (640x480)", str(jpeg_dcm), n_big,
+         f"{n_big} baseline JPEG frames (Pillow), decoded one at a time, {to70}"),
+        ("DICOM series folder frames/s (640x480)", str(series), n_series,
+         f"{n_series} single-frame files, headers read at open (not timed), {to70}"),
         ("MATLAB .mat frames/s", f"{mat}?layout=hwn", n_small,
          f"{n_small} 70x70 frames, compressed; the file is read whole at open (not timed)"),
         ("multi-page TIFF frames/s", str(tiff), n_small, f"{n_small} 70x70 pages"),

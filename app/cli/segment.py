@@ -18,7 +18,8 @@ Output arrays (one row per frame of the source, in order):
 images, a simulator's truth): each frame that has a mask is scored against it at the size the
 source read it in, the summary is printed (DSC over vein frames, centroid error over detected
 vein frames, failures = vein frames with no vein found, false positives = vein-free frames
-with one), ``--report R.json`` writes it, and the output also holds, per frame:
+with one), ``--report R.json`` writes it (with one such summary per volunteer when the frames name
+theirs, as dataset files and per-volunteer folders do), and the output also holds, per frame:
 
 ``scored``              (N,) bool, the frame had a mask (frames without one are unlabeled, not vein-free)
 ``has_vein``            (N,) bool, its mask is not empty
@@ -137,6 +138,7 @@ class _Scorer:
     def __init__(self) -> None:
         self.rows: dict[int, tuple[bool, float, float]] = {}  # row -> (has_vein, dice, centroid error)
         self.detected: dict[int, bool] = {}
+        self.groups: dict[int, str] = {}  # row -> volunteer (or the folder it lies in), when the source says
 
     def add(self, position: int, frame, row: _Row) -> None:
         import cv2
@@ -158,6 +160,8 @@ class _Scorer:
         err = float(s.centroid_error_px[0]) if found else float("nan")
         self.rows[position] = (bool(s.has_vein[0]), float(s.dice[0]), err)
         self.detected[position] = found
+        if meta.get("volunteer") is not None:
+            self.groups[position] = str(meta["volunteer"])
 
     def arrays(self, n: int) -> dict:
         import numpy as np
@@ -170,13 +174,14 @@ class _Scorer:
             out["scored"][i], out["has_vein"][i], out["dice"][i], out["centroid_error_px"][i] = True, vein, d, e
         return out
 
-    def summary(self) -> dict:
+    def summary(self, positions: list[int] | None = None, per_volunteer: bool = True) -> dict:
         import numpy as np
 
-        vein = np.array([v for v, _, _ in self.rows.values()], bool)
-        found = np.array(list(self.detected.values()), bool)
-        dice = np.array([d for _, d, _ in self.rows.values()], float)
-        err = np.array([e for _, _, e in self.rows.values()], float)
+        keys = list(self.rows) if positions is None else positions
+        vein = np.array([self.rows[k][0] for k in keys], bool)
+        found = np.array([self.detected[k] for k in keys], bool)
+        dice = np.array([self.rows[k][1] for k in keys], float)
+        err = np.array([self.rows[k][2] for k in keys], float)
         n_vein, n_free = int(vein.sum()), int((~vein).sum())
 
         def stat(x):
@@ -184,12 +189,18 @@ class _Scorer:
             return {"mean": float(x.mean()) if x.size else None, "std": float(x.std()) if x.size else None,
                     "n": int(x.size)}  # fmt: skip
 
+        by_volunteer = {}
+        if per_volunteer and self.groups:
+            names = sorted(set(self.groups.values()), key=lambda g: (len(g), g))
+            by_volunteer = {"per_volunteer": {g: self.summary([k for k in keys if self.groups.get(k) == g], False)
+                                              for g in names}}  # fmt: skip
         return {
-            "frames_scored": len(self.rows), "vein_frames": n_vein, "vein_free_frames": n_free,
+            "frames_scored": len(keys), "vein_frames": n_vein, "vein_free_frames": n_free,
             "dice": stat(dice[vein]), "centroid_error_detected_px": stat(err[vein & found]),
             "failures": int((vein & ~found).sum()), "failure_rate": (vein & ~found).sum() / n_vein if n_vein else None,
             "false_positives": int((~vein & found).sum()),
             "false_positive_rate": (~vein & found).sum() / n_free if n_free else None,
+            **by_volunteer,
         }  # fmt: skip
 
 

@@ -283,7 +283,7 @@ def test_frames_with_masks_are_scored_at_the_size_they_were_read(weights, tmp_pa
     truth[4] = 0  # vein-free
     truth[5, 60:62, 70:73] = 1
     src = tmp_path / "in.npz"
-    np.savez(src, frames=big, masks=truth)
+    np.savez(src, frames=big, masks=truth, volunteer=np.array([0, 0, 0, 7, 7, 7]))
     out, report = tmp_path / "seg.npz", tmp_path / "r" / "scores.json"
     assert main([*_segment(src, out, weights), "--report", str(report)]) == 0
     d = np.load(out)
@@ -306,6 +306,11 @@ def test_frames_with_masks_are_scored_at_the_size_they_were_read(weights, tmp_pa
     assert r["dice"]["mean"] == pytest.approx(np.nanmean(d["dice"][vein]))
     assert r["failures"] == int((vein & ~found).sum()) and r["false_positives"] == int(found[4])
     assert r["centroid_error_detected_px"]["n"] == int((vein & found).sum())
+    assert list(r["per_volunteer"]) == ["0", "7"]  # and the same per volunteer
+    v7 = r["per_volunteer"]["7"]
+    assert (v7["frames_scored"], v7["vein_frames"], v7["vein_free_frames"]) == (3, 2, 1)
+    assert v7["dice"]["mean"] == pytest.approx(np.nanmean(d["dice"][3:][vein[3:]]))
+    assert v7["failures"] + r["per_volunteer"]["0"]["failures"] == r["failures"]
     err = capsys.readouterr().err
     assert "scored against the source's masks on 6 frames (5 with a vein, 1 vein-free): DSC" in err
 
