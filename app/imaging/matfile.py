@@ -11,7 +11,9 @@ A ``.mat`` file (MATLAB v4 to v7, read by ``scipy.io.loadmat``) holds the same a
 
 The header says which program wrote the file (scipy writes ``Platform: posix`` or ``nt``), and
 the layout follows from it, logged; ``layout=hwn`` or ``layout=nhw`` (URI option
-``?layout=...``) says it outright. A 2-D array at least 8 × 8 is one frame, a vector (``N × 1``) a
+``?layout=...``) says it outright. In a MATLAB-written file an 8-bit ``H × W × 3`` array is one
+colour image, as ``imread`` gives it (logged); ``layout=hwc`` says so for any file, and
+``layout=hwn`` reads it as three frames. A 2-D array at least 8 × 8 is one frame, a vector (``N × 1``) a
 column of per-frame values. Cells, structs, strings and complex data (IQ or RF, not B-mode) are not
 frames. MATLAB v7.3 files are HDF5 and are read frame by frame by ``app.imaging.hdf5``.
 
@@ -33,8 +35,9 @@ from app.imaging.sources import NpzReader, ReplaySource
 
 log = logging.getLogger(__name__)
 
-#: Axis orders a ``.mat`` stack may have: frame axis last (MATLAB) or first (numpy).
-LAYOUTS = ("hwn", "nhw")
+#: Axis orders a ``.mat`` array may have: frame axis last (MATLAB) or first (numpy), or one
+#: colour image ``H × W × 3`` (what MATLAB's ``imread`` gives).
+LAYOUTS = ("hwn", "nhw", "hwc")
 #: A 2-D array is one frame when both sides have at least this many pixels (else a table).
 MIN_FRAME_SIDE = 8
 #: ``scipy.io.savemat`` writes ``Platform: <os.name>,`` in the header; MATLAB writes its arch.
@@ -85,6 +88,11 @@ def read_mat(path: Path, layout: str | None = None) -> dict[str, np.ndarray]:
             continue
         if value.dtype.kind not in "biuf" or value.size == 0:
             continue  # cells, structs, strings
+        if layout is None and chosen == "hwn" and _looks_like_one_colour_image(value):
+            log.info("%s: %r %s is read as one colour image (MATLAB's imread layout); say ?layout=hwn if it "
+                     "holds %d frames", path, name, value.shape, value.shape[-1])  # fmt: skip
+            arrays[name] = _frame_axis_first(value, "hwc")
+            continue
         arrays[name] = _frame_axis_first(value, chosen)
     if complex_names:
         log.warning("%s: %s complex (IQ or RF data?), not B-mode frames; skipped", path, ", ".join(complex_names))
@@ -100,8 +108,15 @@ def read_mat(path: Path, layout: str | None = None) -> dict[str, np.ndarray]:
     return arrays
 
 
+def _looks_like_one_colour_image(a: np.ndarray) -> bool:
+    """An 8-bit ``H × W × 3`` array: what ``imread`` gives (a simulator's 3-frame stack is rarely 8-bit)."""
+    return a.ndim == 3 and a.dtype == np.uint8 and a.shape[-1] == 3 and min(a.shape[:2]) >= MIN_FRAME_SIDE
+
+
 def _frame_axis_first(a: np.ndarray, layout: str) -> np.ndarray:
     """``a`` as frames (N, H, W[, C]), a per-frame vector (N,), or a scalar."""
+    if layout == "hwc" and a.ndim == 3:
+        return np.ascontiguousarray(a[np.newaxis])  # one colour image
     if a.ndim == 2 and 1 in a.shape:
         return a.reshape(-1) if a.size > 1 else a.reshape(())
     if a.ndim == 2 and min(a.shape) >= MIN_FRAME_SIDE:

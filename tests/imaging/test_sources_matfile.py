@@ -124,3 +124,31 @@ def test_bad_mat_files_are_source_errors(tmp_path, caplog):
         open_source(f"{tmp_path / 'x.npz'}?layout=nhw")  # only a .mat has a layout
     with pytest.raises(SourceError, match="no such file"):
         open_source(tmp_path / "missing.mat")
+
+
+def test_matlab_imread_colour_image_is_one_frame_unless_told(tmp_path, caplog):
+    import logging
+
+    rgb = np.stack([_stack(1, seed=s)[0] for s in (1, 2, 3)], axis=-1)  # H x W x 3 uint8, as imread gives
+    path = tmp_path / "frame.mat"
+    scipy.io.savemat(path, {"img": rgb})
+    _as_matlab(path)
+    caplog.set_level(logging.INFO)
+    with open_source(path, fps=0) as src:
+        (one,) = list(src)
+    grey = 0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
+    assert np.abs(one.meta["native_image"].astype(float) - grey).max() <= 1.0
+    assert "one colour image" in caplog.text and "?layout=hwn" in caplog.text
+    with open_source(f"{path}?layout=hwn&fps=0") as src:  # three frames after all
+        got = [f.meta["native_image"] for f in src]
+    assert len(got) == 3
+    np.testing.assert_array_equal(got[2], rgb[..., 2])
+    doubles = tmp_path / "stack.mat"  # a simulator's 3-frame stack of doubles stays three frames
+    scipy.io.savemat(doubles, {"bmode": rgb.astype(np.float64)})
+    _as_matlab(doubles)
+    with open_source(doubles, fps=0) as src:
+        assert src.length == 3
+    numpy_rgb = tmp_path / "numpy.mat"  # written by scipy: numpy's order, unless told it is one image
+    scipy.io.savemat(numpy_rgb, {"img": rgb})
+    with open_source(f"{numpy_rgb}?layout=hwc&fps=0") as src:
+        assert src.length == 1
