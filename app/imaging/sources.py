@@ -920,7 +920,7 @@ class NpzReader(FrameReader):
         self.path = path
         data = dict(arrays) if arrays is not None else self._load(path)
         frames_key = self._frames_key(data)
-        self.frames = data[frames_key]
+        self.frames = self._one_colour_image(data[frames_key])
         self.masks = self._masks(data, frames_key)
         timestamps = data.get("timestamps_s")
         fps = data.get("fps")
@@ -949,15 +949,27 @@ class NpzReader(FrameReader):
         except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError, struct.error) as exc:
             raise _truncated_error(path, exc) from None
 
+    def _one_colour_image(self, frames: Any) -> Any:
+        """An (H, W, 3|4) array is one colour image, not H frames three pixels wide (logged)."""
+        shape = tuple(frames.shape)
+        if len(shape) != 3 or shape[-1] not in (3, 4) or min(shape[:2]) < 8:
+            return frames
+        log.info("%s: frames %s read as one colour image (H, W, %d)", self.path, shape, shape[-1])
+        whole = frames if isinstance(frames, np.ndarray) else np.stack([frames[i] for i in range(shape[0])])
+        return np.ascontiguousarray(whole)[np.newaxis]
+
     def _masks(self, data: Mapping[str, np.ndarray], frames_key: str) -> np.ndarray | None:
         """``masks`` or ``mask`` (checked against the frames later), else another name of
         :data:`MASK_KEYS` whose array is (N, H, W) like the frames (logged)."""
         for key in ("masks", "mask"):
             if key in data:
-                return data[key]
-        shape = tuple(data[frames_key].shape[:3])
+                m = data[key]
+                return m[np.newaxis] if m.ndim == 2 and len(self.frames) == 1 else m  # one image's mask
+        shape = tuple(self.frames.shape[:3])
         for key in MASK_KEYS[2:]:
             a = data.get(key)
+            if a is not None and shape[0] == 1 and a.ndim == 2 and a.shape == shape[1:]:
+                a = a[np.newaxis]  # one image's mask
             if a is not None and key != frames_key and tuple(a.shape[:3]) == shape and a.ndim in (3, 4):
                 log.info("%s: masks read from %r", self.path, key)
                 return a

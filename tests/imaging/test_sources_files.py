@@ -172,6 +172,16 @@ def test_npy_file_is_a_frame_stack_or_one_frame(tmp_path):
     with open_source(tmp_path / "one.npy", fps=0) as src:
         (only,) = list(src)
     np.testing.assert_array_equal(only.image, frames[2])
+    rgb = np.stack([frames[0], frames[1], frames[2]], axis=-1)  # (70, 70, 3): one colour image, not 70 frames
+    np.save(tmp_path / "rgb.npy", rgb)
+    mask = (frames[3] > 128).astype(np.uint8)
+    np.savez(tmp_path / "rgb.npz", image=rgb, mask=mask)
+    for name in ("rgb.npy", "rgb.npz"):
+        with open_source(tmp_path / name, fps=0) as src:
+            (only,) = list(src)
+        grey = 0.299 * frames[0] + 0.587 * frames[1] + 0.114 * frames[2]  # RGB order, as numpy tools keep it
+        assert np.abs(only.image.astype(float) - grey).max() <= 1.0, name
+    np.testing.assert_array_equal(only.truth.mask, mask)  # the image's own (H, W) mask
     np.save(tmp_path / "objects.npy", np.array([{"a": 1}], dtype=object), allow_pickle=True)
     with pytest.raises(SourceError):
         open_source(tmp_path / "objects.npy")

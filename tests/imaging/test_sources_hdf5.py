@@ -116,3 +116,13 @@ def test_bad_hdf5_files_are_source_errors(tmp_path):
     fake.write_bytes(b"MATLAB 7.3 MAT-file".ljust(116) + bytes(8) + b"\x00\x02IM" + bytes(400))
     with pytest.raises(SourceError, match="cannot read this HDF5 file"):
         open_source(fake)
+
+
+def test_one_colour_image_in_an_hdf5_file_is_one_frame(tmp_path):
+    rgb = (np.random.default_rng(4).random((60, 80, 3)) * 255).astype(np.uint8)
+    with h5py.File(tmp_path / "image.h5", "w") as f:
+        f.create_dataset("image", data=rgb)
+    with open_source(tmp_path / "image.h5", fps=0) as src:
+        (only,) = list(src)
+    grey = 0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
+    assert np.abs(only.meta["native_image"].astype(float) - grey).max() <= 1.0
