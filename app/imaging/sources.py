@@ -908,7 +908,8 @@ class NpzReader(FrameReader):
     (``images``, ``arr_0``, ...) or be the file's only image stack (logged), the masks
     ``mask`` or a name of :data:`MASK_KEYS` (``labels``, ``gt``, ``y``, ...) of the frames'
     shape; an ``.npy`` holds the frames alone (one frame if 2-D). Several candidate stacks and
-    no ``frames`` is refused rather than guessed. Masks are binarised by :func:`binarize_mask`.
+    no ``frames`` is refused rather than guessed. An (H, W, 3|4) array is one colour image.
+    Masks are binarised by :func:`binarize_mask`.
 
     Files written by ``venibot dataset simulate`` also carry ``volunteer`` (N,),
     ``condition`` (N,) and ``labeled`` (N,) bool: they go into ``Frame.meta``, and frames not
