@@ -43,6 +43,20 @@ def _region(x0: int, y0: int, x1: int, y1: int, delta_cm: tuple[float, float]) -
     return r
 
 
+def _encapsulate(ds: Dataset, frames: np.ndarray, syntax, image_format: str = "JPEG", **save) -> None:
+    """Give ``ds`` the frames compressed one by one by Pillow, as a scanner's codec would."""
+    from PIL import Image
+
+    encoded = []
+    for frame in frames:
+        buf = io.BytesIO()
+        Image.fromarray(frame).save(buf, format=image_format, **save)
+        encoded.append(buf.getvalue())
+    ds.PixelData = encapsulate(encoded)
+    ds["PixelData"].VR = "OB"
+    ds.file_meta.TransferSyntaxUID = syntax
+
+
 def _loop(n: int = 5, shape=(60, 80), seed: int = 0) -> np.ndarray:
     return (np.random.default_rng(seed).random((n, *shape)) * 255).astype(np.uint8)
 
@@ -99,19 +113,11 @@ def test_rle_loop_with_frame_time_vector_regions_and_masks_beside(tmp_path):
 
 
 def test_jpeg_colour_loop_as_scanners_export_it(tmp_path):
-    from PIL import Image
 
     frames = _loop(3, seed=2)
     rgb = np.repeat(frames[..., np.newaxis], 3, axis=-1)
     ds = _us(rgb, "RGB")
-    encoded = []
-    for frame in rgb:
-        buf = io.BytesIO()
-        Image.fromarray(frame).save(buf, format="JPEG", quality=95)
-        encoded.append(buf.getvalue())
-    ds.PixelData = encapsulate(encoded)
-    ds["PixelData"].VR = "OB"
-    ds.file_meta.TransferSyntaxUID = JPEGBaseline8Bit
+    _encapsulate(ds, rgb, JPEGBaseline8Bit, quality=95)
     ds.PhotometricInterpretation = "YBR_FULL_422"
     path = tmp_path / "colour.dcm"
     ds.save_as(path, enforce_file_format=True)
@@ -191,7 +197,6 @@ def test_bad_dicom_files_are_source_errors(tmp_path):
 def test_every_frame_matches_pydicoms_own_decoding(tmp_path, syntax):
     """The header is parsed once at open; each frame must still be the one pydicom decodes."""
     import pydicom
-    from PIL import Image
     from pydicom import uid
 
     frames = (_loop(6, seed=4).astype(np.uint16) * 16) if syntax == "ExplicitVRBigEndian" else _loop(6, seed=4)
@@ -200,23 +205,15 @@ def test_every_frame_matches_pydicoms_own_decoding(tmp_path, syntax):
         ds.compress(getattr(uid, syntax))
     elif syntax == "JPEGLSNearLossless":
         ds.compress(uid.JPEGLSNearLossless, jls_error=2)
-    elif syntax.startswith("JPEG"):  # frames encoded by Pillow, as a scanner's codec would
-        encoded = []
-        for frame in frames:
-            buf = io.BytesIO()
-            if syntax == "JPEGBaseline8Bit":
-                Image.fromarray(frame).save(buf, format="JPEG", quality=90)
-            else:
-                lossy = {"quality_mode": "rates", "quality_layers": [2]} if syntax == "JPEG2000" else {}
-                Image.fromarray(frame).save(buf, format="JPEG2000", no_jp2=True, irreversible=bool(lossy), **lossy)
-            encoded.append(buf.getvalue())
-        ds.PixelData = encapsulate(encoded)
-        ds["PixelData"].VR = "OB"
-        ds.file_meta.TransferSyntaxUID = getattr(uid, syntax)
-        if syntax != "JPEG2000Lossless":
-            ds.LossyImageCompression = "01"
+    elif syntax == "JPEGBaseline8Bit":
+        _encapsulate(ds, frames, uid.JPEGBaseline8Bit, quality=90)
+    elif syntax.startswith("JPEG2000"):
+        lossy = {"quality_mode": "rates", "quality_layers": [2]} if syntax == "JPEG2000" else {}
+        _encapsulate(ds, frames, getattr(uid, syntax), "JPEG2000", no_jp2=True, irreversible=bool(lossy), **lossy)
     else:
         ds.file_meta.TransferSyntaxUID = getattr(uid, syntax)
+    if syntax in ("JPEGBaseline8Bit", "JPEG2000", "JPEGLSNearLossless"):
+        ds.LossyImageCompression = "01"
     path = tmp_path / "loop.dcm"
     ds.save_as(path, enforce_file_format=True, little_endian=syntax != "ExplicitVRBigEndian",
                implicit_vr=syntax == "ImplicitVRLittleEndian")  # fmt: skip
