@@ -5,7 +5,10 @@ an OpenIGTLink server such as PLUS or 3D Slicer and delivers the IMAGE messages 
 device as frames: the device named in the URI, or else the first IMAGE device seen. It
 keeps the names of every device it has received (``devices_seen``, ``status().message``)
 and says plainly when images arrive only under other names. A dropped connection turns
-the state to CONNECTING and it reconnects with exponential backoff (bounded).
+the state to CONNECTING and it reconnects with exponential backoff (bounded). With
+``?mask_device=NAME`` (``Mask_Reference`` for this project's publisher), the label IMAGEs of that
+device become each frame's ground-truth mask, paired by message timestamp, so that ``venibot
+segment`` scores and ``venibot record`` keeps them.
 
 :class:`IgtlPublisher` serves (or connects to) OpenIGTLink clients such as 3D Slicer and
 publishes the frame as IMAGE ``Image_Reference``, the vein mask as a label IMAGE
@@ -68,6 +71,14 @@ class _ProtocolError(Exception):
 
 class _Stopped(Exception):
     """The source is closing."""
+
+
+#: Message timestamps of a frame and its mask this close are one instant, in s.
+PAIRING_TOLERANCE_S = 1e-3
+
+
+def _same_instant(a: float, b: float) -> bool:
+    return abs(a - b) <= PAIRING_TOLERANCE_S
 
 
 def parse_igtl_uri(uri: str) -> tuple[str, int, dict[str, str]]:
@@ -142,6 +153,13 @@ class IgtlSource(BaseSource):
         Frames kept for a slow reader; older ones are dropped (counted in the status).
     stall_timeout_s : float
         A message that stops arriving half-way for this long resets the link, in s.
+    mask_device : str, optional
+        Device whose IMAGE messages are label maps (non-zero = vein) of the frames: a frame and
+        the mask with the same message timestamp are paired (either may come first). A frame
+        waits for its mask at most ``mask_wait_s`` (or until the next frame), then goes on
+        without one.
+    mask_wait_s : float
+        Longest wait of a frame for its mask, in s.
 
     Notes
     -----
@@ -162,6 +180,8 @@ class IgtlSource(BaseSource):
         max_backoff_s: float = 5.0,
         queue_size: int = 32,
         stall_timeout_s: float = 5.0,
+        mask_device: str | None = None,
+        mask_wait_s: float = 0.2,
         uri: str | None = None,
     ):
         uri = uri or f"igtl://{host}:{port}" + (f"?device={device}" if device else "")
@@ -171,6 +191,7 @@ class IgtlSource(BaseSource):
             ("initial_backoff_s", initial_backoff_s),
             ("max_backoff_s", max_backoff_s),
             ("stall_timeout_s", stall_timeout_s),
+            ("mask_wait_s", mask_wait_s),
         ):
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
                 raise SourceError(f"{uri}: {name} must be a positive number of seconds, got {value!r}")
@@ -198,6 +219,13 @@ class IgtlSource(BaseSource):
         self._last_error = ""
         self._connects = 0
         self._mismatch_logged = False
+        self.mask_device = mask_device or None
+        if self.mask_device is not None and self.mask_device == self.device:
+            raise SourceError(f"{uri}: mask_device and device are both {self.device!r}; the masks need their own")
+        self.mask_wait_s = float(mask_wait_s)
+        self._pending: tuple[Frame, float] | None = None  # a frame waiting for its mask, and until when
+        self._masks: deque[tuple[float, np.ndarray]] = deque(maxlen=8)  # masks that came before their frame
+        self._paired = 0
 
     @classmethod
     def from_uri(cls, uri: str, **options: Any) -> IgtlSource:
@@ -205,9 +233,9 @@ class IgtlSource(BaseSource):
         host, port, query = parse_igtl_uri(uri)
         kwargs: dict[str, Any] = {}
         for key, value in query.items():
-            if key == "device":
-                kwargs["device"] = value or None
-            elif key in ("connect_timeout_s", "initial_backoff_s", "max_backoff_s", "stall_timeout_s"):
+            if key in ("device", "mask_device"):
+                kwargs[key] = value or None
+            elif key in ("connect_timeout_s", "initial_backoff_s", "max_backoff_s", "stall_timeout_s", "mask_wait_s"):
                 try:
                     kwargs[key] = float(value)
                 except ValueError:
@@ -219,8 +247,8 @@ class IgtlSource(BaseSource):
                     raise SourceError(f"{uri}: queue_size={value!r} is not an integer") from None
             else:
                 raise SourceError(
-                    f"{uri}: unknown option {key!r}; known: device, connect_timeout_s, initial_backoff_s, "
-                    "max_backoff_s, stall_timeout_s, queue_size"
+                    f"{uri}: unknown option {key!r}; known: device, mask_device, mask_wait_s, connect_timeout_s, "
+                    "initial_backoff_s, max_backoff_s, stall_timeout_s, queue_size"
                 )
         kwargs.update(options)
         return cls(host=host, port=port, uri=uri, **kwargs)
@@ -283,6 +311,8 @@ class IgtlSource(BaseSource):
             parts.append(f"device {self._active_device!r}" + ("" if self.device else " (first IMAGE device seen)"))
         else:
             parts.append("waiting for the first IMAGE device")
+        if self.mask_device is not None:
+            parts.append(f"masks from {self.mask_device!r}: {self._paired} of {self._received} frames paired")
         seen = self.devices_seen()
         if seen:
             listing = ", ".join(f"{name} [{'/'.join(sorted(types))}]" for name, types in seen.items())
@@ -306,6 +336,8 @@ class IgtlSource(BaseSource):
         self._stop.clear()
         self._first_attempt.clear()
         self._queue.clear()
+        self._pending = None
+        self._masks.clear()
         self._connected = False
         self._thread = threading.Thread(target=self._run, name=f"igtl-{self.host}:{self.port}", daemon=True)
         self._thread.start()
@@ -329,11 +361,51 @@ class IgtlSource(BaseSource):
             while not self._queue:
                 if self._state is SourceState.CLOSED:
                     raise SourceError(f"{self.uri}: source is closed")
-                remaining = deadline - time.monotonic()
+                now = time.monotonic()
+                if self._pending is not None and now >= self._pending[1]:
+                    self._release_pending()  # its mask did not come in time: on without one
+                    continue
+                remaining = deadline - now
                 if remaining <= 0:
                     raise SourceTimeoutError(self._no_frame_reason(timeout_s))
-                self._cond.wait(remaining)
+                self._cond.wait(min(remaining, self._pending[1] - now) if self._pending else remaining)
             return self._queue.popleft()
+
+    # -- frames and their masks (under self._lock) ---------------------------------------
+    def _enqueue(self, frame: Frame) -> None:
+        if len(self._queue) == self._queue.maxlen:
+            self._dropped_queue += 1
+        self._queue.append(frame)
+        self._cond.notify_all()
+
+    def _release_pending(self, mask: np.ndarray | None = None) -> None:
+        from dataclasses import replace
+
+        from app.imaging.source import GroundTruth
+        from app.imaging.sources import mask_centroid_px
+
+        frame, _ = self._pending
+        self._pending = None
+        if mask is not None:
+            meta = dict(frame.meta)
+            if "native_image" in meta and mask.shape != FRAME_SHAPE:
+                meta["native_mask"] = mask
+            small = self._normalizer.mask(mask)
+            frame = replace(frame, truth=GroundTruth(mask=small, centroid_px=mask_centroid_px(small)), meta=meta)
+            self._paired += 1
+        self._enqueue(frame)
+
+    def _on_mask(self, name: str, stamp: float, raw: np.ndarray) -> None:
+        try:
+            mask = self._normalizer.binary_mask(raw)
+        except SourceError as exc:
+            self._bad(f"mask IMAGE {name!r}: {exc}")
+            return
+        with self._lock:
+            if self._pending is not None and _same_instant(self._pending[0].meta["igtl_timestamp_s"], stamp):
+                self._release_pending(mask)
+            else:
+                self._masks.append((stamp, mask))
 
     def _no_frame_reason(self, timeout_s: float) -> str:
         head = f"{self.uri}: no frame within {timeout_s:g} s"
@@ -442,6 +514,15 @@ class IgtlSource(BaseSource):
         from pyigtl.messages import ImageMessage
 
         name = fields["device_name"]
+        if self.mask_device is not None and name == self.mask_device:
+            msg = ImageMessage()
+            try:
+                msg.unpack(fields, body)
+            except Exception as exc:  # noqa: BLE001 - as for frames below
+                self._bad(f"mask IMAGE {name!r} unreadable ({type(exc).__name__}: {exc})")
+                return
+            self._on_mask(name, float(fields["timestamp"]), msg.image)
+            return
         with self._lock:
             if self._active_device is None:
                 self._active_device = name
@@ -483,9 +564,16 @@ class IgtlSource(BaseSource):
                 meta["transforms"] = {k: v.copy() for k, v in self._transforms.items()}
             frame = Frame(image=image, timestamp_s=time.monotonic(), index=self._received, meta=meta)
             self._received += 1
-            if len(self._queue) == self._queue.maxlen:
-                self._dropped_queue += 1
-            self._queue.append(frame)
+            if self.mask_device is None:
+                self._enqueue(frame)
+                return
+            if self._pending is not None:  # the next frame came first: the one before goes on without a mask
+                self._release_pending()
+            self._pending = (frame, time.monotonic() + self.mask_wait_s)
+            early = next((m for t, m in self._masks if _same_instant(t, meta["igtl_timestamp_s"])), None)
+            if early is not None:  # its mask came first
+                self._masks.clear()
+                self._release_pending(early)
             self._cond.notify_all()
 
 

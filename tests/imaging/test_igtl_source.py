@@ -384,3 +384,52 @@ def test_header_v2_metadata_and_unknown_message_types():
         seen = src.devices_seen()
     np.testing.assert_array_equal(f.image, image(3))
     assert seen["Server"] == {"STATUS": 1} and seen["Note"] == {"STRING": 1}
+
+
+def _label(k: int) -> np.ndarray:
+    m = np.zeros((1, *FRAME_SHAPE), np.uint8)
+    m[0, 10 + 5 * k : 20 + 5 * k, 30:40] = 1
+    return m
+
+
+def test_mask_device_pairs_label_images_with_their_frames_by_timestamp():
+    port = free_port()
+    uri = f"igtl://127.0.0.1:{port}?device=Image_Reference&mask_device=Mask_Reference&mask_wait_s=0.3"
+    with plus_like_server(port) as server, make_source(uri) as src:
+        wait_connected(src, server)
+        t0 = time.time()
+        for k in range(4):
+            t = t0 + 0.04 * k
+            frame = pyigtl.ImageMessage(image(k)[np.newaxis], device_name="Image_Reference", timestamp=t)
+            label = pyigtl.ImageMessage(_label(k), device_name="Mask_Reference", timestamp=t)
+            if k == 2:
+                order = [frame]  # frame 2 comes without its mask
+            elif k == 1:
+                order = [label, frame]  # the mask may come first
+            else:
+                order = [frame, label]
+            for msg in order:
+                server.send_message(msg, wait=False)
+            time.sleep(0.05)
+        frames = [read_frame(src) for _ in range(4)]
+        status = src.status()
+    assert [f.index for f in frames] == [0, 1, 2, 3]
+    for k in (0, 1, 3):
+        np.testing.assert_array_equal(frames[k].image, image(k))
+        np.testing.assert_array_equal(frames[k].truth.mask, _label(k)[0])  # each frame its own mask
+    assert frames[2].truth is None  # no mask came: on without one, after the wait
+    assert "masks from 'Mask_Reference': 3 of 4 frames paired" in status.message
+    with pytest.raises(SourceError, match="both 'Image_Reference'"):
+        make_source(f"igtl://127.0.0.1:{port}?device=Image_Reference&mask_device=Image_Reference")
+
+
+def test_publisher_frames_and_masks_reach_our_source_as_truth():
+    with IgtlPublisher(port=0) as pub, IgtlSource(port=pub.port, mask_device=IgtlDevice.MASK) as src:
+        wait_connected(src)
+        assert pub.wait_for_clients(1, 5)
+        for k in range(5):
+            pub.publish(image=image(k), mask=_label(k)[0], timestamp_s=1000.0 + k)
+        frames = [read_frame(src) for _ in range(5)]
+    for k, f in enumerate(frames):
+        np.testing.assert_array_equal(f.image, image(k))
+        np.testing.assert_array_equal(f.truth.mask, _label(k)[0])
