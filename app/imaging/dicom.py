@@ -210,13 +210,14 @@ class DicomReader(FrameReader):
         if syntax is not None and syntax.is_deflated:  # pydicom inflated the whole file at open; decode from that
             return lambda index: pixels.pixel_array(self.ds, index=index)
         try:
-            elem = self.ds.get_item("PixelData")
+            elem = self.ds.get_item("PixelData", keep_deferred=True)  # not read: only where it lies
             offset = int(elem.value_tell)
             options = dict(pixels.as_pixel_options(self.ds), transfer_syntax_uid=syntax, pixel_keyword="PixelData")
             if not syntax.is_implicit_VR:
                 options["pixel_vr"] = str(elem.VR)
             decoder = pixels.get_decoder(syntax)
-        except Exception:  # noqa: BLE001 - any gap in the header means the general path
+        except Exception as exc:  # noqa: BLE001 - any gap in the header means the general path
+            log.debug("%s: frames decoded with the header parsed for each (%s: %s)", self.path, type(exc).__name__, exc)
             return reparse
         validated = False
 

@@ -343,3 +343,22 @@ def test_a_codec_without_a_decoder_here_is_said_at_open_with_what_to_install(tmp
     ds.save_as(tmp_path / "lossless.dcm", enforce_file_format=True)
     with pytest.raises(SourceError, match=r"(?s)frame 0 cannot be decoded.*pip install pylibjpeg pylibjpeg-libjpeg"):
         open_source(tmp_path / "lossless.dcm")
+
+
+def test_frames_after_the_first_are_decoded_without_parsing_the_header_again(tmp_path, monkeypatch):
+    from pydicom import pixels
+
+    frames = _loop(4, seed=9)
+    for name, ds in (("plain.dcm", _us(frames)), ("rle.dcm", _us(frames))):
+        if name == "rle.dcm":
+            ds.compress(RLELossless)
+        ds.save_as(tmp_path / name, enforce_file_format=True)
+        with open_source(tmp_path / name, fps=0) as src:
+
+            def parse_again(*args, **kwargs):
+                raise AssertionError("the file's header was parsed again for a frame")
+
+            monkeypatch.setattr(pixels, "pixel_array", parse_again)  # the per-frame path pydicom offers
+            got = [f.meta["native_image"] for f in src]
+            monkeypatch.undo()
+        np.testing.assert_array_equal(np.stack(got), frames)
