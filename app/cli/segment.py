@@ -132,76 +132,20 @@ class _Row:
         return cls(frame.index, frame.timestamp_s, None, None, 0.0, False, "invalid_input", 0.0, None)
 
 
-class _Scorer:
-    """Scores each frame that has a mask against it, on the grid the source read the frame in."""
+def _score(scores, position: int, frame, row: _Row) -> None:
+    """Score ``row`` against ``frame``'s mask, when it has one, on the grid the frame was read in."""
+    import numpy as np
 
-    def __init__(self) -> None:
-        self.rows: dict[int, tuple[bool, float, float]] = {}  # row -> (has_vein, dice, centroid error)
-        self.detected: dict[int, bool] = {}
-        self.groups: dict[int, str] = {}  # row -> volunteer (or the folder it lies in), when the source says
-
-    def add(self, position: int, frame, row: _Row) -> None:
-        import cv2
-        import numpy as np
-
-        from app.segmentation.metrics import score_frames
-
-        truth = getattr(frame, "truth", None)
-        if truth is None or truth.mask is None:
-            return
-        meta = frame.meta if isinstance(frame.meta, dict) else {}
-        pred = row.mask if row.mask is not None else np.zeros_like(truth.mask)
-        true = meta.get("native_mask", truth.mask) if row.mask is not None else truth.mask
-        if true.shape != pred.shape:  # a mask file of another size than its frame
-            true = cv2.resize(true.astype(np.uint8), (pred.shape[1], pred.shape[0]), interpolation=cv2.INTER_NEAREST)
-        c = np.array([row.centroid_px if row.centroid_px is not None else (np.nan, np.nan)], np.float64)
-        s = score_frames(pred[None], true[None], pred_centroids_px=c)
-        found = bool(s.detected[0])
-        err = float(s.centroid_error_px[0]) if found else float("nan")
-        self.rows[position] = (bool(s.has_vein[0]), float(s.dice[0]), err)
-        self.detected[position] = found
-        if meta.get("volunteer") is not None:
-            self.groups[position] = str(meta["volunteer"])
-
-    def arrays(self, n: int) -> dict:
-        import numpy as np
-
-        if not self.rows:
-            return {}
-        out = {"scored": np.zeros(n, bool), "has_vein": np.zeros(n, bool), "dice": np.full(n, np.nan),
-               "centroid_error_px": np.full(n, np.nan)}  # fmt: skip
-        for i, (vein, d, e) in self.rows.items():
-            out["scored"][i], out["has_vein"][i], out["dice"][i], out["centroid_error_px"][i] = True, vein, d, e
-        return out
-
-    def summary(self, positions: list[int] | None = None, per_volunteer: bool = True) -> dict:
-        import numpy as np
-
-        keys = list(self.rows) if positions is None else positions
-        vein = np.array([self.rows[k][0] for k in keys], bool)
-        found = np.array([self.detected[k] for k in keys], bool)
-        dice = np.array([self.rows[k][1] for k in keys], float)
-        err = np.array([self.rows[k][2] for k in keys], float)
-        n_vein, n_free = int(vein.sum()), int((~vein).sum())
-
-        def stat(x):
-            x = x[np.isfinite(x)]
-            return {"mean": float(x.mean()) if x.size else None, "std": float(x.std()) if x.size else None,
-                    "n": int(x.size)}  # fmt: skip
-
-        by_volunteer = {}
-        if per_volunteer and self.groups:
-            names = sorted(set(self.groups.values()), key=lambda g: (len(g), g))
-            by_volunteer = {"per_volunteer": {g: self.summary([k for k in keys if self.groups.get(k) == g], False)
-                                              for g in names}}  # fmt: skip
-        return {
-            "frames_scored": len(keys), "vein_frames": n_vein, "vein_free_frames": n_free,
-            "dice": stat(dice[vein]), "centroid_error_detected_px": stat(err[vein & found]),
-            "failures": int((vein & ~found).sum()), "failure_rate": (vein & ~found).sum() / n_vein if n_vein else None,
-            "false_positives": int((~vein & found).sum()),
-            "false_positive_rate": (~vein & found).sum() / n_free if n_free else None,
-            **by_volunteer,
-        }  # fmt: skip
+    truth = getattr(frame, "truth", None)
+    if truth is None or truth.mask is None:
+        return
+    meta = frame.meta if isinstance(frame.meta, dict) else {}
+    if row.mask is None:  # a frame the source could not read: no vein found
+        pred, true = np.zeros_like(truth.mask), truth.mask
+    else:
+        pred, true = row.mask, meta.get("native_mask", truth.mask)
+    group = None if meta.get("volunteer") is None else str(meta["volunteer"])
+    scores.add(position, pred, true, row.centroid_px, group)
 
 
 def _score_line(s: dict) -> str:
@@ -350,8 +294,10 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.report is not None and args.report.suffix.lower() != ".json":
         raise ConfigError(f"--report must end in .json, got {args.report}")
+    from app.segmentation.metrics import RunningScores
+
     rows: list[_Row] = []
-    scorer = _Scorer()
+    scores = RunningScores()
     error: BaseException | None = None
     with source:
         total = args.frames
@@ -370,12 +316,12 @@ def run(args: argparse.Namespace) -> int:
                 meta = frame.meta if isinstance(frame.meta, dict) else {}
                 if meta.get("doubtful"):
                     row = _Row.doubtful(frame)
-                    scorer.add(len(rows), frame, row)  # a frame it could not read is scored as no vein found
+                    _score(scores, len(rows), frame, row)  # a frame it could not read: no vein found
                     rows.append(row)
                 else:
                     shape = meta.get("original_shape", result.mask.shape)
                     row = _Row.of(frame, result, tuple(shape))
-                    scorer.add(len(rows), frame, row)  # on the grid the mask came on (a DICOM's crop)
+                    _score(scores, len(rows), frame, row)  # on the grid the mask came on (a DICOM's crop)
                     if "crop_px" in meta:  # a frame cut from a larger one (a scanner's DICOM): back onto it
                         row = row.uncropped(tuple(meta["crop_px"]), tuple(meta["uncropped_shape"]))
                     rows.append(row)
@@ -386,13 +332,14 @@ def run(args: argparse.Namespace) -> int:
             bar.close()
     if not rows and error is None:
         raise SegmentationError(f"{args.source} delivered no frames; nothing written")
-    _save(args.output, rows, segmenter.backend.value, segmenter.weights_path, scorer.arrays(len(rows)))
+    _save(args.output, rows, segmenter.backend.value, segmenter.weights_path,
+          scores.arrays(len(rows)) if len(scores) else None)  # fmt: skip
     n = len(rows)
     accepted = sum(r.accepted for r in rows)
     found = sum(r.centroid_px is not None for r in rows)
     print(f"segment: {n} frames -> {args.output} (vein found {found}, accepted {accepted})", file=sys.stderr)
-    if scorer.rows:
-        summary = scorer.summary()
+    if len(scores):
+        summary = scores.summary()
         print(_score_line(summary), file=sys.stderr)
         if args.report is not None:
             _write_report(args.report, {"source": args.source, "output": str(args.output),

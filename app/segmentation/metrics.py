@@ -315,3 +315,102 @@ def evaluate(
         "false_positive_rate": Stat.of([s.false_positive_rate for s in per_group.values()]),
     }
     return Evaluation(overall=summarize(frames), per_group=per_group, across_groups=across, frames=frames)
+
+
+# --------------------------------------------------------------------------- one frame at a time
+@dataclass(frozen=True, slots=True)
+class FrameScore:
+    """One frame scored against its mask (:class:`RunningScores`).
+
+    ``dice`` is NaN on a vein-free frame and 0 on a miss; ``centroid_error_px`` is NaN unless a
+    vein was found on a vein frame (a distance in the pixels of the grid it was scored on).
+    """
+
+    has_vein: bool
+    detected: bool
+    dice: float
+    centroid_error_px: float
+    group: str | None = None
+
+
+class RunningScores:
+    """Scores of a stream of frames against their masks, added one frame at a time.
+
+    For tools that see frames as they come and cannot hold every mask (``venibot segment`` on
+    a long file, a view beside a live source with truth): each frame is scored when it is
+    added, on the grid of its prediction (the truth is resized there, nearest-neighbour, when it
+    differs), and only its scores are kept. Keys are the caller's (row numbers in a file).
+    """
+
+    def __init__(self) -> None:
+        self.scores: dict[int, FrameScore] = {}
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+    def add(
+        self,
+        key: int,
+        pred_mask: np.ndarray,
+        true_mask: np.ndarray,
+        pred_centroid_px: tuple[float, float] | None = None,
+        group: str | None = None,
+    ) -> FrameScore:
+        """Score one frame; ``pred_centroid_px`` defaults to the predicted mask's mean pixel."""
+        pred, true = np.asarray(pred_mask), np.asarray(true_mask)
+        if pred.ndim != 2 or true.ndim != 2:
+            raise SegmentationError(f"one frame's masks must be 2-D, got {pred.shape} and {true.shape}")
+        if true.shape != pred.shape:
+            import cv2
+
+            true = cv2.resize((true > 0).astype(np.uint8), (pred.shape[1], pred.shape[0]),
+                              interpolation=cv2.INTER_NEAREST)  # fmt: skip
+        c = None if pred_centroid_px is None else np.array([pred_centroid_px], np.float64)
+        s = score_frames(pred[None], true[None], pred_centroids_px=c)
+        found = bool(s.detected[0])
+        score = FrameScore(bool(s.has_vein[0]), found, float(s.dice[0]),
+                           float(s.centroid_error_px[0]) if found else math.nan, group)  # fmt: skip
+        self.scores[key] = score
+        return score
+
+    def arrays(self, n: int) -> dict[str, np.ndarray]:
+        """Per-row arrays over rows ``0 .. n-1``: ``scored``, ``has_vein``, ``dice``, ``centroid_error_px``."""
+        out = {"scored": np.zeros(n, bool), "has_vein": np.zeros(n, bool), "dice": np.full(n, np.nan),
+               "centroid_error_px": np.full(n, np.nan)}  # fmt: skip
+        for key, s in self.scores.items():
+            if 0 <= key < n:
+                out["scored"][key], out["has_vein"][key] = True, s.has_vein
+                out["dice"][key], out["centroid_error_px"][key] = s.dice, s.centroid_error_px
+        return out
+
+    def summary(self, keys: Sequence[int] | None = None, per_group: bool = True) -> dict:
+        """JSON-ready summary: DSC over vein frames (a miss scores 0), centroid error over found vein
+        frames, failures and false positives with their rates, and one such summary per group."""
+        keys = list(self.scores) if keys is None else list(keys)
+        picked = [self.scores[k] for k in keys]
+        vein = np.array([s.has_vein for s in picked], bool)
+        found = np.array([s.detected for s in picked], bool)
+        dice = np.array([s.dice for s in picked], float)
+        err = np.array([s.centroid_error_px for s in picked], float)
+        n_vein, n_free = int(vein.sum()), int((~vein).sum())
+
+        def stat(x: np.ndarray) -> dict:
+            x = x[np.isfinite(x)]
+            return {"mean": float(x.mean()) if x.size else None, "std": float(x.std()) if x.size else None,
+                    "n": int(x.size)}  # fmt: skip
+
+        out = {
+            "frames_scored": len(keys), "vein_frames": n_vein, "vein_free_frames": n_free,
+            "dice": stat(dice[vein]), "centroid_error_detected_px": stat(err[vein & found]),
+            "failures": int((vein & ~found).sum()),
+            "failure_rate": float((vein & ~found).sum() / n_vein) if n_vein else None,
+            "false_positives": int((~vein & found).sum()),
+            "false_positive_rate": float((~vein & found).sum() / n_free) if n_free else None,
+        }  # fmt: skip
+        groups = {self.scores[k].group for k in keys} - {None}
+        if per_group and groups:
+            out["per_volunteer"] = {
+                g: self.summary([k for k in keys if self.scores[k].group == g], per_group=False)
+                for g in sorted(groups, key=lambda g: (len(g), g))
+            }
+        return out

@@ -113,3 +113,39 @@ def test_dice_properties(seed):
         assert ev.overall.failure_rate == (0.0 if a.any() else 1.0)
     else:
         assert ev.overall.false_positive_rate == (1.0 if a.any() else 0.0)
+
+
+def test_running_scores_agree_with_the_batch_evaluation():
+    from app.segmentation.metrics import RunningScores, evaluate
+
+    rng = np.random.default_rng(5)
+    n = 40
+    truth = np.zeros((n, 32, 32), np.uint8)
+    pred = np.zeros_like(truth)
+    for i in range(n):
+        if i % 5:  # every fifth frame is vein-free
+            y, x = rng.integers(4, 24, 2)
+            truth[i, y : y + 6, x : x + 6] = 1
+        if i % 7:  # some misses, some false positives
+            y, x = rng.integers(4, 24, 2)
+            pred[i, y : y + 5, x : x + 7] = 1
+    groups = [f"v{i % 3}" for i in range(n)]
+    batch = evaluate(pred, truth, groups=groups)
+    running = RunningScores()
+    for i in range(n):
+        running.add(i, pred[i], truth[i], group=groups[i])
+    s = running.summary()
+    o = batch.overall
+    assert s["dice"]["mean"] == pytest.approx(o.dice.mean)
+    assert s["centroid_error_detected_px"]["mean"] == pytest.approx(o.centroid_error_detected_px.mean)
+    assert s["failure_rate"] == pytest.approx(o.failure_rate) and s["false_positive_rate"] == pytest.approx(
+        o.false_positive_rate
+    )
+    for g, summary in batch.per_group.items():
+        assert s["per_volunteer"][g]["dice"]["mean"] == pytest.approx(summary.dice.mean)
+        assert s["per_volunteer"][g]["failures"] == round(summary.failure_rate * summary.n_vein_frames)
+    a = running.arrays(n + 2)  # rows past the scored ones stay unscored
+    assert a["scored"].sum() == n and not a["scored"][n:].any()
+    np.testing.assert_allclose(a["dice"][:n], batch.frames.dice, equal_nan=True)
+    big = np.kron(truth[1], np.ones((2, 2), np.uint8))  # truth on another grid is resized to the prediction's
+    assert running.add(99, big, truth[1]).dice == pytest.approx(1.0)
