@@ -35,7 +35,7 @@ from __future__ import annotations
 import contextlib
 import datetime
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -304,13 +304,15 @@ def _moment(ds: Any, date_name: str, time_name: str, datetime_name: str) -> date
     return None
 
 
+def iter_dicom_files(folder: Path) -> Iterator[Path]:
+    """DICOM files under ``folder`` (``.dcm`` names, or no suffix with the marker), as found."""
+    return (p for p in folder.rglob("*") if p.is_file() and not p.name.startswith(".")
+            and (p.suffix.lower() in DICOM_EXTENSIONS or (not p.suffix and is_dicom(p))))  # fmt: skip
+
+
 def dicom_files_in(folder: Path) -> list[Path]:
-    """DICOM files under ``folder`` (``.dcm`` names, or no suffix with the marker), natural order."""
-    return sorted(
-        (p for p in folder.rglob("*") if p.is_file() and not p.name.startswith(".")
-         and (p.suffix.lower() in DICOM_EXTENSIONS or (not p.suffix and is_dicom(p)))),
-        key=lambda p: natural_key(str(p.relative_to(folder))),
-    )  # fmt: skip
+    """DICOM files under ``folder``, in natural order."""
+    return sorted(iter_dicom_files(folder), key=lambda p: natural_key(str(p.relative_to(folder))))
 
 
 def series_files(folder: Path) -> tuple[list[Path], np.ndarray | None]:

@@ -1143,19 +1143,20 @@ def is_mask_name(p: Path) -> bool:
     return False
 
 
+def _iter_folder_images(path: Path) -> Iterator[Path]:
+    return (
+        p
+        for p in path.rglob("*")
+        if p.is_file()
+        and p.suffix.lower() in IMAGE_EXTENSIONS
+        and not MASK_DIRS.intersection(part.lower() for part in p.relative_to(path).parts[:-1])
+        and not is_mask_name(p)
+    )
+
+
 def folder_images(path: Path) -> list[Path]:
     """The frame images under folder ``path`` (not masks, not mask folders), in natural order."""
-    return sorted(
-        (
-            p
-            for p in path.rglob("*")
-            if p.is_file()
-            and p.suffix.lower() in IMAGE_EXTENSIONS
-            and not MASK_DIRS.intersection(part.lower() for part in p.relative_to(path).parts[:-1])
-            and not is_mask_name(p)
-        ),
-        key=lambda p: natural_key(str(p.relative_to(path))),
-    )
+    return sorted(_iter_folder_images(path), key=lambda p: natural_key(str(p.relative_to(path))))
 
 
 class FolderReader(FrameReader):
@@ -1553,9 +1554,9 @@ _KNOWN_SUFFIXES = frozenset({".npz", ".npy", ".mat", *VIDEO_EXTENSIONS, *IMAGE_E
 
 
 def _has_dicom(folder: Path) -> bool:
-    from app.imaging.dicom import dicom_files_in
+    from app.imaging.dicom import iter_dicom_files
 
-    return bool(dicom_files_in(folder))
+    return next(iter_dicom_files(folder), None) is not None
 
 
 def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
@@ -1567,7 +1568,10 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     is_mat = suffix == ".mat"
     is_dcm = path.is_file() and (suffix in DICOM_EXTENSIONS or (suffix not in _KNOWN_SUFFIXES and is_dicom(path)))
     # a folder of DICOM images and no other images: one series (app.imaging.dicom.DicomSeriesReader)
-    is_dcm = is_dcm or (path.is_dir() and not is_recording(path) and not folder_images(path) and _has_dicom(path))
+    # (the first image found ends the look: the folder is then read in full once, when opened)
+    is_dcm = is_dcm or (
+        path.is_dir() and not is_recording(path) and next(_iter_folder_images(path), None) is None and _has_dicom(path)
+    )
     layout = options.pop("layout", None) if is_mat else None  # app.imaging.matfile
     crop = options.pop("crop", None) if is_dcm else None  # app.imaging.dicom
     unknown = set(options) - replay_keys
