@@ -273,6 +273,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--frames must be >= 1, got {args.frames}")
     if args.output.suffix.lower() != ".npz":
         raise ConfigError(f"--output must end in .npz, got {args.output}")
+    if args.report is not None and args.report.suffix.lower() != ".json":
+        raise ConfigError(f"--report must end in .json, got {args.report}")
     if args.timeout <= 0:
         raise ConfigError(f"--timeout must be > 0 s, got {args.timeout}")
     # Create (not open) the source first: a bad URI fails before the model is built.
@@ -292,8 +294,6 @@ def run(args: argparse.Namespace) -> int:
         f"segment: weights {segmenter.weights_path} ({segmenter.role}), back-end {segmenter.backend.value}",
         file=sys.stderr,
     )
-    if args.report is not None and args.report.suffix.lower() != ".json":
-        raise ConfigError(f"--report must end in .json, got {args.report}")
     from app.segmentation.metrics import RunningScores
 
     rows: list[_Row] = []
