@@ -45,7 +45,7 @@ from app.imaging.hdf5 import HDF5_EXTENSIONS
 from app.imaging.intensity import IntensityMap
 from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
 from app.imaging.source import FRAME_SHAPE
-from app.imaging.sources import MASK_SUFFIXES, SEQUENCE_EXTENSIONS, binarize_mask, is_mask_name
+from app.imaging.sources import SEQUENCE_EXTENSIONS, binarize_mask, mask_base
 
 log = logging.getLogger(__name__)
 
@@ -451,13 +451,6 @@ def _read_image(path: Path, mask: bool, intensity: IntensityMap | None = None) -
     return data
 
 
-def _mask_base(path: Path) -> str:
-    """The frame name a mask file belongs to: ``a`` for ``a_mask.png`` (or ``a_gt.png``, ...)."""
-    stem = path.stem
-    end = next(e for e in MASK_SUFFIXES if stem.lower().endswith(e))
-    return stem[: -len(end)]
-
-
 def scan_folder(root: str | os.PathLike) -> list[tuple[str, Path, Path | None]]:
     """``(volunteer, frame.png, mask.png | None)`` for every frame under ``root/VOLUNTEER/``.
 
@@ -473,8 +466,9 @@ def scan_folder(root: str | os.PathLike) -> list[tuple[str, Path, Path | None]]:
     kinds = IMPORT_EXTENSIONS + STACK_EXTENSIONS
     for vdir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
         images = sorted(p for p in vdir.iterdir() if p.is_file() and (p.suffix.lower() in kinds or _is_bare_dicom(p)))
-        frames = [p for p in images if not is_mask_name(p)]
-        masks = {_mask_base(p): p for p in images if is_mask_name(p)}  # NAME_mask.png, or NAME_gt.png beside NAME
+        bases = {p: mask_base(p) for p in images}  # NAME_mask.png, or NAME_gt.png beside NAME
+        frames = [p for p in images if bases[p] is None]
+        masks = {base: p for p, base in bases.items() if base is not None}
         names = {p.stem for p in frames}
         orphans = sorted(set(masks) - names)
         if orphans:

@@ -381,17 +381,11 @@ class IgtlSource(BaseSource):
     def _release_pending(self, mask: np.ndarray | None = None) -> None:
         from dataclasses import replace
 
-        from app.imaging.source import GroundTruth
-        from app.imaging.sources import mask_centroid_px
-
         frame, _ = self._pending
         self._pending = None
         if mask is not None:
             meta = dict(frame.meta)
-            if "native_image" in meta and mask.shape != FRAME_SHAPE:
-                meta["native_mask"] = mask
-            small = self._normalizer.mask(mask)
-            frame = replace(frame, truth=GroundTruth(mask=small, centroid_px=mask_centroid_px(small)), meta=meta)
+            frame = replace(frame, truth=self._normalizer.truth(mask, meta), meta=meta)
             self._paired += 1
         self._enqueue(frame)
 

@@ -259,6 +259,15 @@ class ImageNormalizer:
             raise SourceError(f"{self.uri}: cannot read a mask of shape {np.asarray(array).shape}")
         return binarize_mask(m)
 
+    def truth(self, array: Any, meta: dict) -> GroundTruth:
+        """A frame's ground truth from its mask as read; the mask at the frame's own size goes
+        into ``meta["native_mask"]`` beside ``native_image`` (for scoring at the file's size)."""
+        native = self.binary_mask(array)
+        mask = self.mask(native)
+        if native.shape != FRAME_SHAPE and "native_image" in meta:
+            meta["native_mask"] = native
+        return GroundTruth(mask=mask, centroid_px=mask_centroid_px(mask))
+
     def mask(self, array: Any) -> np.ndarray:
         """Normalise a mask to (70, 70) uint8 in {0, 1} (nearest-neighbour resize)."""
         m = self.binary_mask(array)
@@ -820,11 +829,7 @@ class ReplaySource(BaseSource):
                     self._steps -= 1
                 truth = item.truth
                 if truth is None and item.mask is not None:
-                    native = self._normalizer.binary_mask(item.mask)
-                    mask = self._normalizer.mask(native)
-                    truth = GroundTruth(mask=mask, centroid_px=mask_centroid_px(mask))
-                    if native.shape != FRAME_SHAPE and "native_image" in notes:
-                        notes["native_mask"] = native  # beside native_image, for scoring at the file's size
+                    truth = self._normalizer.truth(item.mask, notes)
                 ts = (item.timestamp_s if item.timestamp_s is not None else index / self._file_fps()) + (
                     self._loop_offset_s
                 )
@@ -962,16 +967,16 @@ class NpzReader(FrameReader):
     def _masks(self, data: Mapping[str, np.ndarray], frames_key: str) -> np.ndarray | None:
         """``masks`` or ``mask`` (checked against the frames later), else another name of
         :data:`MASK_KEYS` whose array is (N, H, W) like the frames (logged)."""
-        for key in ("masks", "mask"):
-            if key in data:
-                m = data[key]
-                return m[np.newaxis] if m.ndim == 2 and len(self.frames) == 1 else m  # one image's mask
         shape = tuple(self.frames.shape[:3])
-        for key in MASK_KEYS[2:]:
+        for key in MASK_KEYS:
             a = data.get(key)
-            if a is not None and shape[0] == 1 and a.ndim == 2 and a.shape == shape[1:]:
+            if a is None or key == frames_key:
+                continue
+            if shape[0] == 1 and a.ndim == 2:
                 a = a[np.newaxis]  # one image's mask
-            if a is not None and key != frames_key and tuple(a.shape[:3]) == shape and a.ndim in (3, 4):
+            if key in ("masks", "mask"):
+                return a
+            if tuple(a.shape[:3]) == shape and a.ndim in (3, 4):
                 log.info("%s: masks read from %r", self.path, key)
                 return a
         return None
@@ -1130,17 +1135,23 @@ def _other_sources_in(folder: Path, limit: int = 3) -> list[str]:
 MASK_SUFFIXES = ("_mask", "_label", "_labels", "_gt", "_seg", "_segmentation", "_annotation")
 
 
-def is_mask_name(p: Path) -> bool:
-    """``p`` is a mask by its name: ``_mask``, or another :data:`MASK_SUFFIXES` ending beside its frame."""
+def mask_base(p: Path) -> str | None:
+    """The frame name mask file ``p`` belongs to (``a`` for ``a_mask.png``, or for ``a_gt.png``
+    beside ``a.png``: the other :data:`MASK_SUFFIXES` count only beside their frame), else None."""
     stem = p.stem
     if stem.endswith("_mask"):
-        return True
+        return stem[: -len("_mask")]
     for end in MASK_SUFFIXES[1:]:
         if stem.lower().endswith(end) and len(stem) > len(end):
             base = stem[: -len(end)]
             if any(p.with_name(base + ext).is_file() for ext in (p.suffix, *sorted(IMAGE_EXTENSIONS))):
-                return True
-    return False
+                return base
+    return None
+
+
+def is_mask_name(p: Path) -> bool:
+    """``p`` is a mask by its name (see :func:`mask_base`)."""
+    return mask_base(p) is not None
 
 
 def _iter_folder_images(path: Path) -> Iterator[Path]:
