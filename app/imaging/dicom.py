@@ -3,8 +3,9 @@
 An Ultrasound (Multi-frame) Image file holds one frame or a loop of frames, grey
 (``MONOCHROME2``, ``MONOCHROME1``) or colour (``RGB``, ``YBR_FULL``, ``YBR_FULL_422``,
 ``PALETTE COLOR``), uncompressed or compressed: RLE, baseline JPEG and JPEG 2000 (through
-Pillow), JPEG-LS (through pyjpegls). Lossless and 12-bit JPEG (processes 2/4 and 14) need a
-further plugin for pydicom (``pip install pylibjpeg pylibjpeg-libjpeg``, or ``python-gdcm``).
+Pillow), JPEG-LS (through pyjpegls), lossless JPEG (process 14, 8 to 16 bits, through GDCM).
+12-bit lossy JPEG (process 4), rare in ultrasound, needs pydicom's libjpeg plugin
+(``pip install pylibjpeg pylibjpeg-libjpeg``; GPL-3, so not a dependency of this project).
 Frames are decoded one at a time, so a long loop is never held whole; the header is parsed once.
 
 - **Pace**: ``FrameTimeVector`` (ms between frames), else ``FrameTime`` (ms), else
@@ -244,8 +245,8 @@ class DicomReader(FrameReader):
         except Exception as exc:  # noqa: BLE001 - decoders raise many types; all mean this frame is unreadable
             raise SourceError(
                 f"{self.path}: frame {index} cannot be decoded ({type(exc).__name__}: {exc}); the file may be "
-                "truncated, or compressed with a codec pydicom has no decoder for here: lossless or 12-bit JPEG "
-                "needs pip install pylibjpeg pylibjpeg-libjpeg (or python-gdcm)"
+                "truncated, or compressed with a codec pydicom has no decoder for here: 12-bit lossy JPEG "
+                "(process 4) needs pip install pylibjpeg pylibjpeg-libjpeg, lossless JPEG pip install python-gdcm"
             ) from None
         image = self._to_display(image)
         ts = None

@@ -57,6 +57,32 @@ def _encapsulate(ds: Dataset, frames: np.ndarray, syntax, image_format: str = "J
     ds.file_meta.TransferSyntaxUID = syntax
 
 
+def _gdcm_transcode(ds: Dataset, path, syntax: str, lossy: bool = False) -> None:
+    """Save ``ds`` at ``path`` in the transfer syntax ``syntax`` (a GDCM name), encoded by GDCM."""
+    import gdcm
+
+    raw = path.with_name(path.stem + "_raw.dcm")
+    ds.save_as(raw, enforce_file_format=True)
+    reader = gdcm.ImageReader()
+    reader.SetFileName(str(raw))
+    assert reader.Read()
+    change = gdcm.ImageChangeTransferSyntax()
+    change.SetTransferSyntax(gdcm.TransferSyntax(getattr(gdcm.TransferSyntax, syntax)))
+    change.SetInput(reader.GetImage())
+    if lossy:
+        codec = gdcm.JPEGCodec()
+        codec.SetLossless(False)
+        codec.SetQuality(90)
+        change.SetUserCodec(codec)
+    assert change.Change()
+    writer = gdcm.ImageWriter()
+    writer.SetFileName(str(path))
+    writer.SetFile(reader.GetFile())
+    writer.SetImage(change.GetOutput())
+    assert writer.Write()
+    raw.unlink()
+
+
 def _loop(n: int = 5, shape=(60, 80), seed: int = 0) -> np.ndarray:
     return (np.random.default_rng(seed).random((n, *shape)) * 255).astype(np.uint8)
 
@@ -192,6 +218,9 @@ def test_bad_dicom_files_are_source_errors(tmp_path):
         "JPEGLSNearLossless",
         "JPEG2000Lossless",
         "JPEG2000",
+        "JPEGLosslessSV1",
+        "JPEGLossless",
+        "JPEGLosslessSV1_12bit",
     ],
 )
 def test_every_frame_matches_pydicoms_own_decoding(tmp_path, syntax):
@@ -199,9 +228,17 @@ def test_every_frame_matches_pydicoms_own_decoding(tmp_path, syntax):
     import pydicom
     from pydicom import uid
 
-    frames = (_loop(6, seed=4).astype(np.uint16) * 16) if syntax == "ExplicitVRBigEndian" else _loop(6, seed=4)
+    frames = _loop(6, seed=4)
+    if syntax == "ExplicitVRBigEndian":
+        frames = frames.astype(np.uint16) * 16
+    elif syntax == "JPEGLosslessSV1_12bit":  # every one of the 12 bits in use
+        frames = frames.astype(np.uint16) * 16 + np.random.default_rng(5).integers(0, 16, frames.shape, np.uint16)
     ds = _us(frames, bits=12 if frames.dtype == np.uint16 else 8)
-    if syntax in ("RLELossless", "JPEGLSLossless"):  # encoded by pydicom (JPEG-LS through pyjpegls)
+    path = tmp_path / "loop.dcm"
+    if syntax.startswith("JPEGLossless"):  # encoded by GDCM (process 14), as some scanners export
+        gdcm_name = "JPEGLosslessProcess14_1" if syntax.startswith("JPEGLosslessSV1") else "JPEGLosslessProcess14"
+        _gdcm_transcode(ds, path, gdcm_name)
+    elif syntax in ("RLELossless", "JPEGLSLossless"):  # encoded by pydicom (JPEG-LS through pyjpegls)
         ds.compress(getattr(uid, syntax))
     elif syntax == "JPEGLSNearLossless":
         ds.compress(uid.JPEGLSNearLossless, jls_error=2)
@@ -214,10 +251,14 @@ def test_every_frame_matches_pydicoms_own_decoding(tmp_path, syntax):
         ds.file_meta.TransferSyntaxUID = getattr(uid, syntax)
     if syntax in ("JPEGBaseline8Bit", "JPEG2000", "JPEGLSNearLossless"):
         ds.LossyImageCompression = "01"
-    path = tmp_path / "loop.dcm"
-    ds.save_as(path, enforce_file_format=True, little_endian=syntax != "ExplicitVRBigEndian",
-               implicit_vr=syntax == "ImplicitVRLittleEndian")  # fmt: skip
+    if not path.exists():
+        ds.save_as(path, enforce_file_format=True, little_endian=syntax != "ExplicitVRBigEndian",
+                   implicit_vr=syntax == "ImplicitVRLittleEndian")  # fmt: skip
+    assert pydicom.dcmread(path).file_meta.TransferSyntaxUID == getattr(uid, syntax.removesuffix("_12bit"))
     expected = pydicom.dcmread(path).pixel_array
+    if syntax == "JPEGLosslessSV1_12bit":  # lossless at 12 bits; the source scales to 8 bits (full scale 4095)
+        np.testing.assert_array_equal(expected, frames)
+        expected = frames = np.rint(frames * (255.0 / 4095.0)).astype(np.uint8)
     with open_source(f"{path}?fps=0&loop=1") as src:
         got = [src.read(timeout_s=5.0).meta["native_image"] for _ in range(9)]  # wraps round: frame 0 again
     for k, image in enumerate(got):
@@ -334,25 +375,24 @@ def test_folders_that_are_not_one_series_are_refused_naming_what_they_hold(tmp_p
 
 
 def test_a_codec_without_a_decoder_here_is_said_at_open_with_what_to_install(tmp_path):
-    from pydicom import uid
-
-    ds = _us(_loop(2, seed=8))
-    ds.PixelData = encapsulate([b"\xff\xd8\xff\xc3" + bytes(64)] * 2)  # JPEG lossless (process 14) frames
-    ds["PixelData"].VR = "OB"
-    ds.file_meta.TransferSyntaxUID = uid.JPEGLosslessSV1
-    ds.save_as(tmp_path / "lossless.dcm", enforce_file_format=True)
-    with pytest.raises(SourceError, match=r"(?s)frame 0 cannot be decoded.*pip install pylibjpeg pylibjpeg-libjpeg"):
-        open_source(tmp_path / "lossless.dcm")
+    """12-bit lossy JPEG (process 4): GDCM writes it, but neither pydicom plugin here decodes it."""
+    frames = _loop(2, seed=8).astype(np.uint16) * 16
+    _gdcm_transcode(_us(frames, bits=12), tmp_path / "x12.dcm", "JPEGExtendedProcess2_4", lossy=True)
+    with pytest.raises(SourceError, match=r"(?s)frame 0 cannot be decoded.*12-bit lossy JPEG.*pylibjpeg-libjpeg"):
+        open_source(tmp_path / "x12.dcm")
 
 
 def test_frames_after_the_first_are_decoded_without_parsing_the_header_again(tmp_path, monkeypatch):
     from pydicom import pixels
 
     frames = _loop(4, seed=9)
-    for name, ds in (("plain.dcm", _us(frames)), ("rle.dcm", _us(frames))):
+    for name, ds in (("plain.dcm", _us(frames)), ("rle.dcm", _us(frames)), ("lossless.dcm", _us(frames))):
         if name == "rle.dcm":
             ds.compress(RLELossless)
-        ds.save_as(tmp_path / name, enforce_file_format=True)
+        if name == "lossless.dcm":  # JPEG process 14, decoded by GDCM
+            _gdcm_transcode(ds, tmp_path / name, "JPEGLosslessProcess14_1")
+        else:
+            ds.save_as(tmp_path / name, enforce_file_format=True)
         with open_source(tmp_path / name, fps=0) as src:
 
             def parse_again(*args, **kwargs):
