@@ -8,8 +8,10 @@ image stack. Frames are read one at a time, so a long file is never held whole.
 
 Axis order: an HDF5 file from Python holds a stack as ``N × H × W``. MATLAB writes its
 column-major arrays as they lie in memory, so h5py shows ``frames(:, :, k)`` of an
-``H × W × N`` variable as ``N × W × H``: each frame is transposed back. MATLAB's cells,
-structs, strings and complex arrays (compound real / imaginary) are not frames.
+``H × W × N`` variable as ``N × W × H``: each frame is transposed back. An 8-bit ``H × W × 3``
+MATLAB variable is one colour image (what ``imread`` gives; logged), unless the caller says it
+holds three frames. MATLAB's cells, structs, strings and complex arrays (compound real /
+imaginary) are not frames.
 """
 
 from __future__ import annotations
@@ -90,7 +92,9 @@ def _by_name(datasets: dict[str, Any], path: Path) -> dict[str, Any]:
 class HdfReader(NpzReader):
     """The frames of an HDF5 file or a MATLAB v7.3 file (see the module docstring)."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, colour_image: bool | None = None):
+        """``colour_image``: whether an 8-bit ``H × W × 3`` MATLAB variable is one colour image (True) or
+        three frames (False); None: one image, logged (MATLAB's ``imread`` layout)."""
         try:
             import h5py
         except ImportError:  # pragma: no cover - a dependency of the project
@@ -105,7 +109,7 @@ class HdfReader(NpzReader):
             ) from None
         try:
             matlab = is_matlab_v73(path)
-            arrays = self._arrays(_by_name(_datasets(self._file), path), matlab, path)
+            arrays = self._arrays(_by_name(_datasets(self._file), path), matlab, path, colour_image)
             super().__init__(path, arrays)
             if self.native_fps is None:  # an ``fps`` attribute of the frames or of the file
                 fps = self.frames._ds.attrs.get("fps") if isinstance(self.frames, _Stack) else None
@@ -117,12 +121,20 @@ class HdfReader(NpzReader):
             raise
 
     @staticmethod
-    def _arrays(named: dict[str, Any], matlab: bool, path: Path) -> dict[str, Any]:
+    def _arrays(named: dict[str, Any], matlab: bool, path: Path, colour_image: bool | None) -> dict[str, Any]:
+        from app.imaging.matfile import looks_like_one_colour_image
+
         if not named:
             raise SourceError(f"{path}: no numeric dataset in this HDF5 file")
         arrays: dict[str, Any] = {}
         for name, ds in named.items():
-            if ds.ndim in (3, 4):
+            matlab_shape = tuple(reversed(ds.shape))
+            if matlab and colour_image is not False and looks_like_one_colour_image(matlab_shape, ds.dtype):
+                if colour_image is None:
+                    log.info("%s: %r %s is read as one colour image (MATLAB's imread layout); say ?layout=hwn if it "
+                             "holds 3 frames", path, name, matlab_shape)  # fmt: skip
+                arrays[name] = np.ascontiguousarray(ds[()].T)[np.newaxis]  # (1, H, W, 3)
+            elif ds.ndim in (3, 4):
                 arrays[name] = _Stack(ds, matlab)
             elif ds.ndim == 2 and min(ds.shape) >= 8 and name not in ("timestamps_s", "volunteer", "labeled"):
                 frame = ds[()]

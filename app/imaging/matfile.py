@@ -15,7 +15,8 @@ the layout follows from it, logged; ``layout=hwn`` or ``layout=nhw`` (URI option
 colour image, as ``imread`` gives it (logged); ``layout=hwc`` says so for any file, and
 ``layout=hwn`` reads it as three frames. A 2-D array at least 8 × 8 is one frame, a vector (``N × 1``) a
 column of per-frame values. Cells, structs, strings and complex data (IQ or RF, not B-mode) are not
-frames. MATLAB v7.3 files are HDF5 and are read frame by frame by ``app.imaging.hdf5``.
+frames. MATLAB v7.3 files are HDF5 and are read frame by frame by ``app.imaging.hdf5``, always in
+MATLAB's order; there too an 8-bit ``H × W × 3`` variable is one colour image unless ``layout=hwn``.
 
 A v4–v7 file is read whole (MATLAB compresses each variable), so it must fit in memory.
 """
@@ -88,7 +89,7 @@ def read_mat(path: Path, layout: str | None = None) -> dict[str, np.ndarray]:
             continue
         if value.dtype.kind not in "biuf" or value.size == 0:
             continue  # cells, structs, strings
-        if layout is None and chosen == "hwn" and _looks_like_one_colour_image(value):
+        if layout is None and chosen == "hwn" and looks_like_one_colour_image(value.shape, value.dtype):
             log.info("%s: %r %s is read as one colour image (MATLAB's imread layout); say ?layout=hwn if it "
                      "holds %d frames", path, name, value.shape, value.shape[-1])  # fmt: skip
             arrays[name] = _frame_axis_first(value, "hwc")
@@ -108,9 +109,10 @@ def read_mat(path: Path, layout: str | None = None) -> dict[str, np.ndarray]:
     return arrays
 
 
-def _looks_like_one_colour_image(a: np.ndarray) -> bool:
-    """An 8-bit ``H × W × 3`` array: what ``imread`` gives (a simulator's 3-frame stack is rarely 8-bit)."""
-    return a.ndim == 3 and a.dtype == np.uint8 and a.shape[-1] == 3 and min(a.shape[:2]) >= MIN_FRAME_SIDE
+def looks_like_one_colour_image(shape: tuple[int, ...], dtype: np.dtype) -> bool:
+    """An 8-bit ``H × W × 3`` array (MATLAB's shape): what ``imread`` gives (a simulator's 3-frame stack is
+    rarely 8-bit)."""
+    return len(shape) == 3 and dtype == np.uint8 and shape[-1] == 3 and min(shape[:2]) >= MIN_FRAME_SIDE
 
 
 def _frame_axis_first(a: np.ndarray, layout: str) -> np.ndarray:
@@ -145,7 +147,7 @@ def _mat_reader(path: Path, layout: str | None):
     except OSError:
         v73 = False  # read_mat names what is wrong
     if v73:  # HDF5 behind a MAT header: read frame by frame; the axis order is MATLAB's
-        if layout is not None:
-            log.warning("%s: a MATLAB v7.3 file is always in MATLAB's order; layout=%s ignored", path, layout)
-        return HdfReader(path)
+        if layout == "nhw":
+            log.warning("%s: a MATLAB v7.3 file is always in MATLAB's order; layout=nhw ignored", path)
+        return HdfReader(path, colour_image={"hwc": True, "hwn": False}.get(layout or ""))
     return NpzReader(path, read_mat(path, layout))

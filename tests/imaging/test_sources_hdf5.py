@@ -61,7 +61,7 @@ def test_hdf5_from_python_with_groups_masks_and_an_fps_attribute(tmp_path):
 
 
 def test_matlab_v73_file_is_read_frame_by_frame_in_matlab_order(tmp_path):
-    frames = _stack(3, seed=1)
+    frames = _stack(4, seed=1)  # (an 8-bit H x W x 3 would be one colour image)
     masks = (frames > 128).astype(np.uint8)
     path = tmp_path / "big.mat"
     _mat73(
@@ -69,18 +69,47 @@ def test_matlab_v73_file_is_read_frame_by_frame_in_matlab_order(tmp_path):
         {
             "frames": (np.moveaxis(frames, 0, -1), "uint8"),  # MATLAB's H x W x N
             "masks": (np.moveaxis(masks, 0, -1), "logical"),
-            "timestamps_s": (np.array([[0.0], [0.1], [0.25]]), "double"),
+            "timestamps_s": (np.array([[0.0], [0.1], [0.25], [0.3]]), "double"),
             "fps": (np.array([[10.0]]), "double"),
         },
     )
     with open_source(path, fps=0) as src:
         assert isinstance(src, MatSource)
         got = list(src)
-    assert [round(f.timestamp_s, 3) for f in got] == [0.0, 0.1, 0.25]
+    assert [round(f.timestamp_s, 3) for f in got] == [0.0, 0.1, 0.25, 0.3]
     for k, f in enumerate(got):
         assert f.meta["original_shape"] == (60, 80)
         np.testing.assert_array_equal(f.meta["native_image"], frames[k])
         assert f.truth is not None
+
+
+def test_matlab_v73_imread_colour_image_is_one_frame_unless_told(tmp_path, caplog):
+    import logging
+
+    rgb = np.stack([_stack(1, seed=s)[0] for s in (1, 2, 3)], axis=-1)  # H x W x 3 uint8, as imread gives
+    path = tmp_path / "frame73.mat"
+    _mat73(path, {"img": (rgb, "uint8")})
+    caplog.set_level(logging.INFO)
+    with open_source(path, fps=0) as src:
+        (one,) = list(src)
+    grey = 0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
+    assert np.abs(one.meta["native_image"].astype(float) - grey).max() <= 1.0
+    assert "one colour image" in caplog.text and "?layout=hwn" in caplog.text
+    with open_source(f"{path}?layout=hwn&fps=0") as src:  # three frames after all
+        got = [f.meta["native_image"] for f in src]
+    assert len(got) == 3
+    np.testing.assert_array_equal(got[2], rgb[..., 2])
+    doubles = tmp_path / "stack73.mat"  # a simulator's 3-frame stack of doubles stays three frames
+    _mat73(doubles, {"bmode": (rgb.astype(np.float64), "double")})
+    with open_source(doubles, fps=0) as src:
+        assert src.length == 3
+    colour_loop = tmp_path / "loop73.mat"  # H x W x 3 x N: N colour frames
+    loop = np.stack([rgb, rgb[::-1]], axis=-1)
+    _mat73(colour_loop, {"frames": (loop, "uint8")})
+    with open_source(colour_loop, fps=0) as src:
+        got = [f.meta["native_image"] for f in src]
+    assert len(got) == 2
+    np.testing.assert_allclose(got[1].astype(float), grey[::-1], atol=1.0)
 
 
 def test_float_hdf5_is_scaled_from_frames_sampled_through_the_file(tmp_path):
