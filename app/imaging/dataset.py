@@ -45,7 +45,7 @@ from app.imaging.hdf5 import HDF5_EXTENSIONS
 from app.imaging.intensity import IntensityMap
 from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
 from app.imaging.source import FRAME_SHAPE
-from app.imaging.sources import SEQUENCE_EXTENSIONS, binarize_mask, mask_base
+from app.imaging.sources import SEQUENCE_EXTENSIONS, binarize_mask, is_nifti_name, mask_base, split_name
 
 log = logging.getLogger(__name__)
 
@@ -388,7 +388,7 @@ def _is_stack(path: Path) -> bool:
             return cv2.imcount(str(path)) > 1
         except cv2.error:
             return False  # not a readable TIFF: _read_image names it
-    return suffix in STACK_EXTENSIONS
+    return suffix in STACK_EXTENSIONS or is_nifti_name(path)
 
 
 def _stack_frames(path: Path, bar) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
@@ -465,15 +465,16 @@ def scan_folder(root: str | os.PathLike) -> list[tuple[str, Path, Path | None]]:
     items: list[tuple[str, Path, Path | None]] = []
     kinds = IMPORT_EXTENSIONS + STACK_EXTENSIONS
     for vdir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
-        images = sorted(p for p in vdir.iterdir() if p.is_file() and (p.suffix.lower() in kinds or _is_bare_dicom(p)))
+        images = sorted(p for p in vdir.iterdir()
+                        if p.is_file() and (p.suffix.lower() in kinds or is_nifti_name(p) or _is_bare_dicom(p)))  # fmt: skip
         bases = {p: mask_base(p) for p in images}  # NAME_mask.png, or NAME_gt.png beside NAME
         frames = [p for p in images if bases[p] is None]
         masks = {base: p for p, base in bases.items() if base is not None}
-        names = {p.stem for p in frames}
+        names = {split_name(p)[0] for p in frames}
         orphans = sorted(set(masks) - names)
         if orphans:
             raise SourceError(f"{vdir}: mask(s) without a frame: {[masks[o].name for o in orphans]}")
-        items.extend((vdir.name, p, masks.get(p.stem)) for p in frames)
+        items.extend((vdir.name, p, masks.get(split_name(p)[0])) for p in frames)
     if not items:
         raise SourceError(f"{root}: no frames found; expected VOLUNTEER/NAME.png [+ NAME_mask.png]")
     return items
@@ -488,7 +489,7 @@ def import_folder(root: str | os.PathLike, out: str | os.PathLike, progress: boo
     converted to grey; other sizes are resized to 70x70 (logged). ``condition`` is 255.
 
     A file of several frames in a volunteer's folder (a multi-page TIFF, a DICOM loop, a
-    ``.mat``, a MetaImage / NRRD sequence) gives all its frames, in order, with the masks its
+    ``.mat``, a MetaImage / NRRD sequence, a NIfTI file) gives all its frames, in order, with the masks its
     frame source finds (``NAME_mask.tif`` pages, ``masks`` in the file, ...).
 
     Raises

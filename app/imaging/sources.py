@@ -72,10 +72,14 @@ IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", 
 STACK_CHUNK_BYTES = 32 * 2**20
 #: Image sequence files (PLUS, 3D Slicer, ITK) read by ``app.imaging.sequences``.
 SEQUENCE_EXTENSIONS = (".mha", ".mhd", ".nrrd", ".nhdr")
+#: NIfTI files (ITK, nibabel, MONAI, 3D Slicer) read by ``app.imaging.nifti``; ``.nii.gz`` is one suffix.
+NIFTI_SUFFIXES = (".nii", ".nii.gz")
 #: What ``open_source`` understands, for error messages.
 SUPPORTED_URIS = (
     "sim:..., a .npz or .npy file, a video file (" + ", ".join(sorted(VIDEO_EXTENSIONS)) + "), a MetaImage or NRRD "
-    "sequence (" + ", ".join(SEQUENCE_EXTENSIONS) + "), a MATLAB .mat file, an HDF5 file (.h5), a DICOM file (.dcm), "
+    "sequence ("
+    + ", ".join(SEQUENCE_EXTENSIONS)
+    + "), a NIfTI file (.nii, .nii.gz), a MATLAB .mat file, an HDF5 file (.h5), a DICOM file (.dcm), "
     "an image file or multi-page TIFF, a folder of images or of one DICOM series, a recording folder, igtl://HOST[:PORT][?device=NAME], "
     "camera:N"
 )
@@ -1123,7 +1127,7 @@ def _other_sources_in(folder: Path, limit: int = 3) -> list[str]:
     kinds = (".npz", ".npy", ".mat", *SEQUENCE_EXTENSIONS, *HDF5_EXTENSIONS, *DICOM_EXTENSIONS, *VIDEO_EXTENSIONS)
     found = []
     for p in sorted(folder.iterdir(), key=lambda q: natural_key(q.name)):
-        if p.is_file() and (p.suffix.lower() in kinds or (not p.suffix and is_dicom(p))):
+        if p.is_file() and (p.suffix.lower() in kinds or is_nifti_name(p) or (not p.suffix and is_dicom(p))):
             found.append(p.name)
             if len(found) == limit:
                 break
@@ -1132,19 +1136,32 @@ def _other_sources_in(folder: Path, limit: int = 3) -> list[str]:
 
 #: Name endings of a frame's mask beside it (``a.png`` and ``a_mask.png``); ``_mask`` is the
 #: project's own, the others are taken when the frame they name is there too.
-MASK_SUFFIXES = ("_mask", "_label", "_labels", "_gt", "_seg", "_segmentation", "_annotation")
+#: ``-label`` is 3D Slicer's name for a label map.
+MASK_SUFFIXES = ("_mask", "_label", "_labels", "_gt", "_seg", "_segmentation", "_annotation", "-label")
+
+
+def split_name(p: Path) -> tuple[str, str]:
+    """``p``'s name as (stem, suffix), with a NIfTI ``.nii.gz`` one suffix."""
+    if p.name.lower().endswith(".nii.gz"):
+        return p.name[: -len(".nii.gz")], p.name[-len(".nii.gz") :]
+    return p.stem, p.suffix
+
+
+def is_nifti_name(p: Path) -> bool:
+    """Whether ``p``'s name ends as a NIfTI file's does (:data:`NIFTI_SUFFIXES`)."""
+    return p.name.lower().endswith(NIFTI_SUFFIXES)
 
 
 def mask_base(p: Path) -> str | None:
     """The frame name mask file ``p`` belongs to (``a`` for ``a_mask.png``, or for ``a_gt.png``
     beside ``a.png``: the other :data:`MASK_SUFFIXES` count only beside their frame), else None."""
-    stem = p.stem
+    stem, suffix = split_name(p)
     if stem.endswith("_mask"):
         return stem[: -len("_mask")]
     for end in MASK_SUFFIXES[1:]:
         if stem.lower().endswith(end) and len(stem) > len(end):
             base = stem[: -len(end)]
-            if any(p.with_name(base + ext).is_file() for ext in (p.suffix, *sorted(IMAGE_EXTENSIONS))):
+            if any(p.with_name(base + ext).is_file() for ext in (suffix, *sorted(IMAGE_EXTENSIONS))):
                 return base
     return None
 
@@ -1614,6 +1631,10 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
         from app.imaging.sequences import SequenceSource
 
         return SequenceSource(path, **options)
+    if is_nifti_name(path):
+        from app.imaging.nifti import NiftiSource
+
+        return NiftiSource(path, **options)
     if suffix == ".mat":
         from app.imaging.matfile import MatSource
 

@@ -1,0 +1,111 @@
+"""NIfTI files of frames (``.nii``, ``.nii.gz``) as sources.
+
+Files are written by nibabel as ITK-based tools lay them out: voxel axis i the columns, j the
+rows, then the frames (a stack ``x × y × N``, or a time series ``x × y × 1 × T``).
+"""
+
+from __future__ import annotations
+
+import gzip
+
+import nibabel as nib
+import numpy as np
+import pytest
+
+from app.errors import SourceError
+from app.imaging.dataset import import_folder, load_dataset
+from app.imaging.nifti import NiftiReader, NiftiSource
+from app.imaging.source import FRAME_SHAPE
+from app.imaging.sources import open_source
+
+
+def _frames(n: int, shape=(60, 80), seed: int = 0) -> np.ndarray:
+    return (np.random.default_rng(seed).random((n, *shape)) * 255).astype(np.uint8)
+
+
+def _voxels(frames: np.ndarray) -> np.ndarray:
+    """(N, rows, cols) -> NIfTI voxel order (x = cols, y = rows, N)."""
+    return np.ascontiguousarray(np.moveaxis(frames, 0, -1).swapaxes(0, 1))
+
+
+def _save(path, data: np.ndarray, zooms=None, units=("mm", "sec"), slope=None) -> None:
+    image = nib.Nifti1Image(data, np.eye(4))
+    if zooms is not None:
+        image.header.set_zooms(zooms)
+    image.header.set_xyzt_units(*units)
+    if slope is not None:
+        image.header.set_slope_inter(*slope)
+    nib.save(image, path)
+
+
+def test_a_compressed_stack_with_a_segmentation_beside_it(tmp_path):
+    frames = _frames(5, seed=1)
+    masks = np.zeros_like(frames)
+    for k in range(5):
+        masks[k, 20 + k : 30 + k, 30:50] = 1
+    _save(tmp_path / "scan.nii.gz", _voxels(frames), zooms=(0.2, 0.3, 1.0))
+    _save(tmp_path / "scan_seg.nii.gz", _voxels(masks))
+    with open_source(tmp_path / "scan.nii.gz", fps=0) as src:
+        assert isinstance(src, NiftiSource) and src.length == 5
+        got = list(src)
+    for k, f in enumerate(got):
+        assert f.image.shape == FRAME_SHAPE
+        np.testing.assert_array_equal(f.meta["native_image"], frames[k])  # rows and columns, not transposed
+        np.testing.assert_array_equal(f.meta["native_mask"], masks[k])
+        assert f.meta["pixel_spacing_mm"] == pytest.approx((0.3, 0.2))
+
+
+def test_a_time_series_is_paced_by_its_time_step_and_scale_factors_apply(tmp_path):
+    frames = _frames(4, seed=2)
+    series = _voxels(frames)[:, :, np.newaxis, :].astype(np.int16)  # x × y × 1 × T
+    path = tmp_path / "cine.nii"
+    _save(path, series, zooms=(0.3, 0.3, 1.0, 50.0), units=("mm", "msec"), slope=(0.5, 10.0))
+    with open_source(path) as src:
+        got = list(src)
+    assert [round(f.timestamp_s, 3) for f in got] == [0.0, 0.05, 0.1, 0.15]
+    reader = NiftiReader(path)
+    for k in range(4):  # the pixels the scale factors say, then mapped to grey as any float frame is
+        np.testing.assert_allclose(reader.get(k).image, frames[k] * 0.5 + 10.0)
+        order = np.argsort(frames[k], axis=None, kind="stable")
+        assert (np.diff(got[k].meta["native_image"].reshape(-1)[order].astype(int)) >= 0).all()
+
+
+def test_rgb_frames_are_converted_to_grey(tmp_path):
+    rgb = np.stack([_frames(1, seed=s)[0] for s in (3, 4, 5)], axis=-1)  # rows × cols × 3
+    voxels = np.zeros(rgb.shape[1::-1], dtype=[("R", "u1"), ("G", "u1"), ("B", "u1")])
+    for c, name in enumerate("RGB"):
+        voxels[name] = rgb[..., c].T
+    _save(tmp_path / "colour.nii", voxels)
+    with open_source(tmp_path / "colour.nii", fps=0) as src:
+        (one,) = list(src)
+    grey = 0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
+    assert np.abs(one.meta["native_image"].astype(float) - grey).max() <= 1.0
+
+
+def test_bad_nifti_files_are_source_errors(tmp_path):
+    _save(tmp_path / "volumes.nii", np.zeros((20, 20, 3, 4), np.uint8))
+    with pytest.raises(SourceError, match="a series of volumes"):
+        open_source(tmp_path / "volumes.nii")
+    _save(tmp_path / "good.nii.gz", _voxels(_frames(3)))
+    data = gzip.decompress((tmp_path / "good.nii.gz").read_bytes())
+    (tmp_path / "cut.nii.gz").write_bytes(gzip.compress(data[: len(data) // 2]))
+    (tmp_path / "junk.nii").write_bytes(b"not NIfTI" * 100)
+    for name in ("cut.nii.gz", "junk.nii"):
+        with pytest.raises(SourceError, match="NIfTI|truncated|image data"):
+            open_source(tmp_path / name)
+    _save(tmp_path / "good-label.nii.gz", _voxels(_frames(2)))  # 3D Slicer's label-map name, wrong length
+    with pytest.raises(SourceError, match=r"good-label.nii.gz: masks \(2, 60, 80\) do not match"):
+        open_source(tmp_path / "good.nii.gz")
+
+
+def test_dataset_import_takes_a_nifti_stack_and_its_mask_file(tmp_path):
+    frames = _frames(3, seed=6)
+    masks = np.zeros_like(frames)
+    masks[:, 20:30, 30:50] = 1
+    root = tmp_path / "real"
+    (root / "v1").mkdir(parents=True)
+    _save(root / "v1" / "sweep.nii.gz", _voxels(frames))
+    _save(root / "v1" / "sweep_mask.nii.gz", _voxels(masks))  # a mask, not three more frames
+    d = load_dataset(import_folder(root, tmp_path / "out.npz", progress=False))
+    assert len(d) == 3 and d.labeled.all()
+    assert (d.masks.sum(axis=(1, 2)) > 0).all()
