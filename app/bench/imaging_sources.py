@@ -309,6 +309,12 @@ def _other_tool_files(tmp_path: Path, big: np.ndarray, small: np.ndarray) -> lis
         one.set_pixel_data(big[k], "MONOCHROME2", 8)
         one.pop("NumberOfFrames", None)
         one.save_as(series / f"IM_{k + 1:04d}", enforce_file_format=True)
+    import nibabel
+
+    voxels = np.ascontiguousarray(np.moveaxis(big, 0, -1).swapaxes(0, 1))  # x x y x N, as ITK lays it out
+    nii, nii_gz = tmp_path / "sweep.nii", tmp_path / "sweep.nii.gz"
+    for path in (nii, nii_gz):
+        nibabel.save(nibabel.Nifti1Image(voxels, np.eye(4)), path)
     mat = tmp_path / "sweep.mat"  # MATLAB's H x W x N, compressed
     scipy.io.savemat(mat, {"bmode": np.moveaxis(small, 0, -1)}, do_compression=True)
     tiff = tmp_path / "stack.tif"
@@ -322,6 +328,9 @@ def _other_tool_files(tmp_path: Path, big: np.ndarray, small: np.ndarray) -> lis
          f"{n_big} baseline JPEG frames (Pillow), decoded one at a time, {to70}"),
         ("DICOM series folder frames/s (640x480)", str(series), n_series,
          f"{n_series} single-frame files, headers read at open (not timed), {to70}"),
+        ("NIfTI frames/s (640x480)", str(nii), n_big, f"{n_big} frames, memory-mapped, {to70}"),
+        ("NIfTI .nii.gz frames/s (640x480)", str(nii_gz), n_big,
+         f"{n_big} frames, decompressed whole at open (not timed), {to70}"),
         ("MATLAB .mat frames/s", f"{mat}?layout=hwn", n_small,
          f"{n_small} 70x70 frames, compressed; the file is read whole at open (not timed)"),
         ("multi-page TIFF frames/s", str(tiff), n_small, f"{n_small} 70x70 pages"),
