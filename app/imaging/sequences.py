@@ -1,11 +1,12 @@
-"""Image sequence files of medical-imaging tools: MetaImage (``.mha`` / ``.mhd``) and NRRD.
+"""Image sequence files of medical-imaging tools: MetaImage (``.mha`` / ``.mhd``), NRRD and NIfTI.
 
 PLUS (``.igs.mha``, ``.seq.mha``, ``.seq.nrrd``), 3D Slicer, ITK and most ultrasound
 simulators write these. Both store a header that declares the array (type, sizes, byte
 order, compression) and then the data, fastest axis first: a stack of B-mode frames is
 ``x (columns), y (rows), frame``. :func:`read_sequence` returns it as frames (N, H, W[, C])
 with the per-frame fields PLUS adds (``Seq_Frame0000_Timestamp``, ``..._ImageStatus``).
-Uncompressed data is memory-mapped, so a long sequence is not read whole.
+Uncompressed data is memory-mapped, so a long sequence is not read whole. NIfTI files
+(``.nii``, ``.nii.gz``) are read by :mod:`app.imaging.nifti` into the same form.
 
 Only the header is parsed as text; nothing in a file is evaluated.
 """
@@ -17,14 +18,14 @@ import gzip
 import logging
 import re
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from app.errors import SourceError
-from app.imaging.sources import FrameReader, RawItem, ReplaySource
+from app.imaging.sources import MASK_SUFFIXES, FrameReader, RawItem, ReplaySource, is_nifti_name, split_name
 
 log = logging.getLogger(__name__)
 
@@ -61,10 +62,11 @@ class ImageSequence:
     timestamps_s: np.ndarray | None  # (N,) PLUS Seq_FrameNNNN_Timestamp, when every frame has one
     valid: np.ndarray | None  # (N,) bool: PLUS Seq_FrameNNNN_ImageStatus == OK
     orientation: str | None  # PLUS UltrasoundImageOrientation (MF: rows go away from the probe)
+    meta: dict = field(default_factory=dict)  # per-file notes every frame carries (pixel_spacing_mm)
 
 
 def read_sequence(path: str | Path) -> ImageSequence:
-    """Read a MetaImage or NRRD file (2-D image, 3-D stack, or a stack of colour frames).
+    """Read a MetaImage, NRRD or NIfTI file (2-D image, 3-D stack, or a stack of colour frames).
 
     Raises
     ------
@@ -73,6 +75,10 @@ def read_sequence(path: str | Path) -> ImageSequence:
         (split data files, 4-D data); the message names the file and the problem.
     """
     path = Path(path)
+    if is_nifti_name(path):
+        from app.imaging.nifti import read_nifti
+
+        return read_nifti(path)
     try:
         if path.suffix.lower() in (".nrrd", ".nhdr"):
             return _read_nrrd(path)
@@ -275,7 +281,9 @@ def _read_nrrd(path: Path) -> ImageSequence:
 
 
 class SequenceReader(FrameReader):
-    """A MetaImage / NRRD sequence (:func:`read_sequence`); ``NAME_mask.EXT`` beside it holds masks.
+    """A MetaImage / NRRD / NIfTI sequence (:func:`read_sequence`); ``NAME_mask.EXT`` beside it (or
+    another of :data:`~app.imaging.sources.MASK_SUFFIXES`: ``NAME_seg``, 3D Slicer's ``NAME-label``, ...)
+    holds masks.
 
     A frame PLUS marked invalid (``ImageStatus`` other than ``OK``) is damaged: skipped, or
     delivered flagged by a source opened with ``keep_doubtful``.
@@ -284,7 +292,7 @@ class SequenceReader(FrameReader):
     def __init__(self, path: Path):
         self.path = path
         seq = read_sequence(path)
-        self.frames, self.timestamps_s, self.valid = seq.frames, seq.timestamps_s, seq.valid
+        self.frames, self.timestamps_s, self.valid, self.meta = seq.frames, seq.timestamps_s, seq.valid, seq.meta
         if seq.orientation and seq.orientation.strip().upper()[1:2] == "N":
             log.warning(
                 "%s: UltrasoundImageOrientation %s: row 0 is the far side; frames are used as stored "
@@ -292,18 +300,23 @@ class SequenceReader(FrameReader):
                 path,
                 seq.orientation,
             )
-        self.masks = None
-        name = path.name
-        stem = name[: -len(path.suffix)]
-        mask_path = path.with_name(f"{stem}_mask{path.suffix}")
-        if mask_path.is_file():
+        self.masks = self._find_masks()
+
+    def _find_masks(self) -> np.ndarray | None:
+        stem, suffix = split_name(self.path)
+        for end in MASK_SUFFIXES:
+            mask_path = self.path.with_name(f"{stem}{end}{suffix}")
+            if not mask_path.is_file():
+                continue
             masks = read_sequence(mask_path).frames
             if masks.shape[:3] != self.frames.shape[:3]:
                 raise SourceError(
-                    f"{mask_path}: masks {masks.shape[:3]} do not match the frames {self.frames.shape[:3]} of {name}"
+                    f"{mask_path}: masks {masks.shape[:3]} do not match the frames {self.frames.shape[:3]} "
+                    f"of {self.path.name}"
                 )
-            self.masks = masks
-            log.info("%s: masks from %s", path, mask_path.name)
+            log.info("%s: masks from %s", self.path, mask_path.name)
+            return masks
+        return None
 
     def __len__(self) -> int:
         return int(self.frames.shape[0])
@@ -319,11 +332,11 @@ class SequenceReader(FrameReader):
             return RawItem(image=None, timestamp_s=ts, meta={"damaged": "ImageStatus is not OK"})
         image = self.frames[index]  # any byte order: the source's ImageNormalizer converts it
         mask = None if self.masks is None else (np.asarray(self.masks[index]) != 0).astype(np.uint8)
-        return RawItem(image=image, timestamp_s=ts, mask=mask)
+        return RawItem(image=image, timestamp_s=ts, mask=mask, meta=dict(self.meta))
 
 
 class SequenceSource(ReplaySource):
-    """Replay of a MetaImage / NRRD sequence (see :class:`SequenceReader`), at its timestamps or 30 fps."""
+    """Replay of a MetaImage / NRRD / NIfTI sequence (see :class:`SequenceReader`), at its timestamps or 30 fps."""
 
     def __init__(self, path: str | Path, **options: Any):
         """``options``: :class:`ReplaySource`'s (``fps``, ``loop``, ``paused``, ``keep_doubtful``)."""

@@ -1627,14 +1627,10 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
         return VideoSource(path, **options)
     if suffix in IMAGE_EXTENSIONS:
         return FolderSource(path, **options)
-    if suffix in SEQUENCE_EXTENSIONS:
+    if suffix in SEQUENCE_EXTENSIONS or is_nifti_name(path):
         from app.imaging.sequences import SequenceSource
 
         return SequenceSource(path, **options)
-    if is_nifti_name(path):
-        from app.imaging.nifti import NiftiSource
-
-        return NiftiSource(path, **options)
     if suffix == ".mat":
         from app.imaging.matfile import MatSource
 

@@ -14,7 +14,7 @@ import pytest
 
 from app.errors import SourceError
 from app.imaging.dataset import import_folder, load_dataset
-from app.imaging.nifti import NiftiReader, NiftiSource
+from app.imaging.sequences import SequenceReader, SequenceSource
 from app.imaging.source import FRAME_SHAPE
 from app.imaging.sources import open_source
 
@@ -46,7 +46,7 @@ def test_a_compressed_stack_with_a_segmentation_beside_it(tmp_path):
     _save(tmp_path / "scan.nii.gz", _voxels(frames), zooms=(0.2, 0.3, 1.0))
     _save(tmp_path / "scan_seg.nii.gz", _voxels(masks))
     with open_source(tmp_path / "scan.nii.gz", fps=0) as src:
-        assert isinstance(src, NiftiSource) and src.length == 5
+        assert isinstance(src, SequenceSource) and src.length == 5
         got = list(src)
     for k, f in enumerate(got):
         assert f.image.shape == FRAME_SHAPE
@@ -63,7 +63,7 @@ def test_a_time_series_is_paced_by_its_time_step_and_scale_factors_apply(tmp_pat
     with open_source(path) as src:
         got = list(src)
     assert [round(f.timestamp_s, 3) for f in got] == [0.0, 0.05, 0.1, 0.15]
-    reader = NiftiReader(path)
+    reader = SequenceReader(path)
     for k in range(4):  # the pixels the scale factors say, then mapped to grey as any float frame is
         np.testing.assert_allclose(reader.get(k).image, frames[k] * 0.5 + 10.0)
         order = np.argsort(frames[k], axis=None, kind="stable")

@@ -103,6 +103,16 @@ def test_metaimage_header_with_separate_raw_file_and_masks_beside(tmp_path):
     assert got[1].truth.centroid_px == pytest.approx((27.0, 34.5))
 
 
+def test_a_slicer_label_map_beside_an_nrrd_is_its_masks(tmp_path):
+    frames, masks = _stack(2, (50, 64)), np.zeros((2, 50, 64), np.uint16)
+    masks[:, 10:20, 30:40] = 3  # a label value, not 1
+    nrrd.write(str(tmp_path / "s.nrrd"), frames.transpose(2, 1, 0))
+    nrrd.write(str(tmp_path / "s-label.nrrd"), masks.transpose(2, 1, 0))  # 3D Slicer's name for a label map
+    with open_source(tmp_path / "s.nrrd", fps=0) as src:
+        got = list(src)
+    np.testing.assert_array_equal(got[0].meta["native_mask"], (masks[0] > 0).astype(np.uint8))
+
+
 @pytest.mark.parametrize("encoding", ["raw", "gzip", "bzip2", "ascii"])
 def test_nrrd_written_by_pynrrd(tmp_path, encoding):
     frames = _stack(3, (50, 64))
