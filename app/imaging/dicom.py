@@ -244,9 +244,7 @@ class DicomReader(FrameReader):
             image = self._decode(index)
         except Exception as exc:  # noqa: BLE001 - decoders raise many types; all mean this frame is unreadable
             raise SourceError(
-                f"{self.path}: frame {index} cannot be decoded ({type(exc).__name__}: {exc}); the file may be "
-                "truncated, or compressed with a codec pydicom has no decoder for here: 12-bit lossy JPEG "
-                "(process 4) needs pip install pylibjpeg pylibjpeg-libjpeg, lossless JPEG pip install python-gdcm"
+                f"{self.path}: frame {index} cannot be decoded ({type(exc).__name__}: {exc}); {self._why_undecodable()}"
             ) from None
         image = self._to_display(image)
         ts = None
@@ -262,6 +260,24 @@ class DicomReader(FrameReader):
             image = image[y0 : y1 + 1, x0 : x1 + 1]
             mask = None if mask is None else mask[y0 : y1 + 1, x0 : x1 + 1]
         return RawItem(image=image, timestamp_s=ts, mask=mask, meta=meta)
+
+    def _why_undecodable(self) -> str:
+        """What a frame that failed to decode most likely means, and what to do."""
+        syntax = self.ds.file_meta.get("TransferSyntaxUID")
+        if syntax is None or not syntax.is_compressed:
+            return "the file is truncated or damaged; re-export or re-copy it"
+        bits = int(getattr(self.ds, "BitsStored", 8) or 8)
+        if syntax == "1.2.840.10008.1.2.4.51" and bits > 8:  # JPEG Extended, 12-bit
+            return ("12-bit lossy JPEG (process 4) needs pydicom's libjpeg plugin: pip install pylibjpeg "
+                    "pylibjpeg-libjpeg (GPL-3), or re-export the loop uncompressed")  # fmt: skip
+        try:
+            available = self._pixels.get_decoder(syntax).is_available
+        except (NotImplementedError, ValueError):
+            available = False
+        if not available:
+            return (f"no decoder for {syntax.name} is installed here (pydicom's plugins: pip install pylibjpeg "
+                    "pylibjpeg-libjpeg pylibjpeg-openjpeg, or python-gdcm), or re-export the loop uncompressed")  # fmt: skip
+        return f"its {syntax.name} data is truncated or damaged; re-export or re-copy it"
 
     def _to_display(self, image: np.ndarray) -> np.ndarray:
         if self.photometric == "MONOCHROME1":  # 0 is white

@@ -382,6 +382,18 @@ def test_a_codec_without_a_decoder_here_is_said_at_open_with_what_to_install(tmp
         open_source(tmp_path / "x12.dcm")
 
 
+def test_a_codec_with_no_decoder_installed_names_the_plugins(tmp_path):
+    from pydicom import uid
+
+    ds = _us(_loop(2, seed=8))
+    ds.PixelData = encapsulate([b"\xff\x4f\xff\x51" + bytes(64)] * 2)  # HTJ2K code streams (no decoder here)
+    ds["PixelData"].VR = "OB"
+    ds.file_meta.TransferSyntaxUID = uid.HTJ2KLossless
+    ds.save_as(tmp_path / "htj2k.dcm", enforce_file_format=True)
+    with pytest.raises(SourceError, match=r"(?s)no decoder for High-Throughput JPEG 2000.*pylibjpeg-openjpeg"):
+        open_source(tmp_path / "htj2k.dcm")
+
+
 def test_frames_after_the_first_are_decoded_without_parsing_the_header_again(tmp_path, monkeypatch):
     from pydicom import pixels
 
