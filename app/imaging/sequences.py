@@ -65,8 +65,10 @@ class ImageSequence:
     meta: dict = field(default_factory=dict)  # per-file notes every frame carries (pixel_spacing_mm)
 
 
-def read_sequence(path: str | Path) -> ImageSequence:
+def read_sequence(path: str | Path, layout: str | None = None) -> ImageSequence:
     """Read a MetaImage, NRRD or NIfTI file (2-D image, 3-D stack, or a stack of colour frames).
+
+    ``layout``: a NIfTI file's voxel axes (:data:`app.imaging.nifti.LAYOUTS`); other files say theirs.
 
     Raises
     ------
@@ -78,7 +80,9 @@ def read_sequence(path: str | Path) -> ImageSequence:
     if is_nifti_name(path):
         from app.imaging.nifti import read_nifti
 
-        return read_nifti(path)
+        return read_nifti(path, layout)
+    if layout is not None:
+        raise SourceError(f"{path}: layout={layout!r}; only NIfTI and MATLAB files take a layout (this header says it)")
     try:
         if path.suffix.lower() in (".nrrd", ".nhdr"):
             return _read_nrrd(path)
@@ -289,9 +293,10 @@ class SequenceReader(FrameReader):
     delivered flagged by a source opened with ``keep_doubtful``.
     """
 
-    def __init__(self, path: Path):
-        self.path = path
-        seq = read_sequence(path)
+    def __init__(self, path: Path, layout: str | None = None):
+        """``layout``: a NIfTI file's voxel axes (:data:`app.imaging.nifti.LAYOUTS`; default ITK's)."""
+        self.path, self._layout = path, layout
+        seq = read_sequence(path, layout)
         self.frames, self.timestamps_s, self.valid, self.meta = seq.frames, seq.timestamps_s, seq.valid, seq.meta
         if seq.orientation and seq.orientation.strip().upper()[1:2] == "N":
             log.warning(
@@ -308,7 +313,7 @@ class SequenceReader(FrameReader):
             mask_path = self.path.with_name(f"{stem}{end}{suffix}")
             if not mask_path.is_file():
                 continue
-            masks = read_sequence(mask_path).frames
+            masks = read_sequence(mask_path, self._layout).frames
             if masks.shape[:3] != self.frames.shape[:3]:
                 raise SourceError(
                     f"{mask_path}: masks {masks.shape[:3]} do not match the frames {self.frames.shape[:3]} "
@@ -338,7 +343,12 @@ class SequenceReader(FrameReader):
 class SequenceSource(ReplaySource):
     """Replay of a MetaImage / NRRD / NIfTI sequence (see :class:`SequenceReader`), at its timestamps or 30 fps."""
 
-    def __init__(self, path: str | Path, **options: Any):
-        """``options``: :class:`ReplaySource`'s (``fps``, ``loop``, ``paused``, ``keep_doubtful``)."""
+    def __init__(self, path: str | Path, layout: str | None = None, **options: Any):
+        """``layout``: a NIfTI file's voxel axes; ``options``: :class:`ReplaySource`'s (``fps``, ``loop``,
+        ``paused``, ``keep_doubtful``)."""
         path = Path(path)
-        super().__init__(str(path), lambda: SequenceReader(path), **options)
+        if layout is not None and is_nifti_name(path):
+            from app.imaging.nifti import check_layout
+
+            check_layout(path, layout)
+        super().__init__(str(path), lambda: SequenceReader(path, layout), **options)

@@ -10,6 +10,7 @@ URI                       Source
 ``PATH.npy``              one array of frames (N, H, W[, C]) or one frame (H, W)
 ``PATH.mp4`` (any video)  OpenCV ``VideoCapture``, replayed at the file's fps
 ``PATH.mha`` / ``.nrrd``  a MetaImage / NRRD sequence (PLUS, Slicer; ``app.imaging.sequences``)
+``PATH.nii`` / ``.nii.gz`` a NIfTI file of frames (``app.imaging.nifti``), ``?layout=``
 ``PATH.mat``              a MATLAB / Octave file of frames (``app.imaging.matfile``), ``?layout=``
 ``PATH.dcm``              a DICOM ultrasound image or cine loop (``app.imaging.dicom``)
 ``PATH.h5`` / ``.hdf5``   an HDF5 file of frames, also MATLAB v7.3 ``.mat`` (``app.imaging.hdf5``)
@@ -1600,10 +1601,11 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     is_dcm = is_dcm or (
         path.is_dir() and not is_recording(path) and next(_iter_folder_images(path), None) is None and _has_dicom(path)
     )
-    layout = options.pop("layout", None) if is_mat else None  # app.imaging.matfile
+    takes_layout = is_mat or is_nifti_name(path)  # app.imaging.matfile, app.imaging.nifti
+    layout = options.pop("layout", None) if takes_layout else None
     crop = options.pop("crop", None) if is_dcm else None  # app.imaging.dicom
     unknown = set(options) - replay_keys
-    replay_keys |= ({"layout"} if is_mat else set()) | ({"crop"} if is_dcm else set())
+    replay_keys |= ({"layout"} if takes_layout else set()) | ({"crop"} if is_dcm else set())
     if unknown:
         known = ", ".join(sorted(replay_keys))
         raise SourceError(f"{uri}: unknown option(s) {sorted(unknown)} for a file source; known: {known}")
@@ -1630,7 +1632,7 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     if suffix in SEQUENCE_EXTENSIONS or is_nifti_name(path):
         from app.imaging.sequences import SequenceSource
 
-        return SequenceSource(path, **options)
+        return SequenceSource(path, layout=layout, **options)
     if suffix == ".mat":
         from app.imaging.matfile import MatSource
 

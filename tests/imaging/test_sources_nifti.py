@@ -70,6 +70,29 @@ def test_a_time_series_is_paced_by_its_time_step_and_scale_factors_apply(tmp_pat
         assert (np.diff(got[k].meta["native_image"].reshape(-1)[order].astype(int)) >= 0).all()
 
 
+def test_a_stack_written_straight_from_numpy_needs_its_layout_said(tmp_path, caplog):
+    import logging
+
+    frames = _frames(3, seed=7)
+    path = tmp_path / "numpy.nii.gz"
+    _save(path, np.ascontiguousarray(np.moveaxis(frames, 0, -1)), zooms=(0.2, 0.3, 1.0))  # rows × cols × N
+    caplog.set_level(logging.INFO)
+    with open_source(path, fps=0) as src:  # ITK's order by default: transposed, and the log says how to change it
+        assert list(src)[0].meta["native_image"].shape == (80, 60)
+    assert "?layout=hwn" in caplog.text
+    with open_source(f"{path}?layout=hwn&fps=0") as src:
+        got = list(src)
+    np.testing.assert_array_equal(got[2].meta["native_image"], frames[2])
+    assert got[0].meta["pixel_spacing_mm"] == pytest.approx((0.2, 0.3))
+    with pytest.raises(SourceError, match="layout='nhw'; expected one of whn, hwn"):
+        open_source(f"{path}?layout=nhw")
+    (tmp_path / "clip.mha").write_bytes(
+        b"NDims = 2\nDimSize = 4 4\nElementType = MET_UCHAR\nElementDataFile = LOCAL\n" + bytes(16)
+    )
+    with pytest.raises(SourceError, match="unknown option"):
+        open_source(f"{tmp_path / 'clip.mha'}?layout=hwn")
+
+
 def test_rgb_frames_are_converted_to_grey(tmp_path):
     rgb = np.stack([_frames(1, seed=s)[0] for s in (3, 4, 5)], axis=-1)  # rows × cols × 3
     voxels = np.zeros(rgb.shape[1::-1], dtype=[("R", "u1"), ("G", "u1"), ("B", "u1")])
