@@ -10,7 +10,7 @@ URI                       Source
 ``PATH.npy``              one array of frames (N, H, W[, C]) or one frame (H, W)
 ``PATH.mp4`` (any video)  OpenCV ``VideoCapture``, replayed at the file's fps
 ``PATH.mha`` / ``.nrrd``  a MetaImage / NRRD sequence (PLUS, Slicer; ``app.imaging.sequences``)
-``PATH.nii`` / ``.nii.gz`` a NIfTI file of frames (``app.imaging.nifti``), ``?layout=``
+``PATH.nii[.gz]``         a NIfTI file of frames (``app.imaging.nifti``), ``?layout=``
 ``PATH.mat``              a MATLAB / Octave file of frames (``app.imaging.matfile``), ``?layout=``
 ``PATH.dcm``              a DICOM ultrasound image or cine loop (``app.imaging.dicom``)
 ``PATH.h5`` / ``.hdf5``   an HDF5 file of frames, also MATLAB v7.3 ``.mat`` (``app.imaging.hdf5``)
