@@ -911,13 +911,34 @@ def load_npz(path: Path, mmap: tuple[str, ...] = ()) -> dict[str, np.ndarray]:
     return arrays
 
 
+def _npy_masks_beside(path: Path) -> dict[str, np.ndarray]:
+    """The masks of the frames in ``path`` (an ``.npy``) kept in a file beside it, as ``{key: array}``.
+
+    ``NAME_mask.npy`` (or another of :data:`MASK_SUFFIXES`) is the masks, checked against the frames;
+    beside frames named as :data:`FRAME_KEYS` (``images.npy``, ``X.npy``), ``masks.npy`` or another
+    name of :data:`MASK_KEYS` (``labels.npy``, ``y.npy``) is taken when its shape is the frames'.
+    """
+    stem = path.stem
+    named = [(f"{stem}{end}.npy", "masks") for end in MASK_SUFFIXES]
+    if stem.lower() in FRAME_KEYS:
+        named += [(f"{variant}.npy", key) for key in MASK_KEYS for variant in dict.fromkeys((key, key.upper()))]
+    for name, key in named:
+        candidate = path.with_name(name)
+        if candidate.is_file() and candidate != path:
+            log.info("%s: masks from %s", path, name)
+            return {key: np.load(candidate, mmap_mode="r", allow_pickle=False)}
+    return {}
+
+
 class NpzReader(FrameReader):
     """An ``.npz`` with ``frames`` (N, H, W[, C]) and optional ``masks``, ``timestamps_s``, ``fps``.
 
     Files from other tools are read too: the frames may be named as in :data:`FRAME_KEYS`
     (``images``, ``arr_0``, ...) or be the file's only image stack (logged), the masks
     ``mask`` or a name of :data:`MASK_KEYS` (``labels``, ``gt``, ``y``, ...) of the frames'
-    shape; an ``.npy`` holds the frames alone (one frame if 2-D). Several candidate stacks and
+    shape; an ``.npy`` holds the frames alone (one frame if 2-D), its masks in a file beside it
+    (:func:`_npy_masks_beside`: ``NAME_mask.npy``, or ``masks.npy`` / ``y.npy`` beside ``images.npy`` /
+    ``X.npy``). Several candidate stacks and
     no ``frames`` is refused rather than guessed. An (H, W, 3|4) array is one colour image.
     Masks are binarised by :func:`binarize_mask`.
 
@@ -951,7 +972,7 @@ class NpzReader(FrameReader):
         try:
             if path.suffix.lower() == ".npy":
                 frames = np.load(path, mmap_mode="r", allow_pickle=False)
-                return {"frames": frames[np.newaxis] if frames.ndim == 2 else frames}
+                return {"frames": frames[np.newaxis] if frames.ndim == 2 else frames, **_npy_masks_beside(path)}
             return load_npz(path, mmap=(*MASK_KEYS, *FRAME_KEYS))
         except SourceError:
             raise

@@ -187,6 +187,28 @@ def test_npy_file_is_a_frame_stack_or_one_frame(tmp_path):
         open_source(tmp_path / "objects.npy")
 
 
+def test_npy_frames_find_their_masks_in_a_file_beside_them(tmp_path):
+    frames = _frames(4)
+    masks = np.zeros_like(frames)
+    masks[:, 30:40, 20:35] = 255  # drawn 0/255, as image tools save them
+    for sub, frame_name, mask_name in (("a", "scan.npy", "scan_mask.npy"), ("b", "X.npy", "Y.npy"),
+                                       ("c", "images.npy", "masks.npy")):  # fmt: skip
+        (tmp_path / sub).mkdir()
+        np.save(tmp_path / sub / frame_name, frames)
+        np.save(tmp_path / sub / mask_name, masks)
+        with open_source(tmp_path / sub / frame_name, fps=0) as src:
+            got = list(src)
+        np.testing.assert_array_equal(got[3].truth.mask, masks[3] > 0, err_msg=sub)
+    (tmp_path / "d").mkdir()  # y.npy of class labels (N,), not masks: no truth, no error
+    np.save(tmp_path / "d" / "x.npy", frames)
+    np.save(tmp_path / "d" / "y.npy", np.arange(4))
+    with open_source(tmp_path / "d" / "x.npy", fps=0) as src:
+        assert all(f.truth is None for f in src)
+    np.save(tmp_path / "a" / "scan_mask.npy", masks[:2])  # the project's own name: a mismatch is an error
+    with pytest.raises(SourceError, match="mask"):
+        open_source(tmp_path / "a" / "scan.npy")
+
+
 @pytest.mark.parametrize("given", ["root", "images"])
 def test_folder_with_a_mask_folder_beside_the_images(tmp_path, given):
     frames = _frames(3, seed=2)
