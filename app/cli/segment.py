@@ -17,7 +17,8 @@ Output arrays (one row per frame of the source, in order):
 **Scores** when the source carries masks (an ``.npz`` with ``masks``, ``NAME_mask.png`` beside
 images, a simulator's truth): each frame that has a mask is scored against it at the size the
 source read it in, the summary is printed (DSC over vein frames, centroid error over detected
-vein frames, failures = vein frames with no vein found, false positives = vein-free frames
+vein frames and, as the paper reports it, over every vein frame with a miss placed at the top-left
+corner; failures = vein frames with no vein found, false positives = vein-free frames
 with one), ``--report R.json`` writes it (with one such summary per volunteer when the frames name
 theirs, as dataset files and per-volunteer folders do), and the output also holds, per frame:
 
@@ -155,6 +156,9 @@ def _score_line(s: dict) -> str:
     dice = "-" if s["dice"]["mean"] is None else f"{s['dice']['mean']:.3f} ± {s['dice']['std']:.3f}"
     c = s["centroid_error_detected_px"]
     err = "-" if c["mean"] is None else f"{c['mean']:.2f} ± {c['std']:.2f} px over {c['n']} found"
+    paper = s["centroid_error_px"]
+    if paper["mean"] is not None and paper["n"] > c["n"]:  # the paper's figure differs only with misses
+        err += f" ({paper['mean']:.2f} px over all {paper['n']}, a miss placed at the top-left corner)"
     return (f"segment: scored against the source's masks on {s['frames_scored']} frames ({s['vein_frames']} with a "
             f"vein, {s['vein_free_frames']} vein-free): DSC {dice}, centroid error {err}, failures "
             f"{pct(s['failures'], s['failure_rate'])}, false positives {pct(s['false_positives'], s['false_positive_rate'])}")  # fmt: skip

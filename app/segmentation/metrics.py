@@ -323,7 +323,9 @@ class FrameScore:
     """One frame scored against its mask (:class:`RunningScores`).
 
     ``dice`` is NaN on a vein-free frame and 0 on a miss; ``centroid_error_px`` is NaN unless a
-    vein was found on a vein frame (a distance in the pixels of the grid it was scored on).
+    vein was found on a vein frame (a distance in the pixels of the grid it was scored on);
+    ``centroid_error_paper_px`` is the paper's: a miss measured from the top-left corner, NaN on a
+    vein-free frame.
     """
 
     has_vein: bool
@@ -331,6 +333,7 @@ class FrameScore:
     dice: float
     centroid_error_px: float
     group: str | None = None
+    centroid_error_paper_px: float = math.nan
 
 
 class RunningScores:
@@ -369,7 +372,8 @@ class RunningScores:
         s = score_frames(pred[None], true[None], pred_centroids_px=c)
         found = bool(s.detected[0])
         score = FrameScore(bool(s.has_vein[0]), found, float(s.dice[0]),
-                           float(s.centroid_error_px[0]) if found else math.nan, group)  # fmt: skip
+                           float(s.centroid_error_px[0]) if found else math.nan, group,
+                           float(s.centroid_error_px[0]))  # fmt: skip
         self.scores[key] = score
         return score
 
@@ -385,13 +389,15 @@ class RunningScores:
 
     def summary(self, keys: Sequence[int] | None = None, per_group: bool = True) -> dict:
         """JSON-ready summary: DSC over vein frames (a miss scores 0), centroid error over found vein
-        frames, failures and false positives with their rates, and one such summary per group."""
+        frames (and the paper's, over every vein frame with a miss measured from the top-left corner),
+        failures and false positives with their rates, and one such summary per group."""
         keys = list(self.scores) if keys is None else list(keys)
         picked = [self.scores[k] for k in keys]
         vein = np.array([s.has_vein for s in picked], bool)
         found = np.array([s.detected for s in picked], bool)
         dice = np.array([s.dice for s in picked], float)
         err = np.array([s.centroid_error_px for s in picked], float)
+        err_paper = np.array([s.centroid_error_paper_px for s in picked], float)
         n_vein, n_free = int(vein.sum()), int((~vein).sum())
 
         def stat(x: np.ndarray) -> dict:
@@ -402,6 +408,7 @@ class RunningScores:
         out = {
             "frames_scored": len(keys), "vein_frames": n_vein, "vein_free_frames": n_free,
             "dice": stat(dice[vein]), "centroid_error_detected_px": stat(err[vein & found]),
+            "centroid_error_px": stat(err_paper[vein]),
             "failures": int((vein & ~found).sum()),
             "failure_rate": float((vein & ~found).sum() / n_vein) if n_vein else None,
             "false_positives": int((~vein & found).sum()),

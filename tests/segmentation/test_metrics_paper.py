@@ -138,6 +138,8 @@ def test_running_scores_agree_with_the_batch_evaluation():
     o = batch.overall
     assert s["dice"]["mean"] == pytest.approx(o.dice.mean)
     assert s["centroid_error_detected_px"]["mean"] == pytest.approx(o.centroid_error_detected_px.mean)
+    assert s["centroid_error_px"]["mean"] == pytest.approx(o.centroid_error_px.mean)  # the paper's convention
+    assert s["centroid_error_px"]["n"] == o.n_vein_frames > s["centroid_error_detected_px"]["n"]
     assert s["failure_rate"] == pytest.approx(o.failure_rate) and s["false_positive_rate"] == pytest.approx(
         o.false_positive_rate
     )
