@@ -45,7 +45,7 @@ from app.imaging.hdf5 import HDF5_EXTENSIONS
 from app.imaging.intensity import IntensityMap
 from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
 from app.imaging.source import FRAME_SHAPE
-from app.imaging.sources import SEQUENCE_EXTENSIONS, binarize_mask, is_nifti_name, mask_base, split_name
+from app.imaging.sources import NIFTI_SUFFIXES, SEQUENCE_EXTENSIONS, binarize_mask, mask_base, split_name
 
 log = logging.getLogger(__name__)
 
@@ -370,8 +370,8 @@ def simulate_dataset(
 #: Image files read by ``import_folder`` (one image each; PNG is the documented layout).
 IMPORT_EXTENSIONS = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".pgm")
 #: Files of several frames, imported frame by frame through the frame sources (a multi-page
-#: TIFF too): DICOM loops, MATLAB and HDF5 files, MetaImage / NRRD sequences.
-STACK_EXTENSIONS = (*DICOM_EXTENSIONS, ".mat", *HDF5_EXTENSIONS, *SEQUENCE_EXTENSIONS)
+#: TIFF too): DICOM loops, MATLAB and HDF5 files, MetaImage / NRRD sequences, NIfTI files.
+STACK_EXTENSIONS = (*DICOM_EXTENSIONS, ".mat", *HDF5_EXTENSIONS, *SEQUENCE_EXTENSIONS, *NIFTI_SUFFIXES)
 
 
 def _is_bare_dicom(path: Path) -> bool:
@@ -382,13 +382,13 @@ def _is_bare_dicom(path: Path) -> bool:
 def _is_stack(path: Path) -> bool:
     if _is_bare_dicom(path):
         return True
-    suffix = path.suffix.lower()
+    suffix = split_name(path)[1].lower()
     if suffix in (".tif", ".tiff"):
         try:
             return cv2.imcount(str(path)) > 1
         except cv2.error:
             return False  # not a readable TIFF: _read_image names it
-    return suffix in STACK_EXTENSIONS or is_nifti_name(path)
+    return suffix in STACK_EXTENSIONS
 
 
 def _stack_frames(path: Path, bar) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
@@ -466,7 +466,7 @@ def scan_folder(root: str | os.PathLike) -> list[tuple[str, Path, Path | None]]:
     kinds = IMPORT_EXTENSIONS + STACK_EXTENSIONS
     for vdir in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
         images = sorted(p for p in vdir.iterdir()
-                        if p.is_file() and (p.suffix.lower() in kinds or is_nifti_name(p) or _is_bare_dicom(p)))  # fmt: skip
+                        if p.is_file() and (split_name(p)[1].lower() in kinds or _is_bare_dicom(p)))  # fmt: skip
         bases = {p: mask_base(p) for p in images}  # NAME_mask.png, or NAME_gt.png beside NAME
         frames = [p for p in images if bases[p] is None]
         masks = {base: p for p, base in bases.items() if base is not None}

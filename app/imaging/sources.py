@@ -1146,10 +1146,11 @@ def _other_sources_in(folder: Path, limit: int = 3) -> list[str]:
     from app.imaging.dicom import DICOM_EXTENSIONS, is_dicom
     from app.imaging.hdf5 import HDF5_EXTENSIONS
 
-    kinds = (".npz", ".npy", ".mat", *SEQUENCE_EXTENSIONS, *HDF5_EXTENSIONS, *DICOM_EXTENSIONS, *VIDEO_EXTENSIONS)
+    kinds = (".npz", ".npy", ".mat", *SEQUENCE_EXTENSIONS, *NIFTI_SUFFIXES, *HDF5_EXTENSIONS, *DICOM_EXTENSIONS,
+             *VIDEO_EXTENSIONS)  # fmt: skip
     found = []
     for p in sorted(folder.iterdir(), key=lambda q: natural_key(q.name)):
-        if p.is_file() and (p.suffix.lower() in kinds or is_nifti_name(p) or (not p.suffix and is_dicom(p))):
+        if p.is_file() and (split_name(p)[1].lower() in kinds or (not p.suffix and is_dicom(p))):
             found.append(p.name)
             if len(found) == limit:
                 break
@@ -1600,7 +1601,9 @@ def is_recording(path: Path) -> bool:
 
 
 #: Suffixes of the other file sources: such a file is never taken for DICOM by its marker.
-_KNOWN_SUFFIXES = frozenset({".npz", ".npy", ".mat", *VIDEO_EXTENSIONS, *IMAGE_EXTENSIONS, *SEQUENCE_EXTENSIONS})
+_KNOWN_SUFFIXES = frozenset(
+    {".npz", ".npy", ".mat", *VIDEO_EXTENSIONS, *IMAGE_EXTENSIONS, *SEQUENCE_EXTENSIONS, *NIFTI_SUFFIXES}
+)
 
 
 def _has_dicom(folder: Path) -> bool:
@@ -1614,7 +1617,7 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
 
     replay_keys = {"fps", "loop", "paused", "keep_doubtful"}
     options = dict(options)
-    suffix = path.suffix.lower()
+    suffix = split_name(path)[1].lower()  # ``.nii.gz`` whole
     is_mat = suffix == ".mat"
     is_dcm = path.is_file() and (suffix in DICOM_EXTENSIONS or (suffix not in _KNOWN_SUFFIXES and is_dicom(path)))
     # a folder of DICOM images and no other images: one series (app.imaging.dicom.DicomSeriesReader)
@@ -1622,7 +1625,7 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     is_dcm = is_dcm or (
         path.is_dir() and not is_recording(path) and next(_iter_folder_images(path), None) is None and _has_dicom(path)
     )
-    takes_layout = is_mat or is_nifti_name(path)  # app.imaging.matfile, app.imaging.nifti
+    takes_layout = is_mat or suffix in NIFTI_SUFFIXES  # app.imaging.matfile, app.imaging.nifti
     layout = options.pop("layout", None) if takes_layout else None
     crop = options.pop("crop", None) if is_dcm else None  # app.imaging.dicom
     unknown = set(options) - replay_keys
@@ -1650,7 +1653,7 @@ def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
         return VideoSource(path, **options)
     if suffix in IMAGE_EXTENSIONS:
         return FolderSource(path, **options)
-    if suffix in SEQUENCE_EXTENSIONS or is_nifti_name(path):
+    if suffix in SEQUENCE_EXTENSIONS or suffix in NIFTI_SUFFIXES:
         from app.imaging.sequences import SequenceSource
 
         return SequenceSource(path, layout=layout, **options)
