@@ -27,6 +27,14 @@ EXIT_ERROR = 2
 EXIT_INTERRUPTED = 130
 #: Exit code when stdout was closed by its reader (as a shell reports SIGPIPE).
 EXIT_BROKEN_PIPE = 141
+#: What a ``--source`` (or source ``URI``) argument may be; kept here so ``--help`` imports no imaging code.
+SOURCE_HELP = (
+    "frame source: sim:[?seed=N...]; a file: .npz, .npy, a video (.mp4, .avi, ...), MetaImage or NRRD (.mha, "
+    ".mhd, .nrrd, .nhdr), NIfTI (.nii, .nii.gz), MATLAB .mat, HDF5 (.h5, .hdf5), DICOM (.dcm), an image or "
+    "multi-page TIFF (.png, .tif, ...); a folder of images, of one DICOM series, or a recording; "
+    "igtl://HOST[:PORT][?device=NAME]; camera:N. Files take ?fps=F (0: at once) and ?loop=1; .mat and NIfTI "
+    "files ?layout=hwn (rows first), DICOM ?crop=0 (keep the scanner's whole frame)"
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

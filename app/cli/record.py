@@ -14,10 +14,12 @@ import json
 import sys
 import time
 
+from app.cli import SOURCE_HELP
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("record", help="record a frame source into a session recording folder")
-    p.add_argument("--source", required=True, help="frame source URI (sim:, file, folder, igtl://, camera:N)")
+    p.add_argument("--source", required=True, help=SOURCE_HELP)
     p.add_argument(
         "--out",
         help="recording folder to create (must not exist or be empty); default recordings/YYYYmmdd-HHMMSS",

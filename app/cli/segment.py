@@ -50,6 +50,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from app.cli import SOURCE_HELP
+
 if TYPE_CHECKING:  # the CLI starts without importing the segmentation stack
     from app.segmentation.startup import StartProgress
 
@@ -57,10 +59,10 @@ if TYPE_CHECKING:  # the CLI starts without importing the segmentation stack
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "segment",
-        help="segment veins in a frame source (npz, video, folder, .mha, .mat, .h5, .dcm, sim:, igtl://, camera:) into an .npz",
+        help="segment veins in a frame source (a file, folder, sim:, igtl://, camera:) into an .npz",
         description=(__doc__ or "").split("\n\n")[0],
     )
-    p.add_argument("--source", required=True, help="frame source URI or path (see `app.imaging.sources`)")
+    p.add_argument("--source", required=True, help=SOURCE_HELP)
     p.add_argument("--frames", type=int, default=None, help="stop after N frames (required for live sources)")
     p.add_argument("--output", required=True, type=Path, help="output .npz")
     p.add_argument(

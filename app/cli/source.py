@@ -14,15 +14,15 @@ import json
 import sys
 import time
 
+from app.cli import SOURCE_HELP
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("source", help="probe a frame source or publish it over OpenIGTLink")
     verbs = p.add_subparsers(dest="verb", metavar="VERB", required=True)
 
     probe = verbs.add_parser("probe", help="open a source, read a few frames, print its status")
-    probe.add_argument(
-        "uri", help="sim:..., FILE.npz, VIDEO, FOLDER, RECORDING, igtl://HOST[:PORT][?device=N], camera:N"
-    )
+    probe.add_argument("uri", help=SOURCE_HELP)
     probe.add_argument("--frames", type=int, default=5, help="frames to read (default 5)")
     probe.add_argument("--timeout", type=float, default=5.0, help="overall time limit in s (default 5)")
     probe.add_argument("--json", action="store_true", help="print JSON")

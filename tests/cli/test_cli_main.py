@@ -59,3 +59,20 @@ def test_sigterm_ends_a_long_command_cleanly_even_with_sigint_ignored(tmp_path):
     assert proc.returncode == 0 and time.monotonic() - started < 15
     report = json.loads(out)
     assert report["interrupted"] is True and report["duration_s"] < 30  # stopped, not run to --seconds
+
+
+def test_source_help_names_every_kind_of_source_the_factory_opens(capsys):
+    from app.cli import SOURCE_HELP
+    from app.imaging.dicom import DICOM_EXTENSIONS
+    from app.imaging.sources import NIFTI_SUFFIXES, SEQUENCE_EXTENSIONS
+
+    for kind in (".npz", ".npy", ".mat", ".h5", DICOM_EXTENSIONS[0], *SEQUENCE_EXTENSIONS, *NIFTI_SUFFIXES,
+                 "sim:", "igtl://", "camera:", "?layout=", "?crop=", "?fps="):  # fmt: skip
+        assert kind in SOURCE_HELP, kind
+    for argv in (["segment", "--help"], ["record", "--help"], ["source", "probe", "--help"]):
+        try:
+            main(argv)
+        except SystemExit as stop:
+            assert stop.code == 0
+        help_text = " ".join(capsys.readouterr().out.split())  # argparse wraps the lines
+        assert "NIfTI (.nii, .nii.gz)" in help_text and "igtl://HOST[:PORT]" in help_text, argv
