@@ -54,6 +54,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     i.add_argument("folder", help="folder with one sub-folder per volunteer")
     i.add_argument("--out", required=True, help="output .npz file")
+    i.add_argument(
+        "--mask-label",
+        type=int,
+        default=None,
+        help="the vein's value where masks are label maps of several structures (default: any non-zero label)",
+    )
     i.add_argument("--no-progress", action="store_true", help="no progress bar")
     i.set_defaults(func=_import)
 
@@ -113,7 +119,8 @@ def _phantom(args: argparse.Namespace) -> int:
 def _import(args: argparse.Namespace) -> int:
     from app.imaging.dataset import import_folder, load_dataset
 
-    path = import_folder(args.folder, args.out, progress=not args.no_progress and sys.stderr.isatty())
+    show = not args.no_progress and sys.stderr.isatty()
+    path = import_folder(args.folder, args.out, progress=show, mask_label=args.mask_label)
     ds = load_dataset(path)
     print(f"wrote {path}: {len(ds)} frames, {int(ds.labeled.sum())} labeled, {len(ds.volunteer_names)} volunteers")
     return 0

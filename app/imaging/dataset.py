@@ -45,7 +45,15 @@ from app.imaging.hdf5 import HDF5_EXTENSIONS
 from app.imaging.intensity import IntensityMap
 from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ProbePose, ScanState
 from app.imaging.source import FRAME_SHAPE
-from app.imaging.sources import NIFTI_SUFFIXES, SEQUENCE_EXTENSIONS, binarize_mask, mask_base, split_name
+from app.imaging.sources import (
+    NIFTI_SUFFIXES,
+    SEQUENCE_EXTENSIONS,
+    binarize_mask,
+    check_mask_label,
+    label_values,
+    mask_base,
+    split_name,
+)
 
 log = logging.getLogger(__name__)
 
@@ -391,7 +399,7 @@ def _is_stack(path: Path) -> bool:
     return suffix in STACK_EXTENSIONS
 
 
-def _stack_frames(path: Path, bar) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+def _stack_frames(path: Path, bar, mask_label: int | None = None) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
     """``(frame, mask | None)`` for each frame of a multi-frame file, 70 x 70, opened once.
 
     The file counted as one frame in ``bar``'s total until now; its length is added on open.
@@ -401,7 +409,7 @@ def _stack_frames(path: Path, bar) -> Iterator[tuple[np.ndarray, np.ndarray | No
     from app.imaging.sources import open_source
 
     count = 0
-    with open_source(path, fps=0, keep_doubtful=True) as src:
+    with open_source(path, fps=0, keep_doubtful=True, mask_label=mask_label) as src:
         n = src.length
         if not isinstance(n, int) or n < 1:
             raise SourceError(f"{path}: holds no frames")
@@ -418,7 +426,9 @@ def _stack_frames(path: Path, bar) -> Iterator[tuple[np.ndarray, np.ndarray | No
         raise SourceError(f"{path}: gave {count} frames, its header says {n}")
 
 
-def _read_image(path: Path, mask: bool, intensity: IntensityMap | None = None) -> np.ndarray:
+def _read_image(
+    path: Path, mask: bool, intensity: IntensityMap | None = None, mask_label: int | None = None
+) -> np.ndarray:
     """One frame (0-255 grey, 70x70) or mask ({0, 1}) from an image file.
 
     Frames wider than 8 bits go through ``intensity``, the mapping the frame sources use
@@ -436,7 +446,7 @@ def _read_image(path: Path, mask: bool, intensity: IntensityMap | None = None) -
         else:
             data = data[..., 0]
     if mask:
-        data = binarize_mask(data)
+        data = binarize_mask(data, mask_label)
     elif data.dtype != np.uint8:
         if not (np.issubdtype(data.dtype, np.integer) or np.issubdtype(data.dtype, np.floating)):
             raise SourceError(f"{path}: unsupported pixel type {data.dtype}; save as an 8- or 16-bit image")
@@ -480,13 +490,18 @@ def scan_folder(root: str | os.PathLike) -> list[tuple[str, Path, Path | None]]:
     return items
 
 
-def import_folder(root: str | os.PathLike, out: str | os.PathLike, progress: bool = True) -> Path:
+def import_folder(
+    root: str | os.PathLike, out: str | os.PathLike, progress: bool = True, mask_label: int | None = None
+) -> Path:
     """Convert a folder of real frames into the dataset layout.
 
     ``root/VOLUNTEER/NAME.png`` are frames, ``root/VOLUNTEER/NAME_mask.png`` optional
     masks (``NAME_gt.png``, ``NAME_label.png``, ... beside ``NAME.png`` too; vein as
     :func:`~app.imaging.sources.binarize_mask` reads it: any label, half the top of a soft drawing). A frame with a mask is labeled. Colour is
     converted to grey; other sizes are resized to 70x70 (logged). ``condition`` is 255.
+    ``mask_label``: the vein's value where the masks are label maps of several structures
+    (1 vein, 2 artery, ...); by default every non-zero label is vein, and a first mask with
+    several labels is logged.
 
     A file of several frames in a volunteer's folder (a multi-page TIFF, a DICOM loop, a
     ``.mat``, a MetaImage / NRRD sequence, a NIfTI file) gives all its frames, in order, with the masks its
@@ -498,6 +513,7 @@ def import_folder(root: str | os.PathLike, out: str | os.PathLike, progress: boo
         On a corrupt PNG (naming the file), an empty folder or an unwritable output;
         nothing is left at ``out`` then.
     """
+    mask_label = check_mask_label(str(root), mask_label)
     items = scan_folder(root)
     vnames = sorted({v for v, _, _ in items})
     vid = {name: i for i, name in enumerate(vnames)}
@@ -511,11 +527,20 @@ def import_folder(root: str | os.PathLike, out: str | os.PathLike, progress: boo
         writer.append("condition_names", np.array([c.name.lower() for c in Condition]))
         writer.append("volunteer_names", np.array(vnames))
         intensity = IntensityMap()
+        labels_checked = False
         for vname, fpath, mpath in items:
             if fpath in stacks:
-                pairs = _stack_frames(fpath, bar)
+                pairs = _stack_frames(fpath, bar, mask_label)
             else:
-                mask = _read_image(mpath, mask=True) if mpath is not None else None
+                mask = None
+                if mpath is not None:
+                    if mask_label is None and not labels_checked:
+                        labels_checked = True  # the first mask image: one tool drew them all
+                        labels = label_values(cv2.imread(str(mpath), cv2.IMREAD_UNCHANGED))
+                        if len(labels) > 1:
+                            log.warning("%s: masks hold labels %s; all are counted as vein (--mask-label N takes "
+                                        "only the vein's label N)", mpath, labels[:8])  # fmt: skip
+                    mask = _read_image(mpath, mask=True, mask_label=mask_label)
                 pairs = iter([(_read_image(fpath, mask=False, intensity=intensity), mask)])
             for frame, mask in pairs:
                 writer.append("frames", frame[None])

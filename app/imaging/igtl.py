@@ -6,7 +6,7 @@ device as frames: the device named in the URI, or else the first IMAGE device se
 keeps the names of every device it has received (``devices_seen``, ``status().message``)
 and says plainly when images arrive only under other names. A dropped connection turns
 the state to CONNECTING and it reconnects with exponential backoff (bounded). With
-``?mask_device=NAME`` (``Mask_Reference`` for this project's publisher), the label IMAGEs of that
+``?mask_device=NAME`` (``Mask_Reference`` for this project's publisher; ``&mask_label=N`` for the vein's label), the label IMAGEs of that
 device become each frame's ground-truth mask, paired by message timestamp, so that ``venibot
 segment`` scores and ``venibot record`` keeps them.
 
@@ -44,7 +44,7 @@ import numpy as np
 
 from app.errors import PublishError, SourceError, SourceTimeoutError
 from app.imaging.source import FRAME_SHAPE, Frame, SourceState
-from app.imaging.sources import BaseSource, ImageNormalizer, NonFiniteFrameError
+from app.imaging.sources import BaseSource, ImageNormalizer, NonFiniteFrameError, check_mask_label
 
 log = logging.getLogger(__name__)
 
@@ -160,6 +160,9 @@ class IgtlSource(BaseSource):
         without one.
     mask_wait_s : float
         Longest wait of a frame for its mask, in s.
+    mask_label : int, optional
+        The vein's value in those label maps when they hold several structures; by default
+        every non-zero label is vein.
 
     Notes
     -----
@@ -182,6 +185,7 @@ class IgtlSource(BaseSource):
         stall_timeout_s: float = 5.0,
         mask_device: str | None = None,
         mask_wait_s: float = 0.2,
+        mask_label: int | None = None,
         uri: str | None = None,
     ):
         uri = uri or f"igtl://{host}:{port}" + (f"?device={device}" if device else "")
@@ -205,7 +209,7 @@ class IgtlSource(BaseSource):
         self.max_backoff_s = max(float(max_backoff_s), float(initial_backoff_s))
         self.stall_timeout_s = float(stall_timeout_s)
         self._queue: deque[Frame] = deque(maxlen=queue_size)
-        self._normalizer = ImageNormalizer(uri, channel_order="rgb")
+        self._normalizer = ImageNormalizer(uri, channel_order="rgb", mask_label=check_mask_label(uri, mask_label))
         self._stop = threading.Event()
         self._first_attempt = threading.Event()
         self._thread: threading.Thread | None = None
@@ -240,6 +244,8 @@ class IgtlSource(BaseSource):
                     kwargs[key] = float(value)
                 except ValueError:
                     raise SourceError(f"{uri}: {key}={value!r} is not a number") from None
+            elif key == "mask_label":
+                kwargs[key] = check_mask_label(uri, value)
             elif key == "queue_size":
                 try:
                     kwargs[key] = int(value)
@@ -247,7 +253,8 @@ class IgtlSource(BaseSource):
                     raise SourceError(f"{uri}: queue_size={value!r} is not an integer") from None
             else:
                 raise SourceError(
-                    f"{uri}: unknown option {key!r}; known: device, mask_device, mask_wait_s, connect_timeout_s, "
+                    f"{uri}: unknown option {key!r}; known: device, mask_device, mask_wait_s, mask_label, "
+                    "connect_timeout_s, "
                     "initial_backoff_s, max_backoff_s, stall_timeout_s, queue_size"
                 )
         kwargs.update(options)
@@ -385,7 +392,7 @@ class IgtlSource(BaseSource):
         self._pending = None
         if mask is not None:
             meta = dict(frame.meta)
-            frame = replace(frame, truth=self._normalizer.truth(mask, meta), meta=meta)
+            frame = replace(frame, truth=self._normalizer.truth(mask, meta, binary=True), meta=meta)
             self._paired += 1
         self._enqueue(frame)
 

@@ -336,7 +336,7 @@ class SequenceReader(FrameReader):
         if self.valid is not None and not self.valid[index]:
             return RawItem(image=None, timestamp_s=ts, meta={"damaged": "ImageStatus is not OK"})
         image = self.frames[index]  # any byte order: the source's ImageNormalizer converts it
-        mask = None if self.masks is None else (np.asarray(self.masks[index]) != 0).astype(np.uint8)
+        mask = None if self.masks is None else np.asarray(self.masks[index])  # binarised by the source (binarize_mask)
         return RawItem(image=image, timestamp_s=ts, mask=mask, meta=dict(self.meta))
 
 

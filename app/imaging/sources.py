@@ -22,7 +22,8 @@ URI                       Source
 ``camera:N``              a frame grabber / camera via OpenCV ``VideoCapture(N)``
 ========================  =====================================================================
 
-File sources take ``?fps=F`` (0 = as fast as possible), ``?loop=1`` and ``?paused=1`` in the
+File sources take ``?fps=F`` (0 = as fast as possible), ``?loop=1``, ``?paused=1`` and
+``?mask_label=N`` (the vein's value where the masks are label maps of several structures) in the
 URI or as keyword arguments, and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
 rehearsal. Every source delivers (70, 70) uint8 grey frames: other sizes are resized with
 ``INTER_AREA`` (``INTER_LINEAR`` where a side is enlarged; logged once, original size in ``Frame.meta["original_shape"]``, the grey
@@ -123,13 +124,18 @@ class ImageNormalizer:
         The source, for log lines and errors.
     channel_order : {"bgr", "rgb"}
         Channel order of colour arrays (OpenCV reads BGR; npz and OpenIGTLink carry RGB).
+    mask_label : int, optional
+        The vein's value in label-map masks; ``None``: every non-zero label is vein
+        (:func:`binarize_mask`), and a first mask with several labels is logged.
     """
 
-    def __init__(self, uri: str, channel_order: str = "rgb"):
+    def __init__(self, uri: str, channel_order: str = "rgb", mask_label: int | None = None):
         if channel_order not in ("bgr", "rgb"):
             raise ValueError(f"channel_order must be 'bgr' or 'rgb', got {channel_order!r}")
         self.uri = uri
         self.channel_order = channel_order
+        self.mask_label = mask_label
+        self._labels_checked = False
         self._noted: set[str] = set()
         self._intensity = IntensityMap()
 
@@ -262,30 +268,43 @@ class ImageNormalizer:
             m = m.max(axis=-1)
         if m.ndim != 2:
             raise SourceError(f"{self.uri}: cannot read a mask of shape {np.asarray(array).shape}")
-        return binarize_mask(m)
+        if self.mask_label is None and not self._labels_checked:
+            self._labels_checked = True  # the first mask only: a stream's masks share their labels
+            labels = label_values(m)
+            if len(labels) > 1:
+                self._note_once("labels", f"masks hold labels {labels[:8]}; all are counted as vein "
+                                          "(?mask_label=N takes only the vein's label N)")  # fmt: skip
+        return binarize_mask(m, self.mask_label)
 
-    def truth(self, array: Any, meta: dict) -> GroundTruth:
-        """A frame's ground truth from its mask as read; the mask at the frame's own size goes
-        into ``meta["native_mask"]`` beside ``native_image`` (for scoring at the file's size)."""
-        native = self.binary_mask(array)
-        mask = self.mask(native)
+    def truth(self, array: Any, meta: dict, binary: bool = False) -> GroundTruth:
+        """A frame's ground truth from its mask as read (``binary``: already :meth:`binary_mask`'s);
+        the mask at the frame's own size goes into ``meta["native_mask"]`` beside ``native_image``
+        (for scoring at the file's size)."""
+        native = np.asarray(array) if binary else self.binary_mask(array)
+        mask = _frame_sized(native)
         if native.shape != FRAME_SHAPE and "native_image" in meta:
             meta["native_mask"] = native
         return GroundTruth(mask=mask, centroid_px=mask_centroid_px(mask))
 
     def mask(self, array: Any) -> np.ndarray:
         """Normalise a mask to (70, 70) uint8 in {0, 1} (nearest-neighbour resize)."""
-        m = self.binary_mask(array)
-        if m.shape != FRAME_SHAPE:
-            import cv2
-
-            m = cv2.resize(m, (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=cv2.INTER_NEAREST)
-        return m
+        return _frame_sized(self.binary_mask(array))
 
 
-def binarize_mask(m: np.ndarray) -> np.ndarray:
+def _frame_sized(mask: np.ndarray) -> np.ndarray:
+    """A {0, 1} mask at the frame size (nearest-neighbour resize)."""
+    if mask.shape == FRAME_SHAPE:
+        return mask
+    import cv2
+
+    return cv2.resize(mask, (FRAME_SHAPE[1], FRAME_SHAPE[0]), interpolation=cv2.INTER_NEAREST)
+
+
+def binarize_mask(m: np.ndarray, label: int | None = None) -> np.ndarray:
     """The vein pixels of a mask as uint8 {0, 1}, whatever tool drew it.
 
+    - ``label`` given: the pixels of that value are vein, the rest not (a label map of several
+      structures, e.g. 1 vein and 2 artery).
     - Integer and bool masks: every non-zero label is vein (a label map's classes, 0 background),
       except an 8-bit mask whose edges take values between 0 and its top (255, drawn anti-aliased,
       resized or saved as JPEG): there a pixel is vein from half its top.
@@ -293,6 +312,8 @@ def binarize_mask(m: np.ndarray) -> np.ndarray:
       non-zero. NaN is background.
     """
     m = np.asarray(m)
+    if label is not None:
+        return (m == label).astype(np.uint8)  # NaN equals no label
     if np.issubdtype(m.dtype, np.floating):
         m = np.nan_to_num(m, nan=0.0, posinf=0.0, neginf=0.0)
         if m.size and m.min() >= 0.0 and m.max() <= 1.0:
@@ -303,6 +324,40 @@ def binarize_mask(m: np.ndarray) -> np.ndarray:
         if top >= 128 and ((m > 0) & (m < top)).any():  # soft edges of a 0..255 drawing
             return (m >= (top + 1) // 2).astype(np.uint8)
     return (m != 0).astype(np.uint8)
+
+
+def label_values(m: np.ndarray) -> list[int]:
+    """The non-zero labels of a label map (integer values, at most 255 of them), else ``[]``.
+
+    An 8-bit drawing with soft edges (values up to 255) and a probability map are not label maps.
+    """
+    m = np.asarray(m)
+    if m.dtype == bool or not m.size:
+        return []
+    if np.issubdtype(m.dtype, np.floating):
+        m = m[np.isfinite(m)]
+        if not m.size or m.max() <= 1.0 or (m != np.round(m)).any():
+            return []
+    elif not np.issubdtype(m.dtype, np.integer):
+        return []
+    values = [int(v) for v in np.unique(m) if v != 0]
+    if m.dtype == np.uint8 and values and values[-1] >= 128:
+        return []  # a drawing, perhaps anti-aliased (binarize_mask cuts it at half its top)
+    return values if len(values) <= 255 else []
+
+
+def check_mask_label(uri: str, label: Any) -> int | None:
+    """A ``mask_label`` option as an int >= 1 (``None`` stays ``None``)."""
+    if label is None:
+        return None
+    try:
+        value = int(str(label).strip()) if not isinstance(label, bool) else None
+    except ValueError:
+        value = None
+    if value is None or value < 1 or (isinstance(label, float) and label != value):
+        raise SourceError(f"{uri}: mask_label must be a whole number >= 1 (the vein's value in the label map), "
+                          f"got {label!r}")  # fmt: skip
+    return value
 
 
 # --------------------------------------------------------------------------------------------
@@ -578,6 +633,9 @@ class ReplaySource(BaseSource):
         flagged ``meta["doubtful"]`` (why), instead of dropping it: tools that need one
         row per frame of the file (``venibot segment``). Off by default, so views and the
         robot never see such a frame.
+    mask_label : int, optional
+        The vein's value where the file's masks are label maps of several structures
+        (``?mask_label=1``); by default every non-zero label is vein.
 
     Notes
     -----
@@ -593,6 +651,7 @@ class ReplaySource(BaseSource):
         loop: bool = False,
         paused: bool = False,
         keep_doubtful: bool = False,
+        mask_label: int | None = None,
     ):
         super().__init__(uri)
         self._reader_factory = reader_factory
@@ -601,7 +660,7 @@ class ReplaySource(BaseSource):
         self._fps = self._check_fps(fps)
         self._loop = bool(loop)
         self._start_paused = bool(paused)
-        self._normalizer = ImageNormalizer(uri)
+        self._normalizer = ImageNormalizer(uri, mask_label=check_mask_label(uri, mask_label))
         self._next = 0
         self._steps = 0
         self._playing = True
@@ -1577,6 +1636,8 @@ def _parse_query(uri: str, query: str) -> dict[str, Any]:
                 raise SourceError(f"{uri}: fps={value!r} is not a number") from None
         elif key in ("loop", "paused", "keep_doubtful"):
             options[key] = _parse_bool(uri, key, value)
+        elif key == "mask_label":
+            options[key] = check_mask_label(uri, value)
         else:
             options[key] = value
     return options
@@ -1615,7 +1676,7 @@ def _has_dicom(folder: Path) -> bool:
 def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     from app.imaging.dicom import DICOM_EXTENSIONS, is_dicom
 
-    replay_keys = {"fps", "loop", "paused", "keep_doubtful"}
+    replay_keys = {"fps", "loop", "paused", "keep_doubtful", "mask_label"}
     options = dict(options)
     suffix = split_name(path)[1].lower()  # ``.nii.gz`` whole
     is_mat = suffix == ".mat"

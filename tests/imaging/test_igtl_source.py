@@ -433,3 +433,21 @@ def test_publisher_frames_and_masks_reach_our_source_as_truth():
     for k, f in enumerate(frames):
         np.testing.assert_array_equal(f.image, image(k))
         np.testing.assert_array_equal(f.truth.mask, _label(k)[0])
+
+
+def test_a_slicer_label_map_of_several_structures_gives_the_vein_of_mask_label():
+    port = free_port()
+    uri = f"igtl://127.0.0.1:{port}?device=Image_Reference&mask_device=Mask_Reference&mask_wait_s=0.3&mask_label=2"
+    labels = np.zeros((1, *FRAME_SHAPE), np.uint8)
+    labels[0, 10:20, 10:20] = 1  # artery
+    labels[0, 40:50, 30:45] = 2  # vein
+    with plus_like_server(port) as server, make_source(uri) as src:
+        wait_connected(src, server)
+        t = time.time()
+        server.send_message(pyigtl.ImageMessage(image(0)[np.newaxis], device_name="Image_Reference", timestamp=t))
+        server.send_message(pyigtl.ImageMessage(labels, device_name="Mask_Reference", timestamp=t))
+        f = read_frame(src)
+    np.testing.assert_array_equal(f.truth.mask, (labels[0] == 2).astype(np.uint8))
+    assert f.truth.centroid_px == pytest.approx((37.0, 44.5))
+    with pytest.raises(SourceError, match="mask_label must be a whole number"):
+        make_source(f"igtl://127.0.0.1:{port}?mask_device=M&mask_label=vein")

@@ -132,3 +132,69 @@ def test_dataset_import_takes_a_nifti_stack_and_its_mask_file(tmp_path):
     d = load_dataset(import_folder(root, tmp_path / "out.npz", progress=False))
     assert len(d) == 3 and d.labeled.all()
     assert (d.masks.sum(axis=(1, 2)) > 0).all()
+
+
+def _vein_and_artery(frames: np.ndarray, vein: int = 1, artery: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """A label map of two structures (as a segmentation tool saves it) and the vein alone."""
+    labels = np.zeros_like(frames)
+    labels[:, 10:20, 10:25] = vein
+    labels[:, 35:45, 50:70] = artery
+    return labels, (labels == vein).astype(np.uint8)
+
+
+def test_a_label_map_of_vein_and_artery_gives_the_vein_when_its_label_is_said(tmp_path, caplog):
+    import cv2
+
+    frames = _frames(3, seed=7)
+    labels, vein = _vein_and_artery(frames)
+    _save(tmp_path / "scan.nii.gz", _voxels(frames))
+    _save(tmp_path / "scan_seg.nii.gz", _voxels(labels).astype(np.float32))  # labels stored as floats
+    with caplog.at_level("WARNING"), open_source(tmp_path / "scan.nii.gz", fps=0) as src:
+        merged = [f.meta["native_mask"] for f in src]
+    np.testing.assert_array_equal(np.stack(merged), (labels > 0).astype(np.uint8))  # the default: any label
+    assert "labels [1, 2]" in caplog.text and "mask_label" in caplog.text
+    for how in (
+        {"uri": f"{tmp_path / 'scan.nii.gz'}?mask_label=1"},
+        {"uri": tmp_path / "scan.nii.gz", "mask_label": 1},
+    ):
+        uri = how.pop("uri")
+        with open_source(uri, fps=0, **how) as src:
+            got = list(src)
+        np.testing.assert_array_equal(np.stack([f.meta["native_mask"] for f in got]), vein)
+        for f in got:  # the frame-sized truth too, not the label binarised twice
+            np.testing.assert_array_equal(
+                f.truth.mask, cv2.resize(vein[0], FRAME_SHAPE[::-1], interpolation=cv2.INTER_NEAREST)
+            )
+    with open_source(f"{tmp_path / 'scan.nii.gz'}?mask_label=3", fps=0) as src:  # no such structure: no vein
+        assert all(not f.truth.mask.any() for f in src)
+    for bad in ("0", "vein", "1.5", "-2"):
+        with pytest.raises(SourceError, match="mask_label must be a whole number"):
+            open_source(f"{tmp_path / 'scan.nii.gz'}?mask_label={bad}", fps=0)
+
+
+def test_dataset_import_takes_the_vein_label_of_multi_label_masks(tmp_path, caplog):
+    import cv2
+
+    frames = _frames(2, seed=8)
+    labels, vein = _vein_and_artery(frames, vein=2, artery=1)
+    root = tmp_path / "real"
+    (root / "v1").mkdir(parents=True)
+    _save(root / "v1" / "sweep.nii.gz", _voxels(frames))
+    _save(root / "v1" / "sweep_mask.nii.gz", _voxels(labels))
+    (root / "v2").mkdir()
+    cv2.imwrite(str(root / "v2" / "a.png"), frames[0])
+    cv2.imwrite(str(root / "v2" / "a_label.png"), labels[0])
+    with caplog.at_level("WARNING"):
+        merged = load_dataset(import_folder(root, tmp_path / "any.npz", progress=False))
+    assert "labels [1, 2]" in caplog.text
+    from app.cli import main
+
+    assert main(["dataset", "import", str(root), "--out", str(tmp_path / "vein.npz"), "--mask-label", "2"]) == 0
+    only = load_dataset(tmp_path / "vein.npz")
+    assert len(only) == 3 and only.labeled.all()
+    resized = [cv2.resize(vein[k], FRAME_SHAPE[::-1], interpolation=cv2.INTER_NEAREST) for k in (0, 1, 0)]
+    np.testing.assert_array_equal(only.masks, np.stack(resized))
+    assert (merged.masks.sum(axis=(1, 2)) > only.masks.sum(axis=(1, 2))).all()
+    with pytest.raises(SourceError, match="mask_label"):
+        import_folder(root, tmp_path / "bad.npz", progress=False, mask_label=0)
+    assert not (tmp_path / "bad.npz").exists()

@@ -113,6 +113,25 @@ def test_a_slicer_label_map_beside_an_nrrd_is_its_masks(tmp_path):
     np.testing.assert_array_equal(got[0].meta["native_mask"], (masks[0] > 0).astype(np.uint8))
 
 
+def test_a_drawn_mask_with_soft_edges_is_cut_at_half_its_top_as_other_sources_cut_it(tmp_path):
+    import cv2
+
+    frames = _stack(2, FRAME_SHAPE)
+    hard = np.zeros((2, *FRAME_SHAPE), np.uint8)
+    hard[:, 30:40, 20:35] = 255
+    soft = np.stack([cv2.GaussianBlur(m, (7, 7), 2.0) for m in hard])  # anti-aliased, as a drawing tool saves it
+    assert ((soft > 0) & (soft < 255)).sum() > 100
+    metaimageio.write(tmp_path / "clip.mha", frames)
+    metaimageio.write(tmp_path / "clip_mask.mha", soft)
+    np.savez(tmp_path / "clip.npz", frames=frames, masks=soft)
+    masks = {}
+    for name in ("clip.mha", "clip.npz"):
+        with open_source(tmp_path / name, fps=0) as src:
+            masks[name] = np.stack([f.truth.mask for f in src])
+    np.testing.assert_array_equal(masks["clip.mha"], (soft >= 128).astype(np.uint8))  # not every non-zero pixel
+    np.testing.assert_array_equal(masks["clip.mha"], masks["clip.npz"])
+
+
 @pytest.mark.parametrize("encoding", ["raw", "gzip", "bzip2", "ascii"])
 def test_nrrd_written_by_pynrrd(tmp_path, encoding):
     frames = _stack(3, (50, 64))
