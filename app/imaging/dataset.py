@@ -48,9 +48,9 @@ from app.imaging.source import FRAME_SHAPE
 from app.imaging.sources import (
     NIFTI_SUFFIXES,
     SEQUENCE_EXTENSIONS,
+    LabelWatch,
     binarize_mask,
     check_mask_label,
-    label_values,
     mask_base,
     split_name,
 )
@@ -527,19 +527,16 @@ def import_folder(
         writer.append("condition_names", np.array([c.name.lower() for c in Condition]))
         writer.append("volunteer_names", np.array(vnames))
         intensity = IntensityMap()
-        labels_checked = False
+        labels = LabelWatch()  # among the first mask images
         for vname, fpath, mpath in items:
             if fpath in stacks:
                 pairs = _stack_frames(fpath, bar, mask_label)
             else:
                 mask = None
                 if mpath is not None:
-                    if mask_label is None and not labels_checked:
-                        labels_checked = True  # the first mask image: one tool drew them all
-                        labels = label_values(cv2.imread(str(mpath), cv2.IMREAD_UNCHANGED))
-                        if len(labels) > 1:
-                            log.warning("%s: masks hold labels %s; all are counted as vein (--mask-label N takes "
-                                        "only the vein's label N)", mpath, labels[:8])  # fmt: skip
+                    if mask_label is None and labels.several(cv2.imread(str(mpath), cv2.IMREAD_UNCHANGED)):
+                        log.warning("%s: masks hold labels %s; all are counted as vein (--mask-label N takes "
+                                    "only the vein's label N)", root, labels.seen)  # fmt: skip
                     mask = _read_image(mpath, mask=True, mask_label=mask_label)
                 pairs = iter([(_read_image(fpath, mask=False, intensity=intensity), mask)])
             for frame, mask in pairs:

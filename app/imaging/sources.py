@@ -135,7 +135,7 @@ class ImageNormalizer:
         self.uri = uri
         self.channel_order = channel_order
         self.mask_label = mask_label
-        self._labels_checked = False
+        self._labels = LabelWatch()
         self._noted: set[str] = set()
         self._intensity = IntensityMap()
 
@@ -268,12 +268,9 @@ class ImageNormalizer:
             m = m.max(axis=-1)
         if m.ndim != 2:
             raise SourceError(f"{self.uri}: cannot read a mask of shape {np.asarray(array).shape}")
-        if self.mask_label is None and not self._labels_checked:
-            self._labels_checked = True  # the first mask only: a stream's masks share their labels
-            labels = label_values(m)
-            if len(labels) > 1:
-                self._note_once("labels", f"masks hold labels {labels[:8]}; all are counted as vein "
-                                          "(?mask_label=N takes only the vein's label N)")  # fmt: skip
+        if self.mask_label is None and self._labels.several(m):
+            self._note_once("labels", f"masks hold labels {self._labels.seen}; all are counted as vein "
+                                      "(?mask_label=N takes only the vein's label N)")  # fmt: skip
         return binarize_mask(m, self.mask_label)
 
     def truth(self, array: Any, meta: dict, binary: bool = False) -> GroundTruth:
@@ -344,6 +341,29 @@ def label_values(m: np.ndarray) -> list[int]:
     if m.dtype == np.uint8 and values and values[-1] >= 128:
         return []  # a drawing, perhaps anti-aliased (binarize_mask cuts it at half its top)
     return values if len(values) <= 255 else []
+
+
+class LabelWatch:
+    """Notices label-map masks of several structures among a stream's first masks.
+
+    A frame may show one structure only (an artery and no vein), so the labels of the first
+    ``frames`` masks are pooled; after that, or once two are seen, it looks no more.
+    """
+
+    def __init__(self, frames: int = 32):
+        self._left = frames
+        self.seen: list[int] = []
+
+    def several(self, mask: np.ndarray) -> bool:
+        """Whether this mask makes the labels seen several (true once, at that mask)."""
+        if self._left <= 0:
+            return False
+        self._left -= 1
+        self.seen = sorted(set(self.seen) | set(label_values(mask)))[:8]
+        if len(self.seen) > 1:
+            self._left = 0
+            return True
+        return False
 
 
 def check_mask_label(uri: str, label: Any) -> int | None:

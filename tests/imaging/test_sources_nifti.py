@@ -147,6 +147,7 @@ def test_a_label_map_of_vein_and_artery_gives_the_vein_when_its_label_is_said(tm
 
     frames = _frames(3, seed=7)
     labels, vein = _vein_and_artery(frames)
+    labels[0][labels[0] == 1], vein[0] = 0, 0  # the first frame shows the artery only
     _save(tmp_path / "scan.nii.gz", _voxels(frames))
     _save(tmp_path / "scan_seg.nii.gz", _voxels(labels).astype(np.float32))  # labels stored as floats
     with caplog.at_level("WARNING"), open_source(tmp_path / "scan.nii.gz", fps=0) as src:
@@ -161,10 +162,9 @@ def test_a_label_map_of_vein_and_artery_gives_the_vein_when_its_label_is_said(tm
         with open_source(uri, fps=0, **how) as src:
             got = list(src)
         np.testing.assert_array_equal(np.stack([f.meta["native_mask"] for f in got]), vein)
-        for f in got:  # the frame-sized truth too, not the label binarised twice
-            np.testing.assert_array_equal(
-                f.truth.mask, cv2.resize(vein[0], FRAME_SHAPE[::-1], interpolation=cv2.INTER_NEAREST)
-            )
+        for k, f in enumerate(got):  # the frame-sized truth too, not the label binarised twice
+            resized = cv2.resize(vein[k], FRAME_SHAPE[::-1], interpolation=cv2.INTER_NEAREST)
+            np.testing.assert_array_equal(f.truth.mask, resized)
     with open_source(f"{tmp_path / 'scan.nii.gz'}?mask_label=3", fps=0) as src:  # no such structure: no vein
         assert all(not f.truth.mask.any() for f in src)
     for bad in ("0", "vein", "1.5", "-2"):
