@@ -32,8 +32,9 @@ SOURCE_HELP = (
     "frame source: sim:[?seed=N...]; a file: .npz, .npy, a video (.mp4, .avi, ...), MetaImage or NRRD (.mha, "
     ".mhd, .nrrd, .nhdr), NIfTI (.nii, .nii.gz), MATLAB .mat, HDF5 (.h5, .hdf5), DICOM (.dcm), an image or "
     "multi-page TIFF (.png, .tif, ...); a folder of images, of one DICOM series, or a recording; "
-    "igtl://HOST[:PORT][?device=NAME]; camera:N. Files take ?fps=F (0: at once), ?loop=1 and ?mask_label=N "
-    "(the vein's value in label-map masks); .mat and NIfTI "
+    "igtl://HOST[:PORT][?device=NAME]; camera:N. Files take ?fps=F (0: at once), ?loop=1, ?mask_label=N "
+    "(the vein's value in label-map masks) and ?envelope_db=D (frames of linear envelope amplitude, "
+    "log-compressed with D dB); .mat and NIfTI "
     "files ?layout=hwn (rows first), DICOM ?crop=0 (keep the scanner's whole frame)"
 )
 

@@ -399,7 +399,9 @@ def _is_stack(path: Path) -> bool:
     return suffix in STACK_EXTENSIONS
 
 
-def _stack_frames(path: Path, bar, mask_label: int | None = None) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+def _stack_frames(
+    path: Path, bar, mask_label: int | None = None, envelope_db: float | None = None
+) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
     """``(frame, mask | None)`` for each frame of a multi-frame file, 70 x 70, opened once.
 
     The file counted as one frame in ``bar``'s total until now; its length is added on open.
@@ -409,7 +411,7 @@ def _stack_frames(path: Path, bar, mask_label: int | None = None) -> Iterator[tu
     from app.imaging.sources import open_source
 
     count = 0
-    with open_source(path, fps=0, keep_doubtful=True, mask_label=mask_label) as src:
+    with open_source(path, fps=0, keep_doubtful=True, mask_label=mask_label, envelope_db=envelope_db) as src:
         n = src.length
         if not isinstance(n, int) or n < 1:
             raise SourceError(f"{path}: holds no frames")
@@ -447,7 +449,7 @@ def _read_image(
             data = data[..., 0]
     if mask:
         data = binarize_mask(data, mask_label)
-    elif data.dtype != np.uint8:
+    elif data.dtype != np.uint8 or (intensity is not None and intensity.envelope_db is not None):
         if not (np.issubdtype(data.dtype, np.integer) or np.issubdtype(data.dtype, np.floating)):
             raise SourceError(f"{path}: unsupported pixel type {data.dtype}; save as an 8- or 16-bit image")
         if not np.isfinite(data).all():
@@ -491,7 +493,11 @@ def scan_folder(root: str | os.PathLike) -> list[tuple[str, Path, Path | None]]:
 
 
 def import_folder(
-    root: str | os.PathLike, out: str | os.PathLike, progress: bool = True, mask_label: int | None = None
+    root: str | os.PathLike,
+    out: str | os.PathLike,
+    progress: bool = True,
+    mask_label: int | None = None,
+    envelope_db: float | None = None,
 ) -> Path:
     """Convert a folder of real frames into the dataset layout.
 
@@ -501,7 +507,8 @@ def import_folder(
     converted to grey; other sizes are resized to 70x70 (logged). ``condition`` is 255.
     ``mask_label``: the vein's value where the masks are label maps of several structures
     (1 vein, 2 artery, ...); by default every non-zero label is vein, and a first mask with
-    several labels is logged.
+    several labels is logged. ``envelope_db``: the frames are linear envelope amplitudes,
+    log-compressed with this dynamic range in dB (:class:`~app.imaging.intensity.IntensityMap`).
 
     A file of several frames in a volunteer's folder (a multi-page TIFF, a DICOM loop, a
     ``.mat``, a MetaImage / NRRD sequence, a NIfTI file) gives all its frames, in order, with the masks its
@@ -514,6 +521,10 @@ def import_folder(
         nothing is left at ``out`` then.
     """
     mask_label = check_mask_label(str(root), mask_label)
+    try:
+        intensity = IntensityMap(envelope_db)
+    except ValueError as exc:
+        raise SourceError(f"{root}: {exc}") from None
     items = scan_folder(root)
     vnames = sorted({v for v, _, _ in items})
     vid = {name: i for i, name in enumerate(vnames)}
@@ -526,11 +537,10 @@ def import_folder(
     with NpzStreamWriter(out, members) as writer, progress_bar(len(items), progress, "import") as bar:
         writer.append("condition_names", np.array([c.name.lower() for c in Condition]))
         writer.append("volunteer_names", np.array(vnames))
-        intensity = IntensityMap()
         labels = LabelWatch()  # among the first mask images
         for vname, fpath, mpath in items:
             if fpath in stacks:
-                pairs = _stack_frames(fpath, bar, mask_label)
+                pairs = _stack_frames(fpath, bar, mask_label, envelope_db)
             else:
                 mask = None
                 if mpath is not None:

@@ -13,6 +13,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: Skewness of a frame's positive pixels above which it looks like a linear envelope. Measured
+#: on 300 frames of a simulated test set (session 40): log-compressed, 99 % under 1.75 and
+#: none over 2.41; the same frames as linear envelopes, 99 % over 2.48 at 55 dB of dynamic
+#: range and over 1.71 at 40 dB (so a 40 dB envelope is often not noticed).
+LINEAR_ENVELOPE_SKEW = 2.5
+
 
 @dataclass(frozen=True)
 class IntensityNote:
@@ -31,18 +37,38 @@ class IntensityMap:
     - floats: [0, 1] → 0–255 and [0, 255] unchanged when the data lie inside them, any
       other range mapped linearly from its (finite) minimum and maximum.
 
+    - ``envelope_db`` given: the pixels are a linear envelope (amplitude, as Field II, k-Wave
+      or a beamformer give it before log compression), compressed as ``20 log10(a / peak)``
+      with ``envelope_db`` dB of dynamic range onto 0-255 (the peak is the stream's largest
+      value so far, or the whole file's after :meth:`calibrate`).
+
+    Without it, a first frame whose grey levels are strongly skewed is noted as a likely
+    linear envelope (:data:`LINEAR_ENVELOPE_SKEW`); nothing else changes.
+
     Non-finite pixels are left as they are (the caller decides what a NaN frame means) and
     do not enter the range.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, envelope_db: float | None = None) -> None:
+        if envelope_db is not None and not (
+            isinstance(envelope_db, int | float) and not isinstance(envelope_db, bool) and 1.0 <= envelope_db <= 200.0
+        ):
+            raise ValueError(f"envelope_db must be a dynamic range in dB within [1, 200], got {envelope_db!r}")
+        self.envelope_db = None if envelope_db is None else float(envelope_db)
+        self.envelope_peak: float | None = None
         self.int_full_scale: float | None = None
         self.float_range: tuple[float, float] | None = None
+        self._looked = False
 
     def calibrate(self, array: np.ndarray) -> None:
         """Fix the mapping from a whole stack of frames (any leading shape)."""
         a = np.asarray(array)
         if a.size == 0:
+            return
+        if self.envelope_db is not None and a.dtype != np.bool_:
+            finite = a[np.isfinite(a)] if np.issubdtype(a.dtype, np.floating) else a
+            if finite.size:
+                self.envelope_peak = max(float(finite.max()), 0.0) or None
             return
         if np.issubdtype(a.dtype, np.floating):
             finite = a[np.isfinite(a)]
@@ -60,10 +86,48 @@ class IntensityMap:
             If the pixels are not integer, float or bool.
         """
         a = np.asarray(a)
+        if self.envelope_db is not None and a.dtype != np.bool_:
+            if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+                raise TypeError(f"unsupported pixel type {a.dtype}; expected an integer, float or bool image")
+            return self._compress(a)
         if a.dtype == np.uint8:
             return a, []
         if a.dtype == np.bool_:
             return a.astype(np.uint8) * np.uint8(255), []
+        out, notes = self._scaled(a)
+        if not self._looked:  # the first frame only: a hint, never a change
+            self._looked = True
+            skew = _skewness(a)
+            if skew > LINEAR_ENVELOPE_SKEW:
+                notes.append(IntensityNote("linear", (
+                    f"the pixels are skewed (skewness {skew:.1f}) as in a linear envelope, where log-compressed "
+                    "B-mode stays under ~2; if these are envelope amplitudes, ?envelope_db=60 log-compresses "
+                    "them (the dynamic range in dB)")))  # fmt: skip
+        return out, notes
+
+    def _compress(self, a: np.ndarray) -> tuple[np.ndarray, list[IntensityNote]]:
+        """Log compression of a linear envelope onto 0-255 (see the class docstring)."""
+        assert self.envelope_db is not None
+        notes = []
+        x = a.astype(np.float32)
+        finite = x[np.isfinite(x)] if np.issubdtype(a.dtype, np.floating) else x
+        if finite.size and float(finite.min()) < 0.0:
+            notes.append(IntensityNote("envelope-negative", (
+                f"negative values (min {float(finite.min()):g}) in an envelope clipped to 0: RF data needs its "
+                "envelope (|Hilbert transform|) taken first")))  # fmt: skip
+        peak = float(finite.max()) if finite.size else 0.0
+        if peak > 0.0 and (self.envelope_peak is None or peak > self.envelope_peak):
+            self.envelope_peak = peak
+        ref = self.envelope_peak or 1.0
+        notes.append(IntensityNote("envelope", (
+            f"pixels log-compressed as a linear envelope: 0 dB at {ref:g}, {self.envelope_db:g} dB of dynamic "
+            "range onto 0-255")))  # fmt: skip
+        floor = ref * 10.0 ** (-self.envelope_db / 20.0)
+        with np.errstate(invalid="ignore"):
+            level_db = 20.0 * np.log10(np.maximum(x, np.float32(floor)) / np.float32(ref))
+        return np.clip((level_db + self.envelope_db) * (255.0 / self.envelope_db), 0.0, 255.0), notes
+
+    def _scaled(self, a: np.ndarray) -> tuple[np.ndarray, list[IntensityNote]]:
         if np.issubdtype(a.dtype, np.integer):
             if a.dtype.itemsize == 1:  # int8
                 return (a.astype(np.int16) + 128).astype(np.uint8), []
@@ -97,6 +161,21 @@ class IntensityMap:
                 mapped = np.clip((a.astype(np.float32) - r_lo) * (255.0 / (r_hi - r_lo)), 0.0, 255.0)
             return mapped, [note]
         raise TypeError(f"unsupported pixel type {a.dtype}; expected an integer, float or bool image")
+
+
+def _skewness(a: np.ndarray) -> float:
+    """Skewness of a frame's finite, positive pixels (every other row and column; 0 if too few)."""
+    if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
+        return 0.0
+    v = np.asarray(a[::2, ::2] if a.ndim >= 2 else a, np.float64).ravel()
+    v = v[np.isfinite(v)]
+    if v.size and v.min() < 0.0:
+        return 0.0  # decibels or signed data: not an envelope
+    v = v[v > 0.0]
+    if v.size < 100:
+        return 0.0
+    std = float(v.std())
+    return float(((v - v.mean()) ** 3).mean() / std**3) if std > 0.0 else 0.0
 
 
 def _full_scale(max_value: int) -> float:

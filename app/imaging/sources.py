@@ -23,8 +23,9 @@ URI                       Source
 ========================  =====================================================================
 
 File sources take ``?fps=F`` (0 = as fast as possible), ``?loop=1``, ``?paused=1`` and
-``?mask_label=N`` (the vein's value where the masks are label maps of several structures) in the
-URI or as keyword arguments, and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
+``?mask_label=N`` (the vein's value where the masks are label maps of several structures) and
+``?envelope_db=D`` (the frames are a linear envelope: log-compress them with D dB of dynamic range)
+in the URI or as keyword arguments, and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
 rehearsal. Every source delivers (70, 70) uint8 grey frames: other sizes are resized with
 ``INTER_AREA`` (``INTER_LINEAR`` where a side is enlarged; logged once, original size in ``Frame.meta["original_shape"]``, the grey
 image at that size in ``Frame.meta["native_image"]``), colour is
@@ -127,9 +128,14 @@ class ImageNormalizer:
     mask_label : int, optional
         The vein's value in label-map masks; ``None``: every non-zero label is vein
         (:func:`binarize_mask`), and a first mask with several labels is logged.
+    envelope_db : float, optional
+        The frames are a linear envelope: log-compress them with this dynamic range in dB
+        (:class:`~app.imaging.intensity.IntensityMap`).
     """
 
-    def __init__(self, uri: str, channel_order: str = "rgb", mask_label: int | None = None):
+    def __init__(
+        self, uri: str, channel_order: str = "rgb", mask_label: int | None = None, envelope_db: float | None = None
+    ):
         if channel_order not in ("bgr", "rgb"):
             raise ValueError(f"channel_order must be 'bgr' or 'rgb', got {channel_order!r}")
         self.uri = uri
@@ -137,7 +143,10 @@ class ImageNormalizer:
         self.mask_label = mask_label
         self._labels = LabelWatch()
         self._noted: set[str] = set()
-        self._intensity = IntensityMap()
+        try:
+            self._intensity = IntensityMap(envelope_db)
+        except ValueError as exc:
+            raise SourceError(f"{uri}: {exc}") from None
 
     def _note_once(self, key: str, message: str) -> None:
         if key not in self._noted:
@@ -164,6 +173,8 @@ class ImageNormalizer:
             meta["intensity_full_scale"] = self._intensity.int_full_scale
         if self._intensity.float_range is not None and np.issubdtype(a.dtype, np.floating):
             meta["intensity_range"] = self._intensity.float_range
+        if self._intensity.envelope_db is not None:
+            meta["envelope_db"], meta["envelope_peak"] = self._intensity.envelope_db, self._intensity.envelope_peak
         return out
 
     def _to_planar(self, a: np.ndarray, meta: dict) -> np.ndarray:
@@ -656,6 +667,9 @@ class ReplaySource(BaseSource):
     mask_label : int, optional
         The vein's value where the file's masks are label maps of several structures
         (``?mask_label=1``); by default every non-zero label is vein.
+    envelope_db : float, optional
+        The file holds linear envelope amplitudes (a simulator's or beamformer's output before
+        log compression): compress them with this dynamic range in dB (``?envelope_db=60``).
 
     Notes
     -----
@@ -672,6 +686,7 @@ class ReplaySource(BaseSource):
         paused: bool = False,
         keep_doubtful: bool = False,
         mask_label: int | None = None,
+        envelope_db: float | None = None,
     ):
         super().__init__(uri)
         self._reader_factory = reader_factory
@@ -680,7 +695,7 @@ class ReplaySource(BaseSource):
         self._fps = self._check_fps(fps)
         self._loop = bool(loop)
         self._start_paused = bool(paused)
-        self._normalizer = ImageNormalizer(uri, mask_label=check_mask_label(uri, mask_label))
+        self._normalizer = ImageNormalizer(uri, mask_label=check_mask_label(uri, mask_label), envelope_db=envelope_db)
         self._next = 0
         self._steps = 0
         self._playing = True
@@ -1658,6 +1673,11 @@ def _parse_query(uri: str, query: str) -> dict[str, Any]:
             options[key] = _parse_bool(uri, key, value)
         elif key == "mask_label":
             options[key] = check_mask_label(uri, value)
+        elif key == "envelope_db":
+            try:
+                options[key] = float(value)
+            except ValueError:
+                raise SourceError(f"{uri}: envelope_db={value!r} is not a number (a dynamic range in dB)") from None
         else:
             options[key] = value
     return options
@@ -1696,7 +1716,7 @@ def _has_dicom(folder: Path) -> bool:
 def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     from app.imaging.dicom import DICOM_EXTENSIONS, is_dicom
 
-    replay_keys = {"fps", "loop", "paused", "keep_doubtful", "mask_label"}
+    replay_keys = {"fps", "loop", "paused", "keep_doubtful", "mask_label", "envelope_db"}
     options = dict(options)
     suffix = split_name(path)[1].lower()  # ``.nii.gz`` whole
     is_mat = suffix == ".mat"

@@ -61,3 +61,68 @@ def test_calibrate_fixes_the_range_from_a_whole_file():
 def test_non_numeric_pixels_raise_type_error():
     with pytest.raises(TypeError, match="unsupported pixel type"):
         IntensityMap()(np.array([["a"]]))
+
+
+def _sim_frames(n: int = 3) -> np.ndarray:
+    from app.imaging.anatomy import Volunteer
+    from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ScanState
+
+    sim = ForearmSimulator(Volunteer.sample(0, 1), ProbeGeometry())
+    return np.stack([sim.render(ScanState(time_s=0.1 * k)).image for k in range(n)])
+
+
+def _linear(grey: np.ndarray, db: float) -> np.ndarray:
+    """Log-compressed grey levels (``db`` dB onto 0-255) back to a linear envelope, peak 1."""
+    return (10.0 ** ((grey.astype(np.float64) / 255.0 - 1.0) * db / 20.0)).astype(np.float32)
+
+
+def test_a_linear_envelope_is_log_compressed_back_to_its_grey_levels(tmp_path, caplog):
+    from app.errors import SourceError
+    from app.imaging.sources import open_source
+
+    grey = _sim_frames()
+    grey[0, 0, 0] = 255  # the peak is 0 dB
+    np.save(tmp_path / "envelope.npy", _linear(grey, 55.0) * 3e-4)  # any units: the peak sets 0 dB
+    with open_source(f"{tmp_path / 'envelope.npy'}?envelope_db=55", fps=0) as src:
+        got = np.stack([f.image for f in src])
+    assert np.abs(got.astype(int) - grey).max() <= 1
+    with caplog.at_level("WARNING"), open_source(tmp_path / "envelope.npy", fps=0) as src:
+        plain = np.stack([f.image for f in src])  # unchanged without the option: only a hint
+    assert "linear envelope" in caplog.text and "?envelope_db=60" in caplog.text
+    assert plain.mean() < 0.5 * grey.mean()
+    caplog.clear()
+    np.save(tmp_path / "bmode.npy", grey.astype(np.float32) / 255.0)  # log-compressed, stored as floats
+    with caplog.at_level("WARNING"), open_source(tmp_path / "bmode.npy", fps=0) as src:
+        np.testing.assert_array_equal(np.stack([f.image for f in src]), grey)
+    assert "linear envelope" not in caplog.text
+    for bad in ("0", "abc", "500"):
+        with pytest.raises(SourceError, match="envelope_db"):
+            open_source(f"{tmp_path / 'envelope.npy'}?envelope_db={bad}", fps=0)
+
+
+def test_envelope_compression_clips_below_its_range_and_notes_negative_values():
+    m = IntensityMap(envelope_db=40.0)
+    out, notes = m(np.array([[1.0, 0.1, 0.01, 1e-4, -0.5]]))
+    np.testing.assert_allclose(out, [[255.0, 127.5, 0.0, 0.0, 0.0]], atol=1e-3)
+    assert {n.key for n in notes} == {"envelope", "envelope-negative"}
+    later, _ = m(np.array([[2.0, 1.0]]))  # a brighter frame widens the peak, as the other maps widen
+    np.testing.assert_allclose(later, [[255.0, 255.0 * (1 - 20 * np.log10(2) / 40)]], atol=1e-3)
+
+
+def test_dataset_import_log_compresses_envelope_stacks_and_images(tmp_path):
+    import cv2
+
+    from app.cli import main
+    from app.imaging.dataset import load_dataset
+
+    grey = _sim_frames(2)
+    grey[:, 0, 0] = 255
+    root = tmp_path / "lab"
+    (root / "v1").mkdir(parents=True)
+    envelope = _linear(grey, 60.0)
+    assert cv2.imwritemulti(str(root / "v1" / "a_sweep.tif"), list(envelope))  # 32-bit float pages
+    assert cv2.imwrite(str(root / "v1" / "b_still.tif"), envelope[0])
+    assert main(["dataset", "import", str(root), "--out", str(tmp_path / "d.npz"), "--envelope-db", "60"]) == 0
+    d = load_dataset(tmp_path / "d.npz")
+    assert len(d) == 3  # in file-name order: the sweep's two pages, then the still
+    assert np.abs(d.frames.astype(int) - grey[[0, 1, 0]]).max() <= 1
