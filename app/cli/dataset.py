@@ -66,6 +66,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         help="the frames are linear envelope amplitudes: log-compress them with this dynamic range in dB",
     )
+    i.add_argument(
+        "--rf",
+        action="store_true",
+        help="the frames are RF samples, one scan line a column: take their envelope, then log-compress "
+        "(--envelope-db, 60 dB by default)",
+    )
     i.add_argument("--no-progress", action="store_true", help="no progress bar")
     i.set_defaults(func=_import)
 
@@ -126,7 +132,9 @@ def _import(args: argparse.Namespace) -> int:
     from app.imaging.dataset import import_folder, load_dataset
 
     show = not args.no_progress and sys.stderr.isatty()
-    path = import_folder(args.folder, args.out, progress=show, mask_label=args.mask_label, envelope_db=args.envelope_db)
+    path = import_folder(
+        args.folder, args.out, progress=show, mask_label=args.mask_label, envelope_db=args.envelope_db, rf=args.rf
+    )
     ds = load_dataset(path)
     print(f"wrote {path}: {len(ds)} frames, {int(ds.labeled.sum())} labeled, {len(ds.volunteer_names)} volunteers")
     return 0

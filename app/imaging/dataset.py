@@ -400,7 +400,7 @@ def _is_stack(path: Path) -> bool:
 
 
 def _stack_frames(
-    path: Path, bar, mask_label: int | None = None, envelope_db: float | None = None
+    path: Path, bar, mask_label: int | None = None, envelope_db: float | None = None, rf: bool = False
 ) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
     """``(frame, mask | None)`` for each frame of a multi-frame file, 70 x 70, opened once.
 
@@ -411,7 +411,7 @@ def _stack_frames(
     from app.imaging.sources import open_source
 
     count = 0
-    with open_source(path, fps=0, keep_doubtful=True, mask_label=mask_label, envelope_db=envelope_db) as src:
+    with open_source(path, fps=0, keep_doubtful=True, mask_label=mask_label, envelope_db=envelope_db, rf=rf) as src:
         n = src.length
         if not isinstance(n, int) or n < 1:
             raise SourceError(f"{path}: holds no frames")
@@ -498,6 +498,7 @@ def import_folder(
     progress: bool = True,
     mask_label: int | None = None,
     envelope_db: float | None = None,
+    rf: bool = False,
 ) -> Path:
     """Convert a folder of real frames into the dataset layout.
 
@@ -508,7 +509,8 @@ def import_folder(
     ``mask_label``: the vein's value where the masks are label maps of several structures
     (1 vein, 2 artery, ...); by default every non-zero label is vein, and a first mask with
     several labels is logged. ``envelope_db``: the frames are linear envelope amplitudes,
-    log-compressed with this dynamic range in dB (:class:`~app.imaging.intensity.IntensityMap`).
+    log-compressed with this dynamic range in dB (:class:`~app.imaging.intensity.IntensityMap`);
+    ``rf``: they are RF samples, one scan line a column, whose envelope is taken first.
 
     A file of several frames in a volunteer's folder (a multi-page TIFF, a DICOM loop, a
     ``.mat``, a MetaImage / NRRD sequence, a NIfTI file) gives all its frames, in order, with the masks its
@@ -522,7 +524,7 @@ def import_folder(
     """
     mask_label = check_mask_label(str(root), mask_label)
     try:
-        intensity = IntensityMap(envelope_db)
+        intensity = IntensityMap(envelope_db, rf=rf)
     except ValueError as exc:
         raise SourceError(f"{root}: {exc}") from None
     items = scan_folder(root)
@@ -540,7 +542,7 @@ def import_folder(
         labels = LabelWatch()  # among the first mask images
         for vname, fpath, mpath in items:
             if fpath in stacks:
-                pairs = _stack_frames(fpath, bar, mask_label, envelope_db)
+                pairs = _stack_frames(fpath, bar, mask_label, envelope_db, rf)
             else:
                 mask = None
                 if mpath is not None:

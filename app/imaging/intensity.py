@@ -18,6 +18,8 @@ import numpy as np
 #: none over 2.41; the same frames as linear envelopes, 99 % over 2.48 at 55 dB of dynamic
 #: range and over 1.71 at 40 dB (so a 40 dB envelope is often not noticed).
 LINEAR_ENVELOPE_SKEW = 2.5
+#: Dynamic range of RF data's log compression when none is given, in dB.
+DEFAULT_ENVELOPE_DB = 60.0
 
 
 @dataclass(frozen=True)
@@ -42,18 +44,26 @@ class IntensityMap:
       with ``envelope_db`` dB of dynamic range onto 0-255 (the peak is the stream's largest
       value so far, or the whole file's after :meth:`calibrate`).
 
-    Without it, a first frame whose grey levels are strongly skewed is noted as a likely
-    linear envelope (:data:`LINEAR_ENVELOPE_SKEW`); nothing else changes.
+    - ``rf`` true: the pixels are RF samples, one scan line a column (the samples down the
+      rows, as Field II, MUST or a beamformer lay them out): the envelope is taken first,
+      ``|hilbert|`` along each column, then compressed as above (60 dB unless ``envelope_db``).
+
+    Without them, a first frame whose grey levels are strongly skewed is noted as a likely
+    linear envelope (:data:`LINEAR_ENVELOPE_SKEW`), and one of signed, zero-mean samples as
+    likely RF; nothing else changes.
 
     Non-finite pixels are left as they are (the caller decides what a NaN frame means) and
     do not enter the range.
     """
 
-    def __init__(self, envelope_db: float | None = None) -> None:
+    def __init__(self, envelope_db: float | None = None, rf: bool = False) -> None:
         if envelope_db is not None and not (
             isinstance(envelope_db, int | float) and not isinstance(envelope_db, bool) and 1.0 <= envelope_db <= 200.0
         ):
             raise ValueError(f"envelope_db must be a dynamic range in dB within [1, 200], got {envelope_db!r}")
+        self.rf = bool(rf)
+        if self.rf and envelope_db is None:
+            envelope_db = DEFAULT_ENVELOPE_DB
         self.envelope_db = None if envelope_db is None else float(envelope_db)
         self.envelope_peak: float | None = None
         self.int_full_scale: float | None = None
@@ -65,6 +75,8 @@ class IntensityMap:
         a = np.asarray(array)
         if a.size == 0:
             return
+        if self.rf:
+            return  # the envelope's peak is known frame by frame (the transform of a whole file is not taken)
         if self.envelope_db is not None and a.dtype != np.bool_:
             finite = a[np.isfinite(a)] if np.issubdtype(a.dtype, np.floating) else a
             if finite.size:
@@ -89,6 +101,8 @@ class IntensityMap:
         if self.envelope_db is not None and a.dtype != np.bool_:
             if not (np.issubdtype(a.dtype, np.integer) or np.issubdtype(a.dtype, np.floating)):
                 raise TypeError(f"unsupported pixel type {a.dtype}; expected an integer, float or bool image")
+            if self.rf:
+                return self._compress(_envelope(a), rf=True)
             return self._compress(a)
         if a.dtype == np.uint8:
             return a, []
@@ -98,17 +112,23 @@ class IntensityMap:
         if not self._looked:  # the first frame only: a hint, never a change
             self._looked = True
             skew = _skewness(a)
-            if skew > LINEAR_ENVELOPE_SKEW:
+            if _looks_like_rf(a):
+                notes.append(IntensityNote("rf", (
+                    "the pixels are signed and zero-mean, as RF samples are; if they are RF with one scan line "
+                    "a column, ?rf=1 takes their envelope and log-compresses it (&envelope_db=D, 60 dB by default)")))  # fmt: skip
+            elif skew > LINEAR_ENVELOPE_SKEW:
                 notes.append(IntensityNote("linear", (
                     f"the pixels are skewed (skewness {skew:.1f}) as in a linear envelope, where log-compressed "
                     "B-mode stays under ~2; if these are envelope amplitudes, ?envelope_db=60 log-compresses "
                     "them (the dynamic range in dB)")))  # fmt: skip
         return out, notes
 
-    def _compress(self, a: np.ndarray) -> tuple[np.ndarray, list[IntensityNote]]:
+    def _compress(self, a: np.ndarray, rf: bool = False) -> tuple[np.ndarray, list[IntensityNote]]:
         """Log compression of a linear envelope onto 0-255 (see the class docstring)."""
         assert self.envelope_db is not None
-        notes = []
+        notes = (
+            [IntensityNote("rf", "RF samples: envelope taken along each column (|Hilbert transform|)")] if rf else []
+        )
         x = a.astype(np.float32)
         finite = x[np.isfinite(x)] if np.issubdtype(a.dtype, np.floating) else x
         if finite.size and float(finite.min()) < 0.0:
@@ -161,6 +181,29 @@ class IntensityMap:
                 mapped = np.clip((a.astype(np.float32) - r_lo) * (255.0 / (r_hi - r_lo)), 0.0, 255.0)
             return mapped, [note]
         raise TypeError(f"unsupported pixel type {a.dtype}; expected an integer, float or bool image")
+
+
+def _envelope(a: np.ndarray) -> np.ndarray:
+    """|analytic signal| of RF samples along each column (axis 0) of a 2-D frame."""
+    from scipy.signal import hilbert
+
+    if a.ndim != 2:
+        raise TypeError(f"RF frames must be 2-D (samples, scan lines), got shape {a.shape}")
+    x = a.astype(np.float32)
+    x[~np.isfinite(x)] = 0.0
+    return np.abs(hilbert(x, axis=0)).astype(np.float32)
+
+
+def _looks_like_rf(a: np.ndarray) -> bool:
+    """Signed samples with a mean near zero and extremes of both signs alike (RF, not decibels)."""
+    if not (np.issubdtype(a.dtype, np.signedinteger) or np.issubdtype(a.dtype, np.floating)) or a.size < 100:
+        return False
+    v = np.asarray(a, np.float64).ravel()
+    v = v[np.isfinite(v)]
+    if v.size < 100:
+        return False
+    lo, hi, std = float(v.min()), float(v.max()), float(v.std())
+    return lo < 0.0 < hi and std > 0.0 and abs(float(v.mean())) < 0.05 * std and min(-lo, hi) > 0.5 * max(-lo, hi)
 
 
 def _skewness(a: np.ndarray) -> float:

@@ -24,8 +24,9 @@ URI                       Source
 
 File sources take ``?fps=F`` (0 = as fast as possible), ``?loop=1``, ``?paused=1`` and
 ``?mask_label=N`` (the vein's value where the masks are label maps of several structures) and
-``?envelope_db=D`` (the frames are a linear envelope: log-compress them with D dB of dynamic range)
-in the URI or as keyword arguments, and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
+``?envelope_db=D`` (the frames are a linear envelope: log-compress them with D dB of dynamic range;
+``?rf=1``: RF samples, one scan line a column, whose envelope is taken first) in the URI or as
+keyword arguments, and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
 rehearsal. Every source delivers (70, 70) uint8 grey frames: other sizes are resized with
 ``INTER_AREA`` (``INTER_LINEAR`` where a side is enlarged; logged once, original size in ``Frame.meta["original_shape"]``, the grey
 image at that size in ``Frame.meta["native_image"]``), colour is
@@ -131,10 +132,17 @@ class ImageNormalizer:
     envelope_db : float, optional
         The frames are a linear envelope: log-compress them with this dynamic range in dB
         (:class:`~app.imaging.intensity.IntensityMap`).
+    rf : bool
+        The frames are RF samples, one scan line a column: take their envelope first.
     """
 
     def __init__(
-        self, uri: str, channel_order: str = "rgb", mask_label: int | None = None, envelope_db: float | None = None
+        self,
+        uri: str,
+        channel_order: str = "rgb",
+        mask_label: int | None = None,
+        envelope_db: float | None = None,
+        rf: bool = False,
     ):
         if channel_order not in ("bgr", "rgb"):
             raise ValueError(f"channel_order must be 'bgr' or 'rgb', got {channel_order!r}")
@@ -144,7 +152,7 @@ class ImageNormalizer:
         self._labels = LabelWatch()
         self._noted: set[str] = set()
         try:
-            self._intensity = IntensityMap(envelope_db)
+            self._intensity = IntensityMap(envelope_db, rf=rf)
         except ValueError as exc:
             raise SourceError(f"{uri}: {exc}") from None
 
@@ -670,6 +678,9 @@ class ReplaySource(BaseSource):
     envelope_db : float, optional
         The file holds linear envelope amplitudes (a simulator's or beamformer's output before
         log compression): compress them with this dynamic range in dB (``?envelope_db=60``).
+    rf : bool
+        The file holds RF samples, one scan line a column (``?rf=1``): their envelope is taken
+        (``|hilbert|`` along each column), then compressed (``envelope_db``, 60 dB by default).
 
     Notes
     -----
@@ -687,6 +698,7 @@ class ReplaySource(BaseSource):
         keep_doubtful: bool = False,
         mask_label: int | None = None,
         envelope_db: float | None = None,
+        rf: bool = False,
     ):
         super().__init__(uri)
         self._reader_factory = reader_factory
@@ -695,7 +707,9 @@ class ReplaySource(BaseSource):
         self._fps = self._check_fps(fps)
         self._loop = bool(loop)
         self._start_paused = bool(paused)
-        self._normalizer = ImageNormalizer(uri, mask_label=check_mask_label(uri, mask_label), envelope_db=envelope_db)
+        self._normalizer = ImageNormalizer(
+            uri, mask_label=check_mask_label(uri, mask_label), envelope_db=envelope_db, rf=rf
+        )
         self._next = 0
         self._steps = 0
         self._playing = True
@@ -1669,7 +1683,7 @@ def _parse_query(uri: str, query: str) -> dict[str, Any]:
                 options["fps"] = float(value)
             except ValueError:
                 raise SourceError(f"{uri}: fps={value!r} is not a number") from None
-        elif key in ("loop", "paused", "keep_doubtful"):
+        elif key in ("loop", "paused", "keep_doubtful", "rf"):
             options[key] = _parse_bool(uri, key, value)
         elif key == "mask_label":
             options[key] = check_mask_label(uri, value)
@@ -1716,7 +1730,7 @@ def _has_dicom(folder: Path) -> bool:
 def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     from app.imaging.dicom import DICOM_EXTENSIONS, is_dicom
 
-    replay_keys = {"fps", "loop", "paused", "keep_doubtful", "mask_label", "envelope_db"}
+    replay_keys = {"fps", "loop", "paused", "keep_doubtful", "mask_label", "envelope_db", "rf"}
     options = dict(options)
     suffix = split_name(path)[1].lower()  # ``.nii.gz`` whole
     is_mat = suffix == ".mat"

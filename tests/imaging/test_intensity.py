@@ -126,3 +126,50 @@ def test_dataset_import_log_compresses_envelope_stacks_and_images(tmp_path):
     d = load_dataset(tmp_path / "d.npz")
     assert len(d) == 3  # in file-name order: the sweep's two pages, then the still
     assert np.abs(d.frames.astype(int) - grey[[0, 1, 0]]).max() <= 1
+
+
+def _smooth_envelope(grey: np.ndarray, db: float, samples_per_row: int = 8) -> np.ndarray:
+    """A band-limited envelope, ``samples_per_row`` samples down each image row, peak 1000."""
+    from scipy.ndimage import gaussian_filter1d
+
+    fine = np.repeat(_linear(grey, db).astype(np.float64), samples_per_row, axis=-2)
+    return gaussian_filter1d(fine, 1.5, axis=-2) * 1000.0
+
+
+def test_rf_samples_give_their_envelope_log_compressed(tmp_path, caplog):
+    from app.errors import SourceError
+    from app.imaging.sources import open_source
+
+    grey = _sim_frames(2)
+    envelope = _smooth_envelope(grey, 60.0)  # (2, 560, 70): 560 samples down each of 70 scan lines
+    carrier = np.cos(2 * np.pi * 0.25 * np.arange(envelope.shape[1]))[None, :, None]
+    np.save(tmp_path / "rf.npy", (envelope * carrier).astype(np.float32))
+    np.save(tmp_path / "envelope.npy", envelope.astype(np.float32))
+    with caplog.at_level("WARNING"), open_source(tmp_path / "rf.npy", fps=0) as src:
+        next(iter(src))
+    assert "as RF samples are" in caplog.text and "?rf=1" in caplog.text
+    with open_source(f"{tmp_path / 'rf.npy'}?rf=1", fps=0) as src:  # 60 dB by default
+        got = np.stack([f.image for f in src]).astype(float)
+    with open_source(f"{tmp_path / 'envelope.npy'}?envelope_db=60", fps=0) as src:
+        truth = np.stack([f.image for f in src]).astype(float)
+    assert got.shape == grey.shape
+    error = np.abs(got - truth)  # the envelope recovered from the RF, through the same compression
+    assert error.mean() < 0.5 and np.percentile(error, 99) <= 3
+    assert np.corrcoef(truth.ravel(), grey.ravel())[0, 1] > 0.9  # and that is the frame, blurred by the band limit
+    with open_source(f"{tmp_path / 'rf.npy'}?rf=1&envelope_db=40", fps=0) as src:  # a narrower range: darker
+        assert np.stack([f.image for f in src]).mean() < got.mean() - 20
+    for bad in ("rf=maybe", "rf=1&envelope_db=0"):
+        with pytest.raises(SourceError):
+            open_source(f"{tmp_path / 'rf.npy'}?{bad}", fps=0)
+    caplog.clear()
+    with caplog.at_level("WARNING"), open_source(f"{tmp_path / 'rf.npy'}", fps=0, envelope_db=60) as src:
+        next(iter(src))  # an envelope is non-negative: RF given as an envelope is said
+    assert "RF data needs its envelope" in caplog.text
+
+
+def test_decibel_frames_are_not_taken_for_rf_or_an_envelope(caplog):
+    m = IntensityMap()
+    frame = -60.0 * np.random.default_rng(0).random((70, 70))  # dB under the peak
+    with caplog.at_level("WARNING"):
+        _, notes = m(frame)
+    assert [n.key[:5] for n in notes] == ["float"]  # mapped from its range, with no hint
