@@ -34,7 +34,8 @@ SOURCE_HELP = (
     "multi-page TIFF (.png, .tif, ...); a folder of images, of one DICOM series, or a recording; "
     "igtl://HOST[:PORT][?device=NAME]; camera:N. Files take ?fps=F (0: at once), ?loop=1, ?mask_label=N "
     "(the vein's value in label-map masks) and ?envelope_db=D (frames of linear envelope amplitude, "
-    "log-compressed with D dB; ?rf=1 for RF samples, one scan line a column); .mat and NIfTI "
+    "log-compressed with D dB; ?rf=1 for RF samples, one scan line a column) and ?pixel_spacing_mm=R[,C] "
+    "(the pixel size in mm where the file does not say it); .mat and NIfTI "
     "files ?layout=hwn (rows first), DICOM ?crop=0 (keep the scanner's whole frame)"
 )
 

@@ -169,7 +169,8 @@ class IgtlSource(BaseSource):
     ``Frame.timestamp_s`` is the local ``time.monotonic()`` at reception (monotonic
     whatever the sender's clock does); the sender's timestamp is in
     ``meta["igtl_timestamp_s"]``, the device in ``meta["device"]``, the pixel spacing from
-    the IMAGE matrix in ``meta["spacing_mm"]`` and the latest TRANSFORMs received in
+    the IMAGE matrix in ``meta["spacing_mm"]`` (i, j) and ``meta["pixel_spacing_mm"]`` (rows,
+    columns), and the latest TRANSFORMs received in
     ``meta["transforms"]`` (name -> 4x4 ndarray).
     """
 
@@ -557,6 +558,7 @@ class IgtlSource(BaseSource):
                 "device": name,
                 "igtl_timestamp_s": float(fields["timestamp"]),
                 "spacing_mm": (spacing[0], spacing[1]),
+                "pixel_spacing_mm": (spacing[1], spacing[0]),  # (rows, columns): j, i
                 "ijk_to_world": ijk,
                 "received_shape": tuple(int(s) for s in np.shape(raw)),
                 **notes,

@@ -223,7 +223,27 @@ def _read_metaimage(path: Path) -> ImageSequence:
         encoding = "raw"
     frames = _as_frames(path, _data_array(path, source, offset, dtype, count, encoding), sizes, channels)
     timestamps, valid = _frame_fields(path, fields, frames.shape[0])
-    return ImageSequence(frames, timestamps, valid, lower.get("ultrasoundimageorientation"))
+    spacing = (lower.get("elementspacing") or lower.get("elementsize") or "").split()
+    meta = _spacing_meta(path, spacing[:2])
+    return ImageSequence(frames, timestamps, valid, lower.get("ultrasoundimageorientation"), meta)
+
+
+def _spacing_meta(path: Path, xy_mm: list) -> dict:
+    """``{"pixel_spacing_mm": (rows, cols)}`` from a header's (x, y) spacing, if it says one.
+
+    A spacing of exactly 1 x 1 is taken as none: PLUS and many writers put 1 there when the
+    image's geometry is held elsewhere (the ImageToReference transform), and a 1 mm pixel would
+    make a 640 x 480 frame 64 cm wide.
+    """
+    try:
+        x_mm, y_mm = (abs(float(v)) for v in xy_mm)
+    except (TypeError, ValueError):
+        return {}
+    if not (np.isfinite(x_mm) and np.isfinite(y_mm) and x_mm > 0 and y_mm > 0) or (x_mm, y_mm) == (1.0, 1.0):
+        if (x_mm, y_mm) == (1.0, 1.0):
+            log.info("%s: pixel spacing 1 x 1 taken as not given (?pixel_spacing_mm= gives it)", path)
+        return {}
+    return {"pixel_spacing_mm": (y_mm, x_mm)}
 
 
 def _read_nrrd(path: Path) -> ImageSequence:
@@ -281,7 +301,21 @@ def _read_nrrd(path: Path) -> ImageSequence:
         channels, sizes = sizes[0], sizes[1:]  # colour (or single-channel) axis first: (C, x, y[, frames])
     frames = _as_frames(path, _data_array(path, source, max(offset, 0), dtype, count, encoding), sizes, channels)
     timestamps, valid = _frame_fields(path, pairs, frames.shape[0])
-    return ImageSequence(frames, timestamps, valid, pairs.get("UltrasoundImageOrientation"))
+    return ImageSequence(
+        frames, timestamps, valid, pairs.get("UltrasoundImageOrientation"), _spacing_meta(path, _nrrd_xy_mm(spec))
+    )
+
+
+def _nrrd_xy_mm(spec: dict[str, str]) -> list:
+    """The (x, y) spacing of an NRRD header: ``spacings``, else the lengths of ``space directions``."""
+    if "spacings" in spec:
+        return [v for v in spec["spacings"].split() if v.lower() != "nan"][:2]
+    directions = re.findall(r"\(([^)]*)\)", spec.get("space directions", ""))
+    try:
+        lengths = [float(np.linalg.norm([float(v) for v in d.split(",")])) for d in directions]
+    except ValueError:
+        return []
+    return lengths[:2]
 
 
 class SequenceReader(FrameReader):

@@ -433,6 +433,7 @@ class SimSource:
         truth = GroundTruth(mask=sf.mask, centroid_px=sf.centroid_px, centroid_base_m=centroid_base)
         meta = {
             "source": "sim",
+            "pixel_spacing_mm": (self.simulator.probe.dz_mm, self.simulator.probe.dx_mm),
             "seed": self.options.seed,
             "volunteer": self.options.volunteer,
             "indentation_mm": pose.indentation_mm,

@@ -25,7 +25,8 @@ URI                       Source
 File sources take ``?fps=F`` (0 = as fast as possible), ``?loop=1``, ``?paused=1`` and
 ``?mask_label=N`` (the vein's value where the masks are label maps of several structures) and
 ``?envelope_db=D`` (the frames are a linear envelope: log-compress them with D dB of dynamic range;
-``?rf=1``: RF samples, one scan line a column, whose envelope is taken first) in the URI or as
+``?rf=1``: RF samples, one scan line a column, whose envelope is taken first) and
+``?pixel_spacing_mm=R[,C]`` (the pixel size, where the file does not say it) in the URI or as
 keyword arguments, and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
 rehearsal. Every source delivers (70, 70) uint8 grey frames: other sizes are resized with
 ``INTER_AREA`` (``INTER_LINEAR`` where a side is enlarged; logged once, original size in ``Frame.meta["original_shape"]``, the grey
@@ -385,6 +386,30 @@ class LabelWatch:
         return False
 
 
+def check_pixel_spacing(uri: str, spacing: Any) -> tuple[float, float] | None:
+    """A ``pixel_spacing_mm`` option as (row_mm, col_mm): one number (square pixels), two, or
+    text ``"0.3"`` / ``"0.34,0.2"`` / ``"0.34x0.2"``; ``None`` stays ``None``."""
+    if spacing is None:
+        return None
+    parts: Any = spacing
+    if isinstance(spacing, str):
+        parts = [p for p in re.split(r"[,x\s]+", spacing.strip()) if p]
+    elif not isinstance(spacing, list | tuple | np.ndarray):
+        parts = [spacing]
+    try:
+        values = [float(v) for v in parts]
+    except (TypeError, ValueError):
+        values = []
+    if len(values) == 1:
+        values *= 2
+    if len(values) != 2 or not all(math.isfinite(v) and 0.0 < v < 100.0 for v in values):
+        raise SourceError(
+            f"{uri}: pixel_spacing_mm must be one or two sizes in mm (rows, columns), e.g. 0.3 or 0.34,0.2; "
+            f"got {spacing!r}"
+        )
+    return values[0], values[1]
+
+
 def check_mask_label(uri: str, label: Any) -> int | None:
     """A ``mask_label`` option as an int >= 1 (``None`` stays ``None``)."""
     if label is None:
@@ -681,6 +706,10 @@ class ReplaySource(BaseSource):
     rf : bool
         The file holds RF samples, one scan line a column (``?rf=1``): their envelope is taken
         (``|hilbert|`` along each column), then compressed (``envelope_db``, 60 dB by default).
+    pixel_spacing_mm : (row_mm, col_mm) or float, optional
+        The frames' pixel size, set as ``meta["pixel_spacing_mm"]`` of every frame in place of
+        what the file says (``?pixel_spacing_mm=0.3``): ``venibot segment`` then sees a frame
+        of a wider or deeper field than the network's at the network's scale.
 
     Notes
     -----
@@ -699,8 +728,10 @@ class ReplaySource(BaseSource):
         mask_label: int | None = None,
         envelope_db: float | None = None,
         rf: bool = False,
+        pixel_spacing_mm: Any = None,
     ):
         super().__init__(uri)
+        self._spacing = check_pixel_spacing(uri, pixel_spacing_mm)
         self._reader_factory = reader_factory
         self._keep_doubtful = bool(keep_doubtful)
         self._reader: FrameReader | None = None
@@ -950,6 +981,8 @@ class ReplaySource(BaseSource):
                     ts = self._last_ts  # keep the source clock monotonic whatever the file says
                 self._last_ts = ts
                 meta = {**item.meta, **notes}
+                if self._spacing is not None:
+                    meta["pixel_spacing_mm"] = self._spacing
                 if self._loops:
                     meta["loop"] = self._loops
                 frame_index = index if item.index is None else int(item.index)
@@ -1730,7 +1763,7 @@ def _has_dicom(folder: Path) -> bool:
 def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     from app.imaging.dicom import DICOM_EXTENSIONS, is_dicom
 
-    replay_keys = {"fps", "loop", "paused", "keep_doubtful", "mask_label", "envelope_db", "rf"}
+    replay_keys = {"fps", "loop", "paused", "keep_doubtful", "mask_label", "envelope_db", "rf", "pixel_spacing_mm"}
     options = dict(options)
     suffix = split_name(path)[1].lower()  # ``.nii.gz`` whole
     is_mat = suffix == ".mat"

@@ -63,6 +63,7 @@ from app.segmentation.postprocess import (
     postprocess,
 )
 from app.segmentation.startup import EngineStart, StartProgress
+from app.segmentation.tiling import TilePlan, merge, plan_tiles
 
 log = logging.getLogger(__name__)
 
@@ -500,7 +501,7 @@ class Segmenter:
         window = self._window(shape_hw)
         return _place(np.clip(_to_input_size(a64, _window_hw(window)), 0.0, 1.0), window, shape_hw)
 
-    def segment(self, image: np.ndarray) -> SegmentationResult:
+    def segment(self, image: np.ndarray, pixel_spacing_mm: object = None) -> SegmentationResult:
         """Segment one frame.
 
         Parameters
@@ -509,6 +510,11 @@ class Segmenter:
             Grey or RGB(A) ultrasound frame: uint8, float in [0, 255] or [0, 1], wider
             integers (scaled by their bit depth) or floats on any other range (mapped from
             the range the frames seen so far span; :mod:`app.imaging.intensity`).
+        pixel_spacing_mm : (row_mm, col_mm) or float, optional
+            The frame's pixel size. A frame whose field is well beyond the trained one
+            (deeper or wider) is then segmented at the trained scale in overlapping windows
+            (:mod:`app.segmentation.tiling`); without it, or for a frame of about the trained
+            field, the whole frame is the network's one window.
 
         Returns
         -------
@@ -547,6 +553,9 @@ class Segmenter:
             return result
         if note:
             self._note("colour", note)
+        plan = None if pixel_spacing_mm is None else plan_tiles(shape, pixel_spacing_mm)
+        if plan is not None:
+            return self._segment_tiled(grey, shape, plan, notes, t0)
         if shape not in ((NET_SIZE_PX, NET_SIZE_PX), FRAME_SHAPE):
             resized = f"frame of {shape[0]}x{shape[1]} px resized to {NET_SIZE_PX}x{NET_SIZE_PX}, mask mapped back"
             notes.append(resized)
@@ -605,6 +614,10 @@ class Segmenter:
             elif centroid is not None:
                 centroid = _map_centroid(centroid, shape, work)
         t3 = time.perf_counter()
+        return self._finish(mask, prob, centroid, pp, unc, (t0, t1, t2, t3), notes)
+
+    def _finish(self, mask, prob, centroid, pp, unc, times, notes) -> SegmentationResult:
+        t0, t1, t2, t3 = times
         result = SegmentationResult(
             mask=mask,
             probability=prob,
@@ -624,6 +637,52 @@ class Segmenter:
         )
         self._publish(result)
         return result
+
+    def _segment_tiled(
+        self, grey: np.ndarray, shape: tuple[int, int], plan: TilePlan, notes: list[str], t0: float
+    ) -> SegmentationResult:
+        """A frame of a wider or deeper field: windows of the trained field at its scale, merged."""
+        what = plan.describe()
+        notes.append(what)
+        self._note("tiled", what)
+        (rh, rw), (wh, ww) = plan.resampled_hw, plan.window_hw
+        shrink = rh <= shape[0] and rw <= shape[1]
+        g = cv2.resize(grey.astype(np.float32), (rw, rh), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        batches = []
+        for r, c in plan.origins:
+            batch = self._resize_one(g[r : r + wh, c : c + ww])
+            if self.grain_matching:
+                matched, grain = match_grain(batch[0, 0])
+                if grain.applied:
+                    batch = matched[None, None]
+            batches.append(batch)
+        t1 = time.perf_counter()
+        probs, gaps = [], []
+        for batch in batches:
+            p64 = self._runner(batch)[0]
+            probs.append(self._to_frame(p64, (wh, ww)))
+            if self._partner is not None:
+                gaps.append(self._to_frame(np.abs(p64 - self._partner(batch)[0]), (wh, ww)))
+        t2 = time.perf_counter()
+        merged = merge(plan, probs)
+        gap = merge(plan, gaps) if gaps else None
+        prob = np.clip(_to_input_size(merged, shape), 0.0, 1.0)
+        unc = None if gap is None else np.clip(_to_input_size(gap, shape), 0.0, 1.0)
+        work = delineation_shape(shape)
+        prob_w = prob if work == shape else np.clip(_to_input_size(merged, work), 0.0, 1.0)
+        unc_w = unc if work == shape or gap is None else np.clip(_to_input_size(gap, work), 0.0, 1.0)
+        pp = postprocess(
+            prob_w, self.config, disagreement=unc_w, contact=contact_fraction(grey, self.config.dark_column_grey)
+        )
+        mask, centroid = pp.mask, pp.centroid_px
+        if work != shape:
+            mask = _mask_to_input_size(mask, shape)
+            if centroid is not None and max(shape) > DELINEATE_MAX_SIDE_PX:
+                mask = _refine_boundary(mask, prob, self.config.threshold, max(work))
+                centroid = centroid_px(mask)
+            elif centroid is not None:
+                centroid = _map_centroid(centroid, shape, work)
+        return self._finish(mask, prob, centroid, pp, unc, (t0, t1, t2, time.perf_counter()), notes)
 
     def segment_stream(
         self, source, max_frames: int | None = None, timeout_s: float = 1.0, native: bool = False
@@ -662,7 +721,19 @@ class Segmenter:
                     f"source {getattr(source, 'uri', source)!r} returned {type(frame).__name__}, not a Frame"
                 )
             meta = getattr(frame, "meta", None)
-            if native and isinstance(meta, dict) and isinstance(meta.get("native_image"), np.ndarray):
+            meta = meta if isinstance(meta, dict) else {}
+            spacing = meta.get("pixel_spacing_mm")  # of the frame as read (the native image)
+            if native and isinstance(meta.get("native_image"), np.ndarray):
                 image = meta["native_image"]
-            yield frame, self.segment(image)
+            elif spacing is not None and meta.get("original_shape"):  # the same field on the 70 x 70 grid
+                (h0, w0), (h, w) = meta["original_shape"], np.shape(image)[:2]
+                sr, sc = spacing if isinstance(spacing, list | tuple) and len(spacing) == 2 else (spacing, spacing)
+                spacing = (float(sr) * h0 / h, float(sc) * w0 / w)
+            if spacing is not None:
+                try:
+                    plan_tiles(np.shape(image)[:2], spacing)
+                except SegmentationError as exc:  # metadata, not the frame: seen whole, and said
+                    self._note("spacing", f"{exc}; frames are seen whole")
+                    spacing = None
+            yield frame, self.segment(image, pixel_spacing_mm=spacing)
             count += 1

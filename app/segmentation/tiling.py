@@ -1,0 +1,138 @@
+"""Frames of a wider or deeper field than the network's, segmented at the scale it was trained on.
+
+The network learned veins at the probe's scale: a 70 x 70 frame covering 24 mm of depth and
+14.4 mm of width (:data:`TRAINED_FIELD_MM`). A frame that covers more (another scanner's or
+simulator's 40 mm deep, 30 mm wide view) shrunk whole to 64 x 64 shows the vein two or three
+times smaller than any the network has seen, and it is mostly missed. When a frame's pixel
+spacing is known (``Frame.meta["pixel_spacing_mm"]``: DICOM, NIfTI, MetaImage / NRRD,
+OpenIGTLink, or ``?pixel_spacing_mm=`` on a file source), :func:`plan_tiles` resamples it to
+the trained spacing and covers it with overlapping windows of the trained field; each window
+goes through the network as a frame of its own, and :func:`merge` blends their probabilities,
+each weighted by a tent that is highest at its window's centre, into one map of the frame.
+The post-processing then runs once, on that map. A frame within a quarter of the trained
+field on both axes keeps the one-window path.
+
+No torch and no OpenCV window state here: the plan is plain arithmetic, :func:`merge` numpy.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.errors import SegmentationError
+
+#: The field the shipped weights were trained on, (depth, width) in mm: the simulated probe's
+#: 24 mm deep, 48 x 0.3 mm wide view (:class:`app.imaging.simulator.ProbeGeometry`).
+TRAINED_FIELD_MM = (24.0, 14.4)
+#: The trained frame's grid (rows, cols), so its spacing is ``TRAINED_FIELD_MM / TRAINED_GRID_PX``.
+TRAINED_GRID_PX = (70, 70)
+#: A frame whose field is within this factor of the trained one on both axes is not tiled.
+TILE_ABOVE = 1.25
+#: Windows overlap by at least half their side.
+MAX_STRIDE_FRACTION = 0.5
+#: Weight of a window's edge pixels relative to its centre in :func:`merge`.
+EDGE_WEIGHT = 0.1
+#: At most this many windows a frame (a 60 x 60 mm frame needs 30): beyond, the spacing is refused.
+MAX_TILES = 64
+
+
+@dataclass(frozen=True, slots=True)
+class TilePlan:
+    """How a frame is covered: its resampled grid and the windows' top-left corners on it."""
+
+    shape_hw: tuple[int, int]  # the frame, as given
+    resampled_hw: tuple[int, int]  # the frame at the trained spacing
+    window_hw: tuple[int, int]  # one window (the trained grid)
+    origins: tuple[tuple[int, int], ...]  # (row, col) of each window on the resampled grid
+    field_mm: tuple[float, float]  # the frame's (depth, width)
+
+    @property
+    def tiles(self) -> int:
+        return len(self.origins)
+
+    def describe(self) -> str:
+        rows = len({r for r, _ in self.origins})
+        cols = len({c for _, c in self.origins})
+        return (
+            f"field {self.field_mm[0]:.1f} x {self.field_mm[1]:.1f} mm (depth x width) against the trained "
+            f"{TRAINED_FIELD_MM[0]:g} x {TRAINED_FIELD_MM[1]:g} mm: segmented at the trained scale in "
+            f"{rows} x {cols} overlapping windows"
+        )
+
+
+def check_spacing(spacing_mm: object) -> tuple[float, float]:
+    """A pixel spacing as (row, column) mm, both finite and positive; one number is square pixels."""
+    try:
+        values = [float(v) for v in (spacing_mm if isinstance(spacing_mm, list | tuple | np.ndarray) else [spacing_mm])]
+    except (TypeError, ValueError):
+        values = []
+    if len(values) == 1:
+        values = values * 2
+    if len(values) != 2 or not all(math.isfinite(v) and 0.0 < v < 100.0 for v in values):
+        raise SegmentationError(
+            f"pixel spacing must be one or two positive numbers of mm (rows, columns), got {spacing_mm!r}"
+        )
+    return values[0], values[1]
+
+
+def _starts(length: int, window: int) -> tuple[int, ...]:
+    """Window starts covering ``length`` px, evenly spread, each step at most half a window."""
+    if length <= window:
+        return (0,)
+    steps = math.ceil((length - window) / (window * MAX_STRIDE_FRACTION))
+    return tuple(round(k * (length - window) / steps) for k in range(steps + 1))
+
+
+def plan_tiles(shape_hw: tuple[int, int], spacing_mm: object) -> TilePlan | None:
+    """The windows for a frame of ``shape_hw`` pixels of ``spacing_mm``, or ``None`` for one window.
+
+    ``None`` when the frame's field is within :data:`TILE_ABOVE` of the trained field on both
+    axes (the usual path fits it). A side narrower than one trained window is stretched to one
+    window, as the one-window path does.
+
+    Raises
+    ------
+    SegmentationError
+        If the spacing is not one or two positive numbers, or would need more than
+        :data:`MAX_TILES` windows.
+    """
+    row_mm, col_mm = check_spacing(spacing_mm)
+    h, w = int(shape_hw[0]), int(shape_hw[1])
+    field = (h * row_mm, w * col_mm)
+    ratio = (field[0] / TRAINED_FIELD_MM[0], field[1] / TRAINED_FIELD_MM[1])
+    if max(ratio) <= TILE_ABOVE and min(ratio) >= 1.0 / TILE_ABOVE:
+        return None
+    wh, ww = TRAINED_GRID_PX
+    rh, rw = max(wh, round(ratio[0] * wh)), max(ww, round(ratio[1] * ww))
+    origins = tuple((r, c) for r in _starts(rh, wh) for c in _starts(rw, ww))
+    if len(origins) > MAX_TILES:
+        raise SegmentationError(
+            f"a {field[0]:.0f} x {field[1]:.0f} mm frame (pixel spacing {row_mm:g} x {col_mm:g} mm) would need "
+            f"{len(origins)} windows of the trained {TRAINED_FIELD_MM[0]:g} x {TRAINED_FIELD_MM[1]:g} mm; "
+            f"at most {MAX_TILES}: check the spacing"
+        )
+    return TilePlan((h, w), (rh, rw), (wh, ww), origins, field)
+
+
+def _tent(n: int) -> np.ndarray:
+    centre = (np.arange(n, dtype=np.float32) + 0.5) / n
+    return (1.0 - (1.0 - EDGE_WEIGHT) * np.abs(2.0 * centre - 1.0)).astype(np.float32)
+
+
+def merge(plan: TilePlan, maps: list[np.ndarray]) -> np.ndarray:
+    """One map on the resampled grid from the windows' maps, each tent-weighted to its centre."""
+    if len(maps) != plan.tiles:
+        raise SegmentationError(f"{len(maps)} window maps for a plan of {plan.tiles}")
+    wh, ww = plan.window_hw
+    weight = np.outer(_tent(wh), _tent(ww))
+    total = np.zeros(plan.resampled_hw, np.float32)
+    norm = np.zeros(plan.resampled_hw, np.float32)
+    for (r, c), m in zip(plan.origins, maps, strict=True):
+        if m.shape != (wh, ww):
+            raise SegmentationError(f"a window map of shape {m.shape}; expected {(wh, ww)}")
+        total[r : r + wh, c : c + ww] += weight * m
+        norm[r : r + wh, c : c + ww] += weight
+    return total / np.maximum(norm, np.float32(1e-6))
