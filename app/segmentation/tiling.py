@@ -7,10 +7,15 @@ times smaller than any the network has seen, and it is mostly missed. When a fra
 spacing is known (``Frame.meta["pixel_spacing_mm"]``: DICOM, NIfTI, MetaImage / NRRD,
 OpenIGTLink, or ``?pixel_spacing_mm=`` on a file source), :func:`plan_tiles` resamples it to
 the trained spacing and covers it with overlapping windows of the trained field; each window
-goes through the network as a frame of its own, and :func:`merge` blends their probabilities,
-each weighted by a tent that is highest at its window's centre, into one map of the frame.
-The post-processing then runs once, on that map. A frame within a quarter of the trained
-field on both axes keeps the one-window path.
+goes through the network as a frame of its own, and :func:`merge` makes one map of the frame
+from them: each pixel takes its probability from the window whose centre is nearest, where the
+network saw it with the most context. The post-processing then runs once, on that map. A frame
+within a quarter of the trained field on both axes keeps the one-window path.
+
+Measured on this simulator's frames of a 40 x 28.8 mm view (128 x 96 px, 3 x 3 windows; session
+40, held-out seed 62, the merge chosen on seed 61 by a rule fixed before): DSC 0.855 with 3 of
+227 veins missed and 11 of 73 vein-free frames masked, against 0.742 / 8 / 6 for blending the
+windows by a tent weight, and DSC 0.29 / 65 % missed seen whole (seed 61).
 
 No torch and no OpenCV window state here: the plan is plain arithmetic, :func:`merge` numpy.
 """
@@ -33,8 +38,6 @@ TRAINED_GRID_PX = (70, 70)
 TILE_ABOVE = 1.25
 #: Windows overlap by at least half their side.
 MAX_STRIDE_FRACTION = 0.5
-#: Weight of a window's edge pixels relative to its centre in :func:`merge`.
-EDGE_WEIGHT = 0.1
 #: At most this many windows a frame (a 60 x 60 mm frame needs 30): beyond, the spacing is refused.
 MAX_TILES = 64
 
@@ -117,22 +120,30 @@ def plan_tiles(shape_hw: tuple[int, int], spacing_mm: object) -> TilePlan | None
     return TilePlan((h, w), (rh, rw), (wh, ww), origins, field)
 
 
-def _tent(n: int) -> np.ndarray:
-    centre = (np.arange(n, dtype=np.float32) + 0.5) / n
-    return (1.0 - (1.0 - EDGE_WEIGHT) * np.abs(2.0 * centre - 1.0)).astype(np.float32)
+def owners(plan: TilePlan) -> np.ndarray:
+    """For each pixel of the resampled grid, the index of the window whose centre is nearest
+    (Chebyshev distance; ties to the earlier window). Every window covers the pixels it owns."""
+    (h, w), (wh, ww) = plan.resampled_hw, plan.window_hw
+    rows, cols = np.arange(h, dtype=np.float32)[:, None], np.arange(w, dtype=np.float32)[None, :]
+    best = np.full((h, w), np.inf, np.float32)
+    owner = np.zeros((h, w), np.int32)
+    for k, (r, c) in enumerate(plan.origins):
+        dist = np.maximum(np.abs(rows - (r + (wh - 1) / 2)), np.abs(cols - (c + (ww - 1) / 2)))
+        nearer = dist < best
+        owner[nearer], best[nearer] = k, dist[nearer]
+    return owner
 
 
 def merge(plan: TilePlan, maps: list[np.ndarray]) -> np.ndarray:
-    """One map on the resampled grid from the windows' maps, each tent-weighted to its centre."""
+    """One map on the resampled grid from the windows' maps: each pixel from its :func:`owners` window."""
     if len(maps) != plan.tiles:
         raise SegmentationError(f"{len(maps)} window maps for a plan of {plan.tiles}")
     wh, ww = plan.window_hw
-    weight = np.outer(_tent(wh), _tent(ww))
-    total = np.zeros(plan.resampled_hw, np.float32)
-    norm = np.zeros(plan.resampled_hw, np.float32)
-    for (r, c), m in zip(plan.origins, maps, strict=True):
+    owner = owners(plan)
+    out = np.zeros(plan.resampled_hw, np.float32)
+    for k, ((r, c), m) in enumerate(zip(plan.origins, maps, strict=True)):
         if m.shape != (wh, ww):
             raise SegmentationError(f"a window map of shape {m.shape}; expected {(wh, ww)}")
-        total[r : r + wh, c : c + ww] += weight * m
-        norm[r : r + wh, c : c + ww] += weight
-    return total / np.maximum(norm, np.float32(1e-6))
+        mine = owner[r : r + wh, c : c + ww] == k
+        out[r : r + wh, c : c + ww][mine] = m[mine]
+    return out

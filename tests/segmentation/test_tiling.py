@@ -32,17 +32,21 @@ def test_a_wide_deep_frame_is_covered_by_overlapping_windows_at_the_trained_scal
     assert narrow.resampled_hw == (117, 70) and narrow.tiles == 3
 
 
-def test_merge_blends_windows_by_their_centres():
-    plan = plan_tiles((117, 70), (40.0 / 117, 14.4 / 70))
-    assert plan.tiles == 3
-    flat = merge(plan, [np.full((70, 70), 0.7, np.float32)] * 3)
-    np.testing.assert_allclose(flat, 0.7, rtol=1e-5)
-    only_first = merge(plan, [np.ones((70, 70), np.float32)] + [np.zeros((70, 70), np.float32)] * 2)
-    top = plan.origins[1][0]  # where the second window starts, the first no longer counts alone
-    assert (only_first[:top] == 1.0).all() and (only_first[70:] == 0.0).all()
-    assert 0.0 < only_first[top + 5, 35] < 1.0
+def test_merge_takes_each_pixel_from_the_window_whose_centre_is_nearest():
+    from app.segmentation.tiling import owners
+
+    plan = plan_tiles((128, 96), (40.0 / 128, 28.8 / 96))
+    owner = owners(plan)
+    for k, (r, c) in enumerate(plan.origins):  # a window owns only pixels it covers, its centre among them
+        rows, cols = np.nonzero(owner == k)
+        assert rows.min() >= r and rows.max() < r + 70 and cols.min() >= c and cols.max() < c + 70
+        assert owner[r + 35, c + 35] == k
+    flat = merge(plan, [np.full((70, 70), 0.7, np.float32)] * plan.tiles)
+    np.testing.assert_allclose(flat, 0.7)
+    marked = merge(plan, [np.full((70, 70), float(k), np.float32) for k in range(plan.tiles)])
+    np.testing.assert_array_equal(marked, owner.astype(np.float32))
     with pytest.raises(SegmentationError):
-        merge(plan, [flat[:70]] * 2)
+        merge(plan, [flat[:70, :70]] * 2)
 
 
 @pytest.mark.parametrize("bad", [0, -0.3, float("nan"), "x", (0.3, 0.3, 0.3), (0.3, 0.0)])
