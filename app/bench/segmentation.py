@@ -216,6 +216,32 @@ def _inference_rss(weights: Path, warm_cache: str) -> list[Measurement]:
     return out
 
 
+def _tiled(seg, reps: int) -> list[Measurement]:
+    """A frame of a 40 x 28.8 mm view (128 x 96 px, this simulator): segmented in windows of the trained field."""
+    from app.imaging.anatomy import Volunteer
+    from app.imaging.simulator import ForearmSimulator, ProbeGeometry, ScanState
+
+    wide = ProbeGeometry(rows=128, cols=96, width_mm=28.8, depth_mm=40.0, elements=96)
+    frame = ForearmSimulator(Volunteer.sample(918_274, 0), wide).render(ScanState()).image
+    spacing = (wide.dz_mm, wide.dx_mm)
+    result = seg.segment(frame, pixel_spacing_mm=spacing)
+    times = []
+    for _ in range(reps):
+        t = time.perf_counter()
+        seg.segment(frame, pixel_spacing_mm=spacing)
+        times.append(time.perf_counter() - t)
+    windows = next((n for n in result.notes if "windows" in n), "no windows")
+    return [
+        Measurement(
+            SUITE,
+            "wide_field_frame_p50_ms",
+            float(np.percentile(times, 50) * 1e3),
+            "ms",
+            note=f"128 x 96 px, 40 x 28.8 mm: {windows.split(': ')[-1]}; {reps} frames (report only)",
+        )
+    ]
+
+
 def run(quick: bool) -> list[Measurement]:
     from app.segmentation.inference import Segmenter
     from app.segmentation.metrics import evaluate
@@ -332,6 +358,7 @@ def run(quick: bool) -> list[Measurement]:
                 SUITE, "backend_build_s", build_s, "s", note="calibration + export + quantisation (cold cache)"
             ),
         ]
+        out += _tiled(fast, 10 if quick else 60)
         out += _compute_bound(float(np.percentile(t_net, 50)), p50_fast, threads, quick)
         out += _inference_rss(weights, cache.name)
         try:
