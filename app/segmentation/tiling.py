@@ -93,8 +93,8 @@ def plan_tiles(shape_hw: tuple[int, int], spacing_mm: object) -> TilePlan | None
     """The windows for a frame of ``shape_hw`` pixels of ``spacing_mm``, or ``None`` for one window.
 
     ``None`` when the frame's field is within :data:`TILE_ABOVE` of the trained field on both
-    axes (the usual path fits it). A side narrower than one trained window is stretched to one
-    window, as the one-window path does.
+    axes, or smaller (the usual path fits it). A side narrower than one trained window is
+    stretched to one window, as the one-window path does.
 
     Raises
     ------
@@ -111,6 +111,8 @@ def plan_tiles(shape_hw: tuple[int, int], spacing_mm: object) -> TilePlan | None
     wh, ww = TRAINED_GRID_PX
     rh, rw = max(wh, round(ratio[0] * wh)), max(ww, round(ratio[1] * ww))
     origins = tuple((r, c) for r in _starts(rh, wh) for c in _starts(rw, ww))
+    if len(origins) == 1:
+        return None  # a smaller field: one window, the frame stretched to it as before
     if len(origins) > MAX_TILES:
         raise SegmentationError(
             f"a {field[0]:.0f} x {field[1]:.0f} mm frame (pixel spacing {row_mm:g} x {col_mm:g} mm) would need "

@@ -14,6 +14,7 @@ def test_a_frame_of_the_trained_field_on_any_grid_keeps_the_one_window_path(shap
     spacing = (TRAINED_FIELD_MM[0] / shape[0], TRAINED_FIELD_MM[1] / shape[1])
     assert plan_tiles(shape, spacing) is None
     assert plan_tiles(shape, (spacing[0] * 1.2, spacing[1] / 1.2)) is None  # within a quarter
+    assert plan_tiles(shape, (spacing[0] / 2, spacing[1] / 3)) is None  # a smaller field: seen whole
 
 
 def test_a_wide_deep_frame_is_covered_by_overlapping_windows_at_the_trained_scale():
