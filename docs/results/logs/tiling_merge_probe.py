@@ -1,29 +1,69 @@
-import sys, numpy as np
-import app.segmentation.tiling as T
-import app.segmentation.inference as I
-from app.segmentation.inference import Segmenter
+"""How the windows of app/segmentation/tiling.py are merged: the variants of session 40.
+
+    PYTHONPATH=. .venv/bin/python docs/results/logs/tiling_merge_probe.py FRAMES.npz ROW_MM,COL_MM VARIANTS
+
+VARIANTS, comma-separated: tent0.1, tent0.01, tent0.001 (a blend weighted by a tent from 1 at a
+window's centre to the given weight at its edge; the first version), max, nearest (the adopted
+``tiling.merge``). Default weights; one ``Segmenter.segment`` per frame; prints DSC over vein
+frames (a miss scores 0), misses and masked vein-free frames. Results: tiling_merge_choice_s40.log.
+"""
+
+import sys
+
+import numpy as np
+
+import app.segmentation.inference as inference
 from app.segmentation.metrics import dice
-d = np.load(sys.argv[1]); fr, ms = d["frames"], d["masks"]; sp = tuple(map(float, sys.argv[2].split(",")))
-seg = Segmenter()
-orig = T.merge
-def nearest(plan, maps):
-    H, W = plan.resampled_hw; yy, xx = np.mgrid[:H, :W]
-    best = np.full((H, W), np.inf); out = np.zeros((H, W), np.float32)
-    for (r, c), m in zip(plan.origins, maps):
-        dist = np.maximum(np.abs(yy - (r + 34.5)) / 70, np.abs(xx - (c + 34.5)) / 70)
-        inside = (yy >= r) & (yy < r + 70) & (xx >= c) & (xx < c + 70)
-        take = inside & (dist < best)
-        full = np.zeros((H, W), np.float32); full[r:r+70, c:c+70] = m
-        out[take] = full[take]; best[take] = dist[take]
+from app.segmentation.tiling import merge as nearest
+
+
+def tent(edge: float):
+    def blend(plan, maps):
+        (wh, ww) = plan.window_hw
+        ramp = [1.0 - (1.0 - edge) * np.abs(2.0 * (np.arange(n) + 0.5) / n - 1.0) for n in (wh, ww)]
+        weight = np.outer(*ramp).astype(np.float32)
+        total, norm = np.zeros(plan.resampled_hw, np.float32), np.zeros(plan.resampled_hw, np.float32)
+        for (r, c), m in zip(plan.origins, maps, strict=True):
+            total[r : r + wh, c : c + ww] += weight * m
+            norm[r : r + wh, c : c + ww] += weight
+        return total / np.maximum(norm, 1e-6)
+
+    return blend
+
+
+def maximum(plan, maps):
+    wh, ww = plan.window_hw
+    out = np.zeros(plan.resampled_hw, np.float32)
+    for (r, c), m in zip(plan.origins, maps, strict=True):
+        out[r : r + wh, c : c + ww] = np.maximum(out[r : r + wh, c : c + ww], m)
     return out
-variants = [(n, fn, e) for n, fn, e in (("tent0.1", orig, 0.1), ("tent0.01", orig, 0.01), ("tent0.001", orig, 0.001), ("nearest", nearest, 0.1)) if n in sys.argv[3].split(",")]
-for name, fn, edge in variants:
-    T.EDGE_WEIGHT = edge; I.merge = fn
-    ds, miss, fp, nv, nf = [], 0, 0, 0, 0
-    for f, m in zip(fr, ms):
-        r = seg.segment(f, pixel_spacing_mm=sp)
-        if m.any():
-            nv += 1; ds.append(dice(r.mask, m)); miss += r.centroid_px is None
-        else:
-            nf += 1; fp += r.centroid_px is not None
-    print(sys.argv[1].split("/")[-1], name, "DSC %.3f misses %d/%d FP %d/%d" % (np.mean(ds), miss, nv, fp, nf), flush=True)
+
+
+VARIANTS = {"tent0.1": tent(0.1), "tent0.01": tent(0.01), "tent0.001": tent(0.001), "max": maximum, "nearest": nearest}
+
+
+def main(frames_path: str, spacing: str, variants: str) -> None:
+    data = np.load(frames_path)
+    frames, masks = data["frames"], data["masks"]
+    sp = tuple(float(v) for v in spacing.split(","))
+    seg = inference.Segmenter()
+    for name in variants.split(","):
+        inference.merge = VARIANTS[name]
+        dsc, misses, fp, veins, free = [], 0, 0, 0, 0
+        for f, m in zip(frames, masks, strict=True):
+            r = seg.segment(f, pixel_spacing_mm=sp)
+            if m.any():
+                veins += 1
+                dsc.append(dice(r.mask, m))
+                misses += r.centroid_px is None
+            else:
+                free += 1
+                fp += r.centroid_px is not None
+        print(
+            f"{frames_path.split('/')[-1]} {name} DSC {np.mean(dsc):.3f} misses {misses}/{veins} FP {fp}/{free}",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
