@@ -645,9 +645,12 @@ class Segmenter:
         what = plan.describe()
         notes.append(what)
         self._note("tiled", what)
-        (rh, rw), (wh, ww) = plan.resampled_hw, plan.window_hw
+        (rh, rw), (ch, cw), (wh, ww) = plan.resampled_hw, plan.canvas_hw, plan.window_hw
         shrink = rh <= shape[0] and rw <= shape[1]
         g = cv2.resize(grey.astype(np.float32), (rw, rh), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+        if plan.padded:  # a smaller field: the deeper rows and the sides continue the frame's edges
+            left = plan.left_px
+            g = cv2.copyMakeBorder(g, 0, ch - rh, left, cw - rw - left, cv2.BORDER_REPLICATE)
         batches = []
         for r, c in plan.origins:
             batch = self._resize_one(g[r : r + wh, c : c + ww])
@@ -664,8 +667,8 @@ class Segmenter:
             if self._partner is not None:
                 gaps.append(self._to_frame(np.abs(p64 - self._partner(batch)[0]), (wh, ww)))
         t2 = time.perf_counter()
-        merged = merge(plan, probs)
-        gap = merge(plan, gaps) if gaps else None
+        merged = plan.crop(merge(plan, probs))
+        gap = plan.crop(merge(plan, gaps)) if gaps else None
         prob = np.clip(_to_input_size(merged, shape), 0.0, 1.0)
         unc = None if gap is None else np.clip(_to_input_size(gap, shape), 0.0, 1.0)
         work = delineation_shape(shape)

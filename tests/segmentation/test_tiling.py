@@ -14,7 +14,6 @@ def test_a_frame_of_the_trained_field_on_any_grid_keeps_the_one_window_path(shap
     spacing = (TRAINED_FIELD_MM[0] / shape[0], TRAINED_FIELD_MM[1] / shape[1])
     assert plan_tiles(shape, spacing) is None
     assert plan_tiles(shape, (spacing[0] * 1.2, spacing[1] / 1.2)) is None  # within a quarter
-    assert plan_tiles(shape, (spacing[0] / 2, spacing[1] / 3)) is None  # a smaller field: seen whole
 
 
 def test_a_wide_deep_frame_is_covered_by_overlapping_windows_at_the_trained_scale():
@@ -30,7 +29,13 @@ def test_a_wide_deep_frame_is_covered_by_overlapping_windows_at_the_trained_scal
     assert max(np.diff(rows).max(), np.diff(cols).max()) <= 35  # at least half a window of overlap
     assert "3 x 3 overlapping windows" in plan.describe()
     narrow = plan_tiles((117, 30), (40.0 / 117, 6.0 / 30))  # deeper, but narrower than one window
-    assert narrow.resampled_hw == (117, 70) and narrow.tiles == 3
+    assert narrow.resampled_hw == (117, 29) and narrow.canvas_hw == (117, 70) and narrow.tiles == 3
+    assert narrow.padded and narrow.left_px == 20
+    shallow = plan_tiles((41, 70), (14.0 / 41, 14.4 / 70))  # a smaller field: one window, padded below
+    assert shallow.resampled_hw == (41, 70) and shallow.canvas_hw == (70, 70) and shallow.tiles == 1
+    assert "one window (the smaller side padded" in shallow.describe()
+    canvas = np.arange(70 * 70, dtype=np.float32).reshape(70, 70)
+    np.testing.assert_array_equal(shallow.crop(canvas), canvas[:41])
 
 
 def test_merge_takes_each_pixel_from_the_window_whose_centre_is_nearest():
@@ -103,6 +108,17 @@ def test_a_small_vein_in_a_wide_frame_is_found_in_its_window_at_input_size(oracl
     assert (res.mask & truth).sum() / truth.sum() > 0.8 and (res.mask & ~truth.astype(bool)).sum() < 0.3 * truth.sum()
     whole = oracle_segmenter.segment(image)  # without a spacing: one window, as before
     assert not any("overlapping windows" in n for n in whole.notes)
+
+
+def test_a_vein_in_a_shallow_frame_is_found_in_a_padded_window(oracle_segmenter):
+    shape, spacing = (41, 70), (14.0 / 41, 14.4 / 70)  # 14 mm deep: seen whole it would be stretched
+    centre = (40.2, 20.5)
+    image = _disk(shape, centre, 4.0)
+    res = oracle_segmenter.segment(image, pixel_spacing_mm=spacing)
+    assert res.mask.shape == shape and any("padded" in n for n in res.notes)
+    assert res.centroid_px == pytest.approx(centre, abs=0.5)
+    truth = (image < 100).astype(np.uint8)
+    assert (res.mask & truth).sum() / truth.sum() > 0.8 and res.mask.sum() < 1.3 * truth.sum()
 
 
 def test_segment_stream_takes_the_spacing_from_the_frames_and_scales_it_to_the_70_px_frame(oracle_segmenter, tmp_path):
