@@ -170,7 +170,8 @@ class IgtlSource(BaseSource):
     whatever the sender's clock does); the sender's timestamp is in
     ``meta["igtl_timestamp_s"]``, the device in ``meta["device"]``, the pixel spacing from
     the IMAGE matrix in ``meta["spacing_mm"]`` (i, j) and ``meta["pixel_spacing_mm"]`` (rows,
-    columns), and the latest TRANSFORMs received in
+    columns; not set for 1 x 1, the identity matrix of a sender that gives no spacing), and the
+    latest TRANSFORMs received in
     ``meta["transforms"]`` (name -> 4x4 ndarray).
     """
 
@@ -558,11 +559,13 @@ class IgtlSource(BaseSource):
                 "device": name,
                 "igtl_timestamp_s": float(fields["timestamp"]),
                 "spacing_mm": (spacing[0], spacing[1]),
-                "pixel_spacing_mm": (spacing[1], spacing[0]),  # (rows, columns): j, i
                 "ijk_to_world": ijk,
                 "received_shape": tuple(int(s) for s in np.shape(raw)),
                 **notes,
             }
+            if (spacing[0], spacing[1]) != (1.0, 1.0) and spacing[0] > 0 and spacing[1] > 0:
+                # (rows, columns) = (j, i); 1 x 1 is the identity matrix of a sender that gives none
+                meta["pixel_spacing_mm"] = (spacing[1], spacing[0])
             if self._transforms:
                 meta["transforms"] = {k: v.copy() for k, v in self._transforms.items()}
             frame = Frame(image=image, timestamp_s=time.monotonic(), index=self._received, meta=meta)

@@ -451,3 +451,18 @@ def test_a_slicer_label_map_of_several_structures_gives_the_vein_of_mask_label()
     assert f.truth.centroid_px == pytest.approx((37.0, 44.5))
     with pytest.raises(SourceError, match="mask_label must be a whole number"):
         make_source(f"igtl://127.0.0.1:{port}?mask_device=M&mask_label=vein")
+
+
+def test_the_image_matrix_gives_the_pixel_spacing_and_an_identity_gives_none():
+    port = free_port()
+    ijk = np.diag([0.3, 0.3125, 1.0, 1.0])  # i (columns) 0.3 mm, j (rows) 0.3125 mm
+    with plus_like_server(port) as server, make_source(f"igtl://127.0.0.1:{port}?device=Image_Reference") as src:
+        wait_connected(src, server)
+        server.send_message(
+            pyigtl.ImageMessage(image(0)[np.newaxis], device_name="Image_Reference", ijk_to_world_matrix=ijk)
+        )
+        scaled = read_frame(src)
+        server.send_message(pyigtl.ImageMessage(image(1)[np.newaxis], device_name="Image_Reference"))
+        plain = read_frame(src)
+    assert scaled.meta["pixel_spacing_mm"] == pytest.approx((0.3125, 0.3))
+    assert "pixel_spacing_mm" not in plain.meta and plain.meta["spacing_mm"] == pytest.approx((1.0, 1.0))
