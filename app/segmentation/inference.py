@@ -20,6 +20,10 @@ a :class:`SegmentationResult`:
    that finds no vein, and for larger frames, at 64 x 64, with the mask resampled to the
    frame and the centroid mapped through pixel centres, ``x_in = (x_64 + 0.5) * W / 64 - 0.5``.
 
+A frame whose pixel spacing is given and whose field is well beyond or short of the trained
+24 x 14.4 mm is instead segmented at the trained scale, in overlapping windows or one padded
+window (:mod:`app.segmentation.tiling`); the post-processing then runs once on the merged map.
+
 A frame with NaN/inf pixels, a constant frame (all black, all white, a frozen link) or an
 empty array never reaches the network: the result is "no vein", confidence 0,
 ``accepted=False``, so nothing downstream moves on it.
