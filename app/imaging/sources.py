@@ -1711,20 +1711,15 @@ def _parse_bool(uri: str, key: str, value: str) -> bool:
 def _parse_query(uri: str, query: str) -> dict[str, Any]:
     options: dict[str, Any] = {}
     for key, value in urllib.parse.parse_qsl(query, keep_blank_values=True):
-        if key == "fps":
+        if key in ("fps", "envelope_db"):
             try:
-                options["fps"] = float(value)
+                options[key] = float(value)
             except ValueError:
-                raise SourceError(f"{uri}: fps={value!r} is not a number") from None
+                raise SourceError(f"{uri}: {key}={value!r} is not a number") from None
         elif key in ("loop", "paused", "keep_doubtful", "rf"):
             options[key] = _parse_bool(uri, key, value)
         elif key == "mask_label":
             options[key] = check_mask_label(uri, value)
-        elif key == "envelope_db":
-            try:
-                options[key] = float(value)
-            except ValueError:
-                raise SourceError(f"{uri}: envelope_db={value!r} is not a number (a dynamic range in dB)") from None
         else:
             options[key] = value
     return options
