@@ -53,6 +53,10 @@ DICOM_EXTENSIONS = (".dcm", ".dicom", ".dic")
 _TISSUE_REGION = 1
 #: ``RegionSpatialFormat`` 1 = 2-D; ``PhysicalUnitsX/YDirection`` 3 = cm.
 _CM = 3
+#: Decoding plugin tried first per transfer syntax, where pydicom's own order is slower. With
+#: python-gdcm installed pydicom takes GDCM first for 8-bit JPEG: 18.5 ms a 640 x 480 colour frame
+#: against Pillow's 5.6 ms (session 40). Should it fail on a frame, pydicom's order is used after.
+_PREFERRED_PLUGIN = {"1.2.840.10008.1.2.4.50": "pillow", "1.2.840.10008.1.2.4.51": "pillow"}
 
 
 def is_dicom(path: Path) -> bool:
@@ -217,6 +221,9 @@ class DicomReader(FrameReader):
             if not syntax.is_implicit_VR:
                 options["pixel_vr"] = str(elem.VR)
             decoder = pixels.get_decoder(syntax)
+            prefer = _PREFERRED_PLUGIN.get(str(syntax))
+            if prefer in decoder.available_plugins and int(getattr(self.ds, "BitsStored", 8) or 8) <= 8:
+                options["decoding_plugin"] = prefer
         except Exception as exc:  # noqa: BLE001 - any gap in the header means the general path
             log.debug("%s: frames decoded with the header parsed for each (%s: %s)", self.path, type(exc).__name__, exc)
             return reparse
@@ -225,7 +232,15 @@ class DicomReader(FrameReader):
         def cached(index: int) -> np.ndarray:
             nonlocal validated
             f.seek(offset)
-            image = decoder.as_array(f, index=index, validate=not validated, **options)[0]
+            try:
+                image = decoder.as_array(f, index=index, validate=not validated, **options)[0]
+            except Exception as exc:  # noqa: BLE001 - the preferred plugin failed: pydicom's own order from now on
+                if "decoding_plugin" not in options:
+                    raise
+                log.info("%s: %s could not decode frame %d (%s); using pydicom's plugin order", self.path,
+                         options.pop("decoding_plugin"), index, exc)  # fmt: skip
+                f.seek(offset)
+                image = decoder.as_array(f, index=index, validate=not validated, **options)[0]
             validated = True
             return image
 
