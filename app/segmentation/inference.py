@@ -251,6 +251,20 @@ def _refine_boundary(mask: np.ndarray, prob: np.ndarray, threshold: float, grid_
     return fine if fine.any() else mask
 
 
+def _back_to_input(
+    mask: np.ndarray, centroid, prob: np.ndarray, shape: tuple[int, int], work: tuple[int, int], threshold: float
+) -> tuple[np.ndarray, tuple[float, float] | None]:
+    """A mask and centroid found on the ``work`` grid, at the frame's ``shape`` (a large frame's
+    boundary redrawn along its probabilities ``prob``)."""
+    if work == shape:
+        return mask, centroid
+    mask = _mask_to_input_size(mask, shape)
+    if centroid is not None and max(shape) > DELINEATE_MAX_SIDE_PX:
+        mask = _refine_boundary(mask, prob, threshold, max(work))
+        return mask, centroid_px(mask)
+    return mask, None if centroid is None else _map_centroid(centroid, shape, work)
+
+
 def simulated_calibration_frames(n: int = CALIBRATION_FRAMES, seed: int = CALIBRATION_SEED) -> np.ndarray:
     """``n`` simulated forearm frames (N, 70, 70) uint8 for int8 calibration.
 
@@ -609,14 +623,7 @@ class Segmenter:
                 if coarse.centroid_px is not None:
                     cx, cy = _map_centroid(coarse.centroid_px, win_hw)
                     centroid = (cx + window[1].start, cy + window[0].start)
-        if work != shape:
-            grid_px = max(work)
-            mask = _mask_to_input_size(mask, shape)
-            if centroid is not None and max(shape) > DELINEATE_MAX_SIDE_PX:
-                mask = _refine_boundary(mask, prob, self.config.threshold, grid_px)
-                centroid = centroid_px(mask)
-            elif centroid is not None:
-                centroid = _map_centroid(centroid, shape, work)
+        mask, centroid = _back_to_input(mask, centroid, prob, shape, work, self.config.threshold)
         t3 = time.perf_counter()
         return self._finish(mask, prob, centroid, pp, unc, (t0, t1, t2, t3), notes)
 
@@ -681,14 +688,7 @@ class Segmenter:
         pp = postprocess(
             prob_w, self.config, disagreement=unc_w, contact=contact_fraction(grey, self.config.dark_column_grey)
         )
-        mask, centroid = pp.mask, pp.centroid_px
-        if work != shape:
-            mask = _mask_to_input_size(mask, shape)
-            if centroid is not None and max(shape) > DELINEATE_MAX_SIDE_PX:
-                mask = _refine_boundary(mask, prob, self.config.threshold, max(work))
-                centroid = centroid_px(mask)
-            elif centroid is not None:
-                centroid = _map_centroid(centroid, shape, work)
+        mask, centroid = _back_to_input(pp.mask, pp.centroid_px, prob, shape, work, self.config.threshold)
         return self._finish(mask, prob, centroid, pp, unc, (t0, t1, t2, time.perf_counter()), notes)
 
     def segment_stream(

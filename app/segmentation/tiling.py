@@ -20,7 +20,7 @@ windows by a tent weight, and DSC 0.29 / 65 % missed seen whole (seed 61). A 14 
 (41 x 70 px), padded below rather than stretched: DSC 0.899 with 5 of 226 missed, against 0.724
 with 21 (held-out seed 62; docs/results/logs/tiling_merge_choice_s40.log).
 
-No torch and no OpenCV window state here: the plan is plain arithmetic, :func:`merge` numpy.
+No torch here: the plan is plain arithmetic, :func:`merge` numpy.
 """
 
 from __future__ import annotations
@@ -30,7 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.errors import SegmentationError
+from app.errors import SegmentationError, SourceError
+from app.imaging.sources import check_pixel_spacing
 
 #: The field the shipped weights were trained on, (depth, width) in mm: the simulated probe's
 #: 24 mm deep, 48 x 0.3 mm wide view (:class:`app.imaging.simulator.ProbeGeometry`).
@@ -83,18 +84,14 @@ class TilePlan:
 
 
 def check_spacing(spacing_mm: object) -> tuple[float, float]:
-    """A pixel spacing as (row, column) mm, both finite and positive; one number is square pixels."""
+    """A pixel spacing as (row, column) mm (the sources' rule: one number is square pixels)."""
     try:
-        values = [float(v) for v in (spacing_mm if isinstance(spacing_mm, list | tuple | np.ndarray) else [spacing_mm])]
-    except (TypeError, ValueError):
-        values = []
-    if len(values) == 1:
-        values = values * 2
-    if len(values) != 2 or not all(math.isfinite(v) and 0.0 < v < 100.0 for v in values):
-        raise SegmentationError(
-            f"pixel spacing must be one or two positive numbers of mm (rows, columns), got {spacing_mm!r}"
-        )
-    return values[0], values[1]
+        spacing = check_pixel_spacing("pixel spacing", spacing_mm)
+    except SourceError as exc:
+        raise SegmentationError(str(exc)) from None
+    if spacing is None:
+        raise SegmentationError("pixel spacing: none given")
+    return spacing
 
 
 def _starts(length: int, window: int) -> tuple[int, ...]:
