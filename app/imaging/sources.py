@@ -22,12 +22,15 @@ URI                       Source
 ``camera:N``              a frame grabber / camera via OpenCV ``VideoCapture(N)``
 ========================  =====================================================================
 
-File sources take ``?fps=F`` (0 = as fast as possible), ``?loop=1``, ``?paused=1`` and
-``?mask_label=N`` (the vein's value where the masks are label maps of several structures) and
-``?envelope_db=D`` (the frames are a linear envelope: log-compress them with D dB of dynamic range;
-``?rf=1``: RF samples, one scan line a column, whose envelope is taken first) and
-``?pixel_spacing_mm=R[,C]`` (the pixel size, where the file does not say it) in the URI or as
-keyword arguments, and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
+File sources take, in the URI or as keyword arguments:
+
+- ``?fps=F`` (0 = as fast as possible), ``?loop=1``, ``?paused=1``;
+- ``?mask_label=N``: the vein's value where the masks are label maps of several structures;
+- ``?envelope_db=D``: the frames are a linear envelope, log-compressed with D dB of dynamic range;
+- ``?rf=1``: the frames are RF samples, one scan line a column, whose envelope is taken first;
+- ``?pixel_spacing_mm=R[,C]``: the pixel size in mm, where the file does not say it;
+
+and support ``pause`` / ``resume`` / ``step`` / ``seek`` for
 rehearsal. Every source delivers (70, 70) uint8 grey frames: other sizes are resized with
 ``INTER_AREA`` (``INTER_LINEAR`` where a side is enlarged; logged once, original size in ``Frame.meta["original_shape"]``, the grey
 image at that size in ``Frame.meta["native_image"]``), colour is
@@ -129,7 +132,7 @@ class ImageNormalizer:
         Channel order of colour arrays (OpenCV reads BGR; npz and OpenIGTLink carry RGB).
     mask_label : int, optional
         The vein's value in label-map masks; ``None``: every non-zero label is vein
-        (:func:`binarize_mask`), and a first mask with several labels is logged.
+        (:func:`binarize_mask`), logged once if the first masks hold several (:class:`LabelWatch`).
     envelope_db : float, optional
         The frames are a linear envelope: log-compress them with this dynamic range in dB
         (:class:`~app.imaging.intensity.IntensityMap`).
