@@ -87,6 +87,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--report", type=Path, default=None, help="write the scores against the source's masks to this .json"
     )
+    p.add_argument(
+        "--pixel-spacing-mm",
+        default=None,
+        metavar="R[,C]",
+        help="the frames' pixel size in mm (rows, columns), for any source, in place of what it says: a frame of "
+        "another field than the network's 24 x 14.4 mm is then segmented at the trained scale",
+    )
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for each frame (live sources)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -283,6 +290,15 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--report must end in .json, got {args.report}")
     if args.timeout <= 0:
         raise ConfigError(f"--timeout must be > 0 s, got {args.timeout}")
+    spacing = None
+    if args.pixel_spacing_mm is not None:
+        from app.errors import SourceError
+        from app.imaging.sources import check_pixel_spacing
+
+        try:
+            spacing = check_pixel_spacing("--pixel-spacing-mm", args.pixel_spacing_mm)
+        except SourceError as exc:
+            raise ConfigError(str(exc)) from None
     # Create (not open) the source first: a bad URI fails before the model is built.
     is_file = ":" not in args.source.split("/")[0] or Path(args.source.split("?")[0]).exists()
     # A file keeps one row per frame: a doubtful one comes flagged, not dropped.
@@ -317,7 +333,9 @@ def run(args: argparse.Namespace) -> int:
         bar = tqdm(total=total, desc="segment", unit="frame", file=sys.stderr, mininterval=0.5,
                    disable=args.no_progress)  # fmt: skip
         try:
-            frames = segmenter.segment_stream(source, max_frames=args.frames, timeout_s=args.timeout, native=True)
+            frames = segmenter.segment_stream(
+                source, max_frames=args.frames, timeout_s=args.timeout, native=True, pixel_spacing_mm=spacing
+            )
             for frame, result in frames:
                 meta = frame.meta if isinstance(frame.meta, dict) else {}
                 if meta.get("doubtful"):

@@ -692,7 +692,12 @@ class Segmenter:
         return self._finish(mask, prob, centroid, pp, unc, (t0, t1, t2, time.perf_counter()), notes)
 
     def segment_stream(
-        self, source, max_frames: int | None = None, timeout_s: float = 1.0, native: bool = False
+        self,
+        source,
+        max_frames: int | None = None,
+        timeout_s: float = 1.0,
+        native: bool = False,
+        pixel_spacing_mm: object = None,
     ) -> Iterator[tuple[object, SegmentationResult]]:
         """Segment frames of a :class:`~app.imaging.source.FrameSource` as they arrive.
 
@@ -705,6 +710,10 @@ class Segmenter:
         segment``; on this simulator's frames rendered at 80 x 48 to 256 x 256 that found
         more veins and raised DSC by 0.01-0.05 against mapping the 70 x 70 mask back).
         Without it (views overlaying ``frame.image``) every result is at 70 x 70.
+
+        Each frame's ``meta["pixel_spacing_mm"]`` (of the frame as read), or ``pixel_spacing_mm``
+        in its place for every frame, lets a frame of another field be segmented at the trained
+        scale (:meth:`segment`); a spacing that cannot be used is noted and the frame seen whole.
 
         Yields
         ------
@@ -729,7 +738,7 @@ class Segmenter:
                 )
             meta = getattr(frame, "meta", None)
             meta = meta if isinstance(meta, dict) else {}
-            spacing = meta.get("pixel_spacing_mm")  # of the frame as read (the native image)
+            spacing = meta.get("pixel_spacing_mm") if pixel_spacing_mm is None else pixel_spacing_mm
             if native and isinstance(meta.get("native_image"), np.ndarray):
                 image = meta["native_image"]
             elif spacing is not None and meta.get("original_shape"):  # the same field on the 70 x 70 grid

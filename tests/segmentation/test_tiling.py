@@ -197,3 +197,26 @@ def test_the_shipped_weights_find_veins_of_a_deeper_field_in_windows():
     assert len(frames) >= 20
     assert found_tiled >= 0.8 * len(frames) and found_tiled >= found_whole + 0.25 * len(frames)
     assert np.mean(tiled) > np.mean(whole) + 0.25
+
+
+def test_venibot_segment_takes_the_spacing_for_any_source(tmp_path, caplog, capsys):
+    import torch
+
+    from app.cli import EXIT_ERROR, main
+    from app.segmentation.model import build_model
+    from app.segmentation.weights import save_weights
+
+    torch.manual_seed(0)
+    weights = save_weights(tmp_path / "w.safetensors", build_model().eval())
+    np.savez(tmp_path / "wide.npz", frames=np.stack([_disk((128, 96), (30.0, 40.0), 4.0)] * 2))
+    base = ["segment", "--source", str(tmp_path / "wide.npz"), "--weights", str(weights), "--backend", "torch-fp32"]
+    with caplog.at_level("WARNING"):
+        assert main([*base, "--output", str(tmp_path / "o.npz"), "--pixel-spacing-mm", "0.3125,0.3"]) == 0
+    assert "3 x 3 overlapping windows" in caplog.text
+    assert np.load(tmp_path / "o.npz")["masks"].shape == (2, 128, 96)
+    caplog.clear()
+    with caplog.at_level("WARNING"):
+        assert main([*base, "--output", str(tmp_path / "p.npz")]) == 0
+    assert "windows" not in caplog.text  # no spacing: seen whole
+    assert main([*base, "--output", str(tmp_path / "q.npz"), "--pixel-spacing-mm", "0"]) == EXIT_ERROR
+    assert "--pixel-spacing-mm" in capsys.readouterr().err and not (tmp_path / "q.npz").exists()
