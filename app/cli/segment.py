@@ -99,6 +99,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+#: ``venibot segment`` suggests ``--pixel-spacing-mm`` when, of at least this many frames whose
+#: spacing is unknown, a vein is found in fewer than this share (a field unlike the network's
+#: misses most veins: DSC 0.29-0.33 and 57-65 % missed on 40 mm deep views, session 40).
+FIELD_HINT_FRAMES = 20
+FIELD_HINT_FOUND = 0.5
+
+
 @dataclass(frozen=True, slots=True)
 class _Row:
     """What the output keeps of one frame (not the probability maps: a video's would not fit)."""
@@ -319,6 +326,7 @@ def run(args: argparse.Namespace) -> int:
     from app.segmentation.metrics import RunningScores
 
     rows: list[_Row] = []
+    spaced = False  # whether any frame's pixel spacing was known (its field could be checked)
     scores = RunningScores()
     error: BaseException | None = None
     with source:
@@ -338,6 +346,7 @@ def run(args: argparse.Namespace) -> int:
             )
             for frame, result in frames:
                 meta = frame.meta if isinstance(frame.meta, dict) else {}
+                spaced = spaced or spacing is not None or meta.get("pixel_spacing_mm") is not None
                 if meta.get("doubtful"):
                     row = _Row.doubtful(frame)
                     _score(scores, len(rows), frame, row)  # a frame it could not read: no vein found
@@ -371,6 +380,10 @@ def run(args: argparse.Namespace) -> int:
                                         "frames": n, **summary})  # fmt: skip
     elif args.report is not None:
         print(f"segment: {args.source} carries no masks; nothing to score, no report written", file=sys.stderr)
+    if not spaced and n >= FIELD_HINT_FRAMES and found < FIELD_HINT_FOUND * n:
+        print(f"segment: a vein was found in only {found} of {n} frames. If they cover another field than the "
+              "network's 24 mm deep x 14.4 mm wide (a deeper or wider view), say their pixel size with "
+              "--pixel-spacing-mm R[,C] so that they are segmented at the trained scale", file=sys.stderr)  # fmt: skip
     if error is not None:
         print(f"segment: stopped early; the {n} frames segmented before it are in {args.output}", file=sys.stderr)
         raise error

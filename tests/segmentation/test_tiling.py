@@ -220,3 +220,21 @@ def test_venibot_segment_takes_the_spacing_for_any_source(tmp_path, caplog, caps
     assert "windows" not in caplog.text  # no spacing: seen whole
     assert main([*base, "--output", str(tmp_path / "q.npz"), "--pixel-spacing-mm", "0"]) == EXIT_ERROR
     assert "--pixel-spacing-mm" in capsys.readouterr().err and not (tmp_path / "q.npz").exists()
+
+
+def test_venibot_segment_suggests_the_spacing_when_few_veins_are_found_and_none_was_known(tmp_path, capsys):
+    import torch
+
+    from app.cli import main
+    from app.cli.segment import FIELD_HINT_FRAMES
+    from app.segmentation.model import build_model
+    from app.segmentation.weights import save_weights
+
+    torch.manual_seed(0)
+    weights = save_weights(tmp_path / "w.safetensors", build_model().eval())
+    np.savez(tmp_path / "blank.npz", frames=np.full((FIELD_HINT_FRAMES, 90, 60), 120, np.uint8))  # nothing found
+    base = ["segment", "--source", str(tmp_path / "blank.npz"), "--weights", str(weights), "--backend", "torch-fp32"]
+    assert main([*base, "--output", str(tmp_path / "o.npz")]) == 0
+    assert f"found in only 0 of {FIELD_HINT_FRAMES} frames" in capsys.readouterr().err
+    assert main([*base, "--output", str(tmp_path / "p.npz"), "--pixel-spacing-mm", "0.27,0.24"]) == 0
+    assert "--pixel-spacing-mm R[,C] so that" not in capsys.readouterr().err  # the field was known: no hint
