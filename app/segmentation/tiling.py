@@ -25,6 +25,7 @@ No torch here: the plan is plain arithmetic, :func:`merge` numpy.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -116,8 +117,13 @@ def plan_tiles(shape_hw: tuple[int, int], spacing_mm: object) -> TilePlan | None
         If the spacing is not one or two positive numbers, or would need more than
         :data:`MAX_TILES` windows.
     """
-    row_mm, col_mm = check_spacing(spacing_mm)
-    h, w = int(shape_hw[0]), int(shape_hw[1])
+    return _plan((int(shape_hw[0]), int(shape_hw[1])), check_spacing(spacing_mm))
+
+
+@functools.lru_cache(maxsize=64)
+def _plan(shape_hw: tuple[int, int], spacing_mm: tuple[float, float]) -> TilePlan | None:
+    """:func:`plan_tiles` once per frame size and spacing: a stream asks the same for every frame."""
+    (h, w), (row_mm, col_mm) = shape_hw, spacing_mm
     field = (h * row_mm, w * col_mm)
     ratio = (field[0] / TRAINED_FIELD_MM[0], field[1] / TRAINED_FIELD_MM[1])
     if max(ratio) <= TILE_ABOVE and min(ratio) >= 1.0 / TILE_ABOVE:
@@ -135,6 +141,7 @@ def plan_tiles(shape_hw: tuple[int, int], spacing_mm: object) -> TilePlan | None
     return TilePlan((h, w), (rh, rw), (ch, cw), (cw - rw) // 2, (wh, ww), origins, field)
 
 
+@functools.lru_cache(maxsize=64)
 def owners(plan: TilePlan) -> np.ndarray:
     """For each pixel of the resampled grid, the index of the window whose centre is nearest
     (Chebyshev distance; ties to the earlier window). Every window covers the pixels it owns."""
@@ -146,6 +153,7 @@ def owners(plan: TilePlan) -> np.ndarray:
         dist = np.maximum(np.abs(rows - (r + (wh - 1) / 2)), np.abs(cols - (c + (ww - 1) / 2)))
         nearer = dist < best
         owner[nearer], best[nearer] = k, dist[nearer]
+    owner.flags.writeable = False  # cached: shared by every frame of the plan
     return owner
 
 

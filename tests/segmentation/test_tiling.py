@@ -238,3 +238,11 @@ def test_venibot_segment_suggests_the_spacing_when_few_veins_are_found_and_none_
     assert f"found in only 0 of {FIELD_HINT_FRAMES} frames" in capsys.readouterr().err
     assert main([*base, "--output", str(tmp_path / "p.npz"), "--pixel-spacing-mm", "0.27,0.24"]) == 0
     assert "--pixel-spacing-mm R[,C] so that" not in capsys.readouterr().err  # the field was known: no hint
+
+
+def test_the_trained_field_is_the_simulated_probe_s_view():
+    from app.imaging.simulator import ProbeGeometry
+
+    probe = ProbeGeometry()
+    assert (probe.depth_mm, probe.width_mm) == TRAINED_FIELD_MM
+    assert (probe.rows, probe.cols) == TRAINED_GRID_PX
