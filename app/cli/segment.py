@@ -162,7 +162,7 @@ def _score(scores, position: int, frame, row: _Row) -> None:
     else:
         pred, true = row.mask, meta.get("native_mask", truth.mask)
     group = None if meta.get("volunteer") is None else str(meta["volunteer"])
-    scores.add(position, pred, true, row.centroid_px, group)
+    scores.add(position, pred, true, row.centroid_px, group, accepted=row.accepted)
 
 
 def _score_line(s: dict) -> str:
@@ -177,7 +177,11 @@ def _score_line(s: dict) -> str:
         err += f" ({paper['mean']:.2f} px over all {paper['n']}, a miss placed at the top-left corner)"
     return (f"segment: scored against the source's masks on {s['frames_scored']} frames ({s['vein_frames']} with a "
             f"vein, {s['vein_free_frames']} vein-free): DSC {dice}, centroid error {err}, failures "
-            f"{pct(s['failures'], s['failure_rate'])}, false positives {pct(s['false_positives'], s['false_positive_rate'])}")  # fmt: skip
+            f"{pct(s['failures'], s['failure_rate'])}, false positives {pct(s['false_positives'], s['false_positive_rate'])}"
+            + ("" if "accepted" not in s else
+               f"; accepted by the reject rule: {pct(s['accepted'], s['acceptance_rate'])} of the vein frames, "
+               f"{pct(s['false_accepts'], s['false_accept_rate'])} of the vein-free ones, and "
+               f"{s['wrong_target_accepts']} masks off the vein"))  # fmt: skip
 
 
 def _rescale(mask, centroid_px, shape_hw: tuple[int, int]):

@@ -160,7 +160,7 @@ class ImageNormalizer:
         except ValueError as exc:
             raise SourceError(f"{uri}: {exc}") from None
 
-    def _note_once(self, key: str, message: str) -> None:
+    def note_once(self, key: str, message: str) -> None:
         if key not in self._noted:
             self._noted.add(key)
             log.warning("%s: %s", self.uri, message)
@@ -180,7 +180,7 @@ class ImageNormalizer:
         except TypeError as exc:
             raise SourceError(f"{self.uri}: {exc}") from None
         for note in notes:
-            self._note_once(note.key, note.message)
+            self.note_once(note.key, note.message)
         if self._intensity.int_full_scale is not None and np.issubdtype(a.dtype, np.integer) and a.dtype.itemsize > 1:
             meta["intensity_full_scale"] = self._intensity.int_full_scale
         if self._intensity.float_range is not None and np.issubdtype(a.dtype, np.floating):
@@ -202,14 +202,14 @@ class ImageNormalizer:
                 a = np.moveaxis(a, 0, -1)  # channel-first colour
             else:
                 k = a.shape[0]
-                self._note_once("volume", f"received a volume of {k} slices; using the middle slice {k // 2}")
+                self.note_once("volume", f"received a volume of {k} slices; using the middle slice {k // 2}")
                 meta["volume_slice"] = k // 2
                 a = a[k // 2]
                 while a.ndim > 2 and a.shape[-1] == 1:
                     a = a[..., 0]
         if a.ndim == 4 and a.shape[0] > 1:
             k = a.shape[0]
-            self._note_once("volume", f"received a volume of {k} slices; using the middle slice {k // 2}")
+            self.note_once("volume", f"received a volume of {k} slices; using the middle slice {k // 2}")
             meta["volume_slice"] = k // 2
             a = a[k // 2]
         if a.ndim == 2 or (a.ndim == 3 and a.shape[-1] in (3, 4)):
@@ -248,7 +248,7 @@ class ImageNormalizer:
             import cv2
 
             # fast path for 8-bit colour (video, grabbers): OpenCV does the same weights
-            self._note_once("colour", "colour frames converted to grey (ITU-R BT.601 weights)")
+            self.note_once("colour", "colour frames converted to grey (ITU-R BT.601 weights)")
             meta["converted"] = "colour_to_grey"
             bgr = self.channel_order == "bgr"
             if a.shape[-1] == 3:
@@ -258,7 +258,7 @@ class ImageNormalizer:
             a = cv2.cvtColor(np.ascontiguousarray(a), code)
         a = self._scale(a, meta)
         if a.ndim == 3:
-            self._note_once("colour", "colour frames converted to grey (ITU-R BT.601 weights)")
+            self.note_once("colour", "colour frames converted to grey (ITU-R BT.601 weights)")
             meta["converted"] = "colour_to_grey"
             r, g, b = (2, 1, 0) if self.channel_order == "bgr" else (0, 1, 2)
             a = 0.299 * a[..., r].astype(np.float32) + 0.587 * a[..., g] + 0.114 * a[..., b]
@@ -271,7 +271,7 @@ class ImageNormalizer:
             # nearest-neighbour, so a frame smaller along either axis is interpolated.
             shrink = a.shape[0] >= FRAME_SHAPE[0] and a.shape[1] >= FRAME_SHAPE[1]
             how = "INTER_AREA" if shrink else "INTER_LINEAR"
-            self._note_once(
+            self.note_once(
                 f"resize{how}",
                 f"frames of {a.shape[0]}x{a.shape[1]} px resized to {FRAME_SHAPE[0]}x{FRAME_SHAPE[1]} ({how})",
             )
@@ -292,7 +292,7 @@ class ImageNormalizer:
         if m.ndim != 2:
             raise SourceError(f"{self.uri}: cannot read a mask of shape {np.asarray(array).shape}")
         if self.mask_label is None and self._labels.several(m):
-            self._note_once("labels", f"masks hold labels {self._labels.seen}; all are counted as vein "
+            self.note_once("labels", f"masks hold labels {self._labels.seen}; all are counted as vein "
                                       "(?mask_label=N takes only the vein's label N)")  # fmt: skip
         return binarize_mask(m, self.mask_label)
 
@@ -411,6 +411,25 @@ def check_pixel_spacing(uri: str, spacing: Any) -> tuple[float, float] | None:
             f"got {spacing!r}"
         )
     return values[0], values[1]
+
+
+#: Two pixel spacings are said to disagree when one is more than this factor of the other on an axis
+#: (the factor within which ``app.segmentation.tiling`` sees a frame whole).
+SPACING_DISAGREES_ABOVE = 1.25
+
+
+def spacing_disagreement(given: Any, own: Any) -> str | None:
+    """Why two pixel spacings (rows, cols) mm disagree, or ``None`` when they agree (or either is
+    missing or unusable): a spacing given in place of a file's own is then more likely a mistake."""
+    try:
+        a, b = check_pixel_spacing("given", given), check_pixel_spacing("own", own)
+    except SourceError:
+        return None
+    if a is None or b is None:
+        return None
+    if all(max(x / y, y / x) <= SPACING_DISAGREES_ABOVE for x, y in zip(a, b, strict=True)):
+        return None
+    return f"the file says {b[0]:g} x {b[1]:g} mm a pixel, {a[0]:g} x {a[1]:g} mm was given"
 
 
 def check_mask_label(uri: str, label: Any) -> int | None:
@@ -985,6 +1004,14 @@ class ReplaySource(BaseSource):
                 self._last_ts = ts
                 meta = {**item.meta, **notes}
                 if self._spacing is not None:
+                    own = meta.get("pixel_spacing_mm")
+                    if own is not None:
+                        meta["file_pixel_spacing_mm"] = own
+                        why = spacing_disagreement(self._spacing, own)
+                        if why:
+                            self._normalizer.note_once(
+                                "spacing", f"{why} (?pixel_spacing_mm=): the option is used; check it"
+                            )
                     meta["pixel_spacing_mm"] = self._spacing
                 if self._loops:
                     meta["loop"] = self._loops

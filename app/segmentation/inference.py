@@ -53,6 +53,7 @@ import numpy as np
 
 from app.errors import SegmentationError, SourceError, WeightsError
 from app.imaging.intensity import IntensityMap
+from app.imaging.sources import spacing_disagreement
 from app.observe import Listeners
 from app.paths import resource
 from app.segmentation import engines
@@ -739,6 +740,10 @@ class Segmenter:
             meta = getattr(frame, "meta", None)
             meta = meta if isinstance(meta, dict) else {}
             spacing = meta.get("pixel_spacing_mm") if pixel_spacing_mm is None else pixel_spacing_mm
+            if pixel_spacing_mm is not None and meta.get("pixel_spacing_mm") is not None:
+                why = spacing_disagreement(pixel_spacing_mm, meta["pixel_spacing_mm"])
+                if why:  # a wrong spacing can show an artery at a vein's size and shape: say it
+                    self._note("spacing-given", f"{why}: the given spacing is used; check it")
             if native and isinstance(meta.get("native_image"), np.ndarray):
                 image = meta["native_image"]
             elif spacing is not None and meta.get("original_shape"):  # the same field on the 70 x 70 grid

@@ -154,6 +154,9 @@ class MetricSummary:
     false_positive_rate: float
     acceptance_rate: float = math.nan  # accepted / vein frames
     false_accept_rate: float = math.nan  # accepted / vein-free frames
+    # accepted vein frames whose mask does not touch the vein (another structure: an artery, a
+    # tendon) / vein frames: with the false accepts, the frames on which the robot would aim wrong
+    wrong_target_accept_rate: float = math.nan
     centroid_error_accepted_px: Stat = field(default_factory=lambda: Stat(math.nan, math.nan, 0))
 
     def to_dict(self) -> dict:
@@ -177,6 +180,7 @@ def summarize(scores: FrameScores) -> MetricSummary:
         extra = {
             "acceptance_rate": _rate(int((acc & vein).sum()), n_vein),
             "false_accept_rate": _rate(int((acc & free).sum()), n_free),
+            "wrong_target_accept_rate": _rate(int((acc & detected_vein & (scores.dice == 0.0)).sum()), n_vein),
             "centroid_error_accepted_px": Stat.of(scores.centroid_error_px[acc & detected_vein]),
         }
     return MetricSummary(
@@ -334,6 +338,7 @@ class FrameScore:
     centroid_error_px: float
     group: str | None = None
     centroid_error_paper_px: float = math.nan
+    accepted: bool | None = None  # the reject rule's verdict, when the caller gave it
 
 
 class RunningScores:
@@ -358,8 +363,10 @@ class RunningScores:
         true_mask: np.ndarray,
         pred_centroid_px: tuple[float, float] | None = None,
         group: str | None = None,
+        accepted: bool | None = None,
     ) -> FrameScore:
-        """Score one frame; ``pred_centroid_px`` defaults to the predicted mask's mean pixel."""
+        """Score one frame; ``pred_centroid_px`` defaults to the predicted mask's mean pixel;
+        ``accepted`` (the reject rule's verdict) adds the acceptance figures to :meth:`summary`."""
         pred, true = np.asarray(pred_mask), np.asarray(true_mask)
         if pred.ndim != 2 or true.ndim != 2:
             raise SegmentationError(f"one frame's masks must be 2-D, got {pred.shape} and {true.shape}")
@@ -373,7 +380,7 @@ class RunningScores:
         found = bool(s.detected[0])
         score = FrameScore(bool(s.has_vein[0]), found, float(s.dice[0]),
                            float(s.centroid_error_px[0]) if found else math.nan, group,
-                           float(s.centroid_error_px[0]))  # fmt: skip
+                           float(s.centroid_error_px[0]), None if accepted is None else bool(accepted))  # fmt: skip
         self.scores[key] = score
         return score
 
@@ -390,7 +397,9 @@ class RunningScores:
     def summary(self, keys: Sequence[int] | None = None, per_group: bool = True) -> dict:
         """JSON-ready summary: DSC over vein frames (a miss scores 0), centroid error over found vein
         frames (and the paper's, over every vein frame with a miss measured from the top-left corner),
-        failures and false positives with their rates, and one such summary per group."""
+        failures and false positives with their rates, and one such summary per group. Where every
+        frame was added with its verdict: the accepted vein frames, the accepted vein-free ones
+        (false accepts) and the accepted vein frames whose mask misses the vein (wrong target)."""
         keys = list(self.scores) if keys is None else list(keys)
         picked = [self.scores[k] for k in keys]
         vein = np.array([s.has_vein for s in picked], bool)
@@ -414,6 +423,17 @@ class RunningScores:
             "false_positives": int((~vein & found).sum()),
             "false_positive_rate": float((~vein & found).sum() / n_free) if n_free else None,
         }  # fmt: skip
+        if picked and all(s.accepted is not None for s in picked):
+            acc = np.array([s.accepted for s in picked], bool)
+            wrong = acc & vein & found & (dice == 0.0)
+            out.update({
+                "accepted": int((acc & vein).sum()),
+                "acceptance_rate": float((acc & vein).sum() / n_vein) if n_vein else None,
+                "false_accepts": int((acc & ~vein).sum()),
+                "false_accept_rate": float((acc & ~vein).sum() / n_free) if n_free else None,
+                "wrong_target_accepts": int(wrong.sum()),
+                "wrong_target_accept_rate": float(wrong.sum() / n_vein) if n_vein else None,
+            })  # fmt: skip
         groups = {self.scores[k].group for k in keys} - {None}
         if per_group and groups:
             out["per_volunteer"] = {

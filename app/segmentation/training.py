@@ -1156,5 +1156,6 @@ def evaluate_weights(
         "centroid_error_px": o.centroid_error_px.mean, "centroid_error_detected_px": o.centroid_error_detected_px.mean,
         "false_positive_rate": o.false_positive_rate, "acceptance_rate": o.acceptance_rate,
         "false_accept_rate": o.false_accept_rate, "centroid_error_accepted_px": o.centroid_error_accepted_px.mean,
+        "wrong_target_accept_rate": o.wrong_target_accept_rate,
         "n_vein_frames": o.n_vein_frames, "n_vein_free_frames": o.n_vein_free_frames,
     }  # fmt: skip

@@ -306,6 +306,9 @@ def test_frames_with_masks_are_scored_at_the_size_they_were_read(weights, tmp_pa
     assert r["dice"]["mean"] == pytest.approx(np.nanmean(d["dice"][vein]))
     assert r["failures"] == int((vein & ~found).sum()) and r["false_positives"] == int(found[4])
     assert r["centroid_error_detected_px"]["n"] == int((vein & found).sum())
+    acc = d["accepted"].astype(bool)
+    assert r["accepted"] == int((acc & vein).sum()) and r["false_accepts"] == int(acc[4])
+    assert r["wrong_target_accepts"] == int((acc & vein & found & (d["dice"] == 0.0)).sum())
     assert list(r["per_volunteer"]) == ["0", "7"]  # and the same per volunteer
     v7 = r["per_volunteer"]["7"]
     assert (v7["frames_scored"], v7["vein_frames"], v7["vein_free_frames"]) == (3, 2, 1)
@@ -313,6 +316,7 @@ def test_frames_with_masks_are_scored_at_the_size_they_were_read(weights, tmp_pa
     assert v7["failures"] + r["per_volunteer"]["0"]["failures"] == r["failures"]
     err = capsys.readouterr().err
     assert "scored against the source's masks on 6 frames (5 with a vein, 1 vein-free): DSC" in err
+    assert f"{r['wrong_target_accepts']} masks off the vein" in err
 
 
 def test_only_frames_with_a_mask_are_scored_and_no_masks_means_no_scores(weights, tmp_path, capsys):

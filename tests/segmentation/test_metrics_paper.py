@@ -151,3 +151,32 @@ def test_running_scores_agree_with_the_batch_evaluation():
     np.testing.assert_allclose(a["dice"][:n], batch.frames.dice, equal_nan=True)
     big = np.kron(truth[1], np.ones((2, 2), np.uint8))  # truth on another grid is resized to the prediction's
     assert running.add(99, big, truth[1]).dice == pytest.approx(1.0)
+
+
+def test_an_accepted_mask_off_the_vein_is_counted_as_a_wrong_target_in_both_evaluations():
+    from app.segmentation.metrics import RunningScores, evaluate
+
+    shape = (20, 20)
+    truth = np.stack([box(shape, 10, 12, 10, 12), box(shape, 3, 5, 6, 8), box(shape, 3, 5, 6, 8), np.zeros(shape)])
+    pred = np.stack(
+        [
+            box(shape, 10, 12, 11, 13),  # on the vein (DSC 0.5), accepted
+            box(shape, 14, 17, 14, 17),  # another structure, accepted: the wrong target
+            box(shape, 14, 17, 14, 17),  # another structure, rejected: safe
+            box(shape, 0, 2, 0, 2),  # a vein-free frame masked and accepted: a false accept
+        ]
+    ).astype(np.uint8)
+    accepted = [True, True, False, True]
+    o = evaluate(pred, truth.astype(np.uint8), accepted=accepted).overall
+    assert o.wrong_target_accept_rate == pytest.approx(1 / 3) and o.false_accept_rate == pytest.approx(1.0)
+    assert o.acceptance_rate == pytest.approx(2 / 3)
+    running = RunningScores()
+    for i in range(4):
+        running.add(i, pred[i], truth[i], accepted=accepted[i])
+    s = running.summary()
+    assert (s["accepted"], s["false_accepts"], s["wrong_target_accepts"]) == (2, 1, 1)
+    assert s["wrong_target_accept_rate"] == pytest.approx(1 / 3)
+    partial = RunningScores()  # verdicts not given: no acceptance figures, rather than wrong ones
+    for i in range(4):
+        partial.add(i, pred[i], truth[i])
+    assert "accepted" not in partial.summary()

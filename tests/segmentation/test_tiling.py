@@ -246,3 +246,47 @@ def test_the_trained_field_is_the_simulated_probe_s_view():
     probe = ProbeGeometry()
     assert (probe.depth_mm, probe.width_mm) == TRAINED_FIELD_MM
     assert (probe.rows, probe.cols) == TRAINED_GRID_PX
+
+
+def test_spacing_disagreement_is_beyond_the_tiling_factor_on_either_axis():
+    from app.imaging.sources import spacing_disagreement
+
+    assert spacing_disagreement((0.3, 0.2), (0.3, 0.2)) is None
+    assert spacing_disagreement((0.36, 0.2), (0.3, 0.2)) is None  # 1.2x: within the factor
+    assert "0.3 x 0.2 mm" in spacing_disagreement((0.3, 0.5), (0.3, 0.2))
+    assert spacing_disagreement(0.3, (0.3, 0.2)) is not None  # 0.3 square against 0.2 wide
+    assert spacing_disagreement(None, (0.3, 0.2)) is None and spacing_disagreement(0.3, "junk") is None
+
+
+def test_a_spacing_option_that_contradicts_the_files_own_is_used_said_and_the_files_kept(tmp_path, caplog):
+    import metaimageio
+
+    from app.imaging.sources import open_source
+
+    metaimageio.write(tmp_path / "a.mha", np.zeros((2, 90, 60), np.uint8), ElementSpacing=(0.2, 0.3, 1.0))
+    with caplog.at_level("WARNING"), open_source(f"{tmp_path / 'a.mha'}?pixel_spacing_mm=0.6", fps=0) as src:
+        metas = [f.meta for f in src]
+    assert len(metas) == 2 and all(m["pixel_spacing_mm"] == pytest.approx((0.6, 0.6)) for m in metas)
+    assert all(m["file_pixel_spacing_mm"] == pytest.approx((0.3, 0.2)) for m in metas)
+    said = [r.getMessage() for r in caplog.records if "was given" in r.getMessage()]
+    assert len(said) == 1 and "the file says 0.3 x 0.2 mm" in said[0]  # once, not per frame
+    caplog.clear()
+    with caplog.at_level("WARNING"), open_source(f"{tmp_path / 'a.mha'}?pixel_spacing_mm=0.32,0.2", fps=0) as src:
+        assert len(list(src)) == 2
+    assert not any("was given" in r.getMessage() for r in caplog.records)  # agrees: nothing to say
+
+
+def test_segment_stream_says_when_the_given_spacing_contradicts_the_frames(oracle_segmenter, tmp_path, caplog):
+    import metaimageio
+
+    from app.imaging.sources import open_source
+
+    frames = np.stack([_disk((128, 96), (30.0, 40.0), 4.0)] * 2)
+    metaimageio.write(tmp_path / "w.mha", frames, ElementSpacing=(0.3, 0.3125, 1.0))
+    for given, warned in (((0.3125, 0.3), False), ((0.19, 0.15), True)):
+        caplog.clear()
+        oracle_segmenter._notes_logged.clear()
+        with caplog.at_level("WARNING"), open_source(tmp_path / "w.mha", fps=0) as src:
+            results = [r for _, r in oracle_segmenter.segment_stream(src, native=True, pixel_spacing_mm=given)]
+        assert len(results) == 2
+        assert any("was given" in r.getMessage() for r in caplog.records) is warned, given

@@ -2,8 +2,8 @@
 
     PYTHONPATH=. .venv/bin/python docs/results/logs/field_survey_probe.py FRAMES.npz OUT.json
 
-For each candidate of ``app.segmentation.fieldsurvey.CANDIDATES`` (the frame assumed to cover
-that multiple of the trained 24 x 14.4 mm field, depth x width; (1, 1) is the frame seen whole)
+For each of :data:`CANDIDATES` (the frame assumed to cover that multiple of the trained
+24 x 14.4 mm field, depth x width; (1, 1) is the frame seen whole)
 and each frame: was a vein found, was it accepted, its confidence, its DSC against the mask
 (0 for a miss; vein-free frames: whether they were masked). Default weights, one
 ``Segmenter.segment`` per frame and candidate. The rule of the survey is then read off these
@@ -16,9 +16,20 @@ import time
 
 import numpy as np
 
-from app.segmentation.fieldsurvey import CANDIDATES, candidate_spacing
 from app.segmentation.inference import Segmenter
 from app.segmentation.metrics import dice
+from app.segmentation.tiling import TRAINED_FIELD_MM
+
+#: The fields tried, as multiples of the trained field (depth, width): steps of sqrt(2).
+CANDIDATES = tuple((d, w) for d in (0.5, 0.71, 1.0, 1.41, 2.0, 2.83) for w in (0.71, 1.0, 1.41, 2.0))
+
+
+def candidate_spacing(shape_hw, scale):
+    """The pixel spacing (row, col) mm of a frame of ``shape_hw`` covering ``scale`` times the
+    trained field; ``None`` for the trained field itself (the frame seen whole)."""
+    if tuple(scale) == (1.0, 1.0):
+        return None
+    return (scale[0] * TRAINED_FIELD_MM[0] / shape_hw[0], scale[1] * TRAINED_FIELD_MM[1] / shape_hw[1])
 
 
 def main(frames_path: str, out: str) -> None:
