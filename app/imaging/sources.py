@@ -72,8 +72,9 @@ VIDEO_EXTENSIONS = frozenset({".mp4", ".avi", ".mov", ".mkv", ".mpg", ".mpeg", "
 FRAME_KEYS = ("frames", "images", "image", "imgs", "frame", "bmode", "b_mode", "ultrasound", "us", "data", "x", "arr_0")
 #: Names an ``.npz`` (or ``.mat`` / HDF5) member holding the masks may have, in order of preference;
 #: after ``masks`` and ``mask``, a name is taken only when its array has the frames' (N, H, W).
-MASK_KEYS = ("masks", "mask", "labels", "label", "gt", "ground_truth", "segmentations", "segmentation", "seg",
-             "annotations", "vein_masks", "vein_mask", "lumen", "y")  # fmt: skip
+MASK_KEYS = ("masks", "mask", "labels", "label", "gt", "gt_masks", "gt_mask", "ground_truth", "truth", "segmentations",
+             "segmentation", "seg", "annotations", "vein_masks", "vein_mask", "veins", "vein", "vessel_masks",
+             "vessel_mask", "vessels", "vessel", "lumen", "label_map", "targets", "target", "y")  # fmt: skip
 #: Image file extensions read by the folder source (``cv2.imread``).
 IMAGE_EXTENSIONS = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"})
 #: Decoded bytes of a multi-page TIFF read at once (a chunk of pages, kept until the next chunk).
@@ -1331,7 +1332,8 @@ def _other_sources_in(folder: Path, limit: int = 3) -> list[str]:
 #: Name endings of a frame's mask beside it (``a.png`` and ``a_mask.png``); ``_mask`` is the
 #: project's own, the others are taken when the frame they name is there too.
 #: ``-label`` is 3D Slicer's name for a label map.
-MASK_SUFFIXES = ("_mask", "_label", "_labels", "_gt", "_seg", "_segmentation", "_annotation", "-label")
+MASK_SUFFIXES = ("_mask", "_label", "_labels", "_gt", "_seg", "_segmentation", "_annotation", "_truth", "_vein",
+                 "_vessel", "-label")  # fmt: skip
 
 
 def split_name(p: Path) -> tuple[str, str]:

@@ -712,3 +712,29 @@ def test_folder_masks_under_other_tools_names(tmp_path):
     with open_source(other, fps=0) as src:
         (only,) = list(src)
     assert only.truth.mask.all()
+
+
+@pytest.mark.parametrize("name", ["vessel", "vein", "truth", "gt_masks", "targets"])
+def test_masks_under_a_simulators_names_are_found_and_not_taken_for_frames(tmp_path, name):
+    masks = np.zeros((3, 70, 70), np.uint8)
+    masks[:, 20:30, 30:45] = 1
+    np.savez(tmp_path / "a.npz", bscan_stack=_frames(3), **{name: masks})  # frames under no known name
+    with open_source(tmp_path / "a.npz", fps=0) as src:
+        got = list(src)
+    assert len(got) == 3 and all(f.truth is not None for f in got)
+    np.testing.assert_array_equal(got[0].truth.mask, masks[0])
+
+
+@pytest.mark.parametrize("end", ["_truth", "_vein", "_vessel"])
+def test_folder_masks_named_for_the_vein_count_beside_their_frame(tmp_path, end):
+    frames = _frames(2, seed=4)
+    cv2.imwrite(str(tmp_path / "f0.png"), frames[0])
+    cv2.imwrite(str(tmp_path / f"f1{end}.png"), frames[1])  # no frame "f1": a frame of its own
+    mask = np.zeros(FRAME_SHAPE, np.uint8)
+    mask[30:40, 20:50] = 255
+    cv2.imwrite(str(tmp_path / f"f0{end}.png"), mask)
+    with open_source(tmp_path, fps=0) as src:
+        got = list(src)
+    assert [f.meta["file"] for f in got] == ["f0.png", f"f1{end}.png"]
+    np.testing.assert_array_equal(got[0].truth.mask, (mask > 0).astype(np.uint8))
+    assert got[1].truth is None
