@@ -430,7 +430,7 @@ def spacing_disagreement(given: Any, own: Any) -> str | None:
         return None
     if all(max(x / y, y / x) <= SPACING_DISAGREES_ABOVE for x, y in zip(a, b, strict=True)):
         return None
-    return f"the file says {b[0]:g} x {b[1]:g} mm a pixel, {a[0]:g} x {a[1]:g} mm was given"
+    return f"the source says {b[0]:g} x {b[1]:g} mm a pixel, {a[0]:g} x {a[1]:g} mm was given"
 
 
 def check_mask_label(uri: str, label: Any) -> int | None:

@@ -269,7 +269,7 @@ def test_a_spacing_option_that_contradicts_the_files_own_is_used_said_and_the_fi
     assert len(metas) == 2 and all(m["pixel_spacing_mm"] == pytest.approx((0.6, 0.6)) for m in metas)
     assert all(m["file_pixel_spacing_mm"] == pytest.approx((0.3, 0.2)) for m in metas)
     said = [r.getMessage() for r in caplog.records if "was given" in r.getMessage()]
-    assert len(said) == 1 and "the file says 0.3 x 0.2 mm" in said[0]  # once, not per frame
+    assert len(said) == 1 and "the source says 0.3 x 0.2 mm" in said[0]  # once, not per frame
     caplog.clear()
     with caplog.at_level("WARNING"), open_source(f"{tmp_path / 'a.mha'}?pixel_spacing_mm=0.32,0.2", fps=0) as src:
         assert len(list(src)) == 2
