@@ -36,7 +36,9 @@ SOURCE_HELP = (
     "(the vein's value in label-map masks) and ?envelope_db=D (frames of linear envelope amplitude, "
     "log-compressed with D dB; ?rf=1 for RF samples, one scan line a column) and ?pixel_spacing_mm=R[,C] "
     "(the pixel size in mm where the file does not say it); .mat and NIfTI "
-    "files ?layout=hwn (rows first), DICOM ?crop=0 (keep the scanner's whole frame)"
+    "files ?layout=hwn (rows first), DICOM ?crop=0 (keep the scanner's whole frame). Files, camera:N and "
+    "igtl:// take ?roi=X0,Y0,X1,Y1 (keep only that region in pixels, e.g. a grabbed scanner screen's "
+    "picture; masks and centroids are put back on the whole frame)"
 )
 
 

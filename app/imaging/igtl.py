@@ -44,7 +44,7 @@ import numpy as np
 
 from app.errors import PublishError, SourceError, SourceTimeoutError
 from app.imaging.source import FRAME_SHAPE, Frame, SourceState
-from app.imaging.sources import BaseSource, ImageNormalizer, NonFiniteFrameError, check_mask_label
+from app.imaging.sources import BaseSource, ImageNormalizer, NonFiniteFrameError, check_mask_label, check_roi
 
 log = logging.getLogger(__name__)
 
@@ -163,6 +163,9 @@ class IgtlSource(BaseSource):
     mask_label : int, optional
         The vein's value in those label maps when they hold several structures; by default
         every non-zero label is vein.
+    roi : (x0, y0, x1, y1) or str, optional
+        Keep only this region of every image and mask (``?roi=40,60,600,460``): a server that
+        sends a grabbed scanner screen (:class:`~app.imaging.sources.ImageNormalizer`).
 
     Notes
     -----
@@ -189,6 +192,7 @@ class IgtlSource(BaseSource):
         mask_wait_s: float = 0.2,
         mask_label: int | None = None,
         uri: str | None = None,
+        roi: object = None,
     ):
         uri = uri or f"igtl://{host}:{port}" + (f"?device={device}" if device else "")
         super().__init__(uri)
@@ -211,7 +215,9 @@ class IgtlSource(BaseSource):
         self.max_backoff_s = max(float(max_backoff_s), float(initial_backoff_s))
         self.stall_timeout_s = float(stall_timeout_s)
         self._queue: deque[Frame] = deque(maxlen=queue_size)
-        self._normalizer = ImageNormalizer(uri, channel_order="rgb", mask_label=check_mask_label(uri, mask_label))
+        self._normalizer = ImageNormalizer(
+            uri, channel_order="rgb", mask_label=check_mask_label(uri, mask_label), roi=check_roi(uri, roi)
+        )
         self._stop = threading.Event()
         self._first_attempt = threading.Event()
         self._thread: threading.Thread | None = None
@@ -248,6 +254,8 @@ class IgtlSource(BaseSource):
                     raise SourceError(f"{uri}: {key}={value!r} is not a number") from None
             elif key == "mask_label":
                 kwargs[key] = check_mask_label(uri, value)
+            elif key == "roi":
+                kwargs[key] = check_roi(uri, value)
             elif key == "queue_size":
                 try:
                     kwargs[key] = int(value)
@@ -255,7 +263,7 @@ class IgtlSource(BaseSource):
                     raise SourceError(f"{uri}: queue_size={value!r} is not an integer") from None
             else:
                 raise SourceError(
-                    f"{uri}: unknown option {key!r}; known: device, mask_device, mask_wait_s, mask_label, "
+                    f"{uri}: unknown option {key!r}; known: device, mask_device, mask_wait_s, mask_label, roi, "
                     "connect_timeout_s, "
                     "initial_backoff_s, max_backoff_s, stall_timeout_s, queue_size"
                 )

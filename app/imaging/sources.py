@@ -139,6 +139,11 @@ class ImageNormalizer:
         (:class:`~app.imaging.intensity.IntensityMap`).
     rf : bool
         The frames are RF samples, one scan line a column: take their envelope first.
+    roi : (x0, y0, x1, y1) or "x0,y0,x1,y1", optional
+        Keep only this region of every image, and of every mask drawn on the whole image
+        (columns ``x0 <= x < x1``, rows ``y0 <= y < y1``): a frame grabber's or a screen
+        recording's ultrasound picture without the scanner's text and scales. Frames carry
+        ``meta["crop_px"]`` (x0, y0) and ``meta["uncropped_shape"]``, as a DICOM's region does.
     """
 
     def __init__(
@@ -148,12 +153,14 @@ class ImageNormalizer:
         mask_label: int | None = None,
         envelope_db: float | None = None,
         rf: bool = False,
+        roi: Any = None,
     ):
         if channel_order not in ("bgr", "rgb"):
             raise ValueError(f"channel_order must be 'bgr' or 'rgb', got {channel_order!r}")
         self.uri = uri
         self.channel_order = channel_order
         self.mask_label = mask_label
+        self.roi = check_roi(uri, roi)
         self._labels = LabelWatch()
         self._noted: set[str] = set()
         try:
@@ -245,6 +252,9 @@ class ImageNormalizer:
             raise SourceError(f"{self.uri}: cannot read an image of shape {a.shape} and type {a.dtype}")
         meta: dict = {}
         a = self._to_planar(a, meta)
+        if self.roi is not None:
+            meta["crop_px"], meta["uncropped_shape"] = self.roi[:2], (int(a.shape[0]), int(a.shape[1]))
+            a = self._crop(a, "image")
         if a.ndim == 3 and a.dtype == np.uint8:
             import cv2
 
@@ -283,8 +293,20 @@ class ImageNormalizer:
             )
         return np.ascontiguousarray(a), meta
 
+    def _crop(self, a: np.ndarray, what: str) -> np.ndarray:
+        """``a`` cut to :attr:`roi`; an image or mask too small to hold it is a :class:`SourceError`."""
+        x0, y0, x1, y1 = self.roi
+        h, w = a.shape[:2]
+        if x1 > w or y1 > h:
+            raise SourceError(
+                f"{self.uri}: roi={x0},{y0},{x1},{y1} (x0,y0,x1,y1 in pixels) lies outside the {what} of "
+                f"{w} x {h} px (width x height)"
+            )
+        return a[y0:y1, x0:x1]
+
     def binary_mask(self, array: Any) -> np.ndarray:
-        """A mask as (H, W) uint8 in {0, 1} at its own size (any non-zero pixel is vein)."""
+        """A mask as (H, W) uint8 in {0, 1} at its own size (any non-zero pixel is vein); with a
+        :attr:`roi`, a mask of the whole image is cut to it (one already of its size is kept)."""
         m = np.asarray(array)
         while m.ndim > 2 and m.shape[0] == 1:
             m = m[0]
@@ -292,6 +314,10 @@ class ImageNormalizer:
             m = m.max(axis=-1)
         if m.ndim != 2:
             raise SourceError(f"{self.uri}: cannot read a mask of shape {np.asarray(array).shape}")
+        if self.roi is not None:
+            x0, y0, x1, y1 = self.roi
+            if m.shape != (y1 - y0, x1 - x0):
+                m = self._crop(m, "mask")
         if self.mask_label is None and self._labels.several(m):
             self.note_once("labels", f"masks hold labels {self._labels.seen}; all are counted as vein "
                                       "(?mask_label=N takes only the vein's label N)")  # fmt: skip
@@ -412,6 +438,25 @@ def check_pixel_spacing(uri: str, spacing: Any) -> tuple[float, float] | None:
             f"got {spacing!r}"
         )
     return values[0], values[1]
+
+
+def check_roi(uri: str, roi: Any) -> tuple[int, int, int, int] | None:
+    """A ``roi`` option as (x0, y0, x1, y1) pixels, the region ``x0 <= col < x1``, ``y0 <= row < y1``:
+    four integers, or text ``"40,60,600,460"``; ``None`` stays ``None``."""
+    if roi is None:
+        return None
+    parts: Any = [p for p in re.split(r"[,\s]+", roi.strip()) if p] if isinstance(roi, str) else roi
+    try:
+        values = [int(v) for v in parts] if all(float(v) == int(float(v)) for v in parts) else []
+    except (TypeError, ValueError):
+        values = []
+    if len(values) != 4 or min(values) < 0 or values[2] <= values[0] or values[3] <= values[1]:
+        raise SourceError(
+            f"{uri}: roi must be x0,y0,x1,y1 in pixels with x1 > x0 >= 0 and y1 > y0 >= 0 (the region's left, "
+            f"top, right and bottom edges; right and bottom excluded), e.g. roi=40,60,600,460; got {roi!r}"
+        )
+    x0, y0, x1, y1 = values
+    return x0, y0, x1, y1
 
 
 #: Two pixel spacings are said to disagree when one is more than this factor of the other on an axis
@@ -733,6 +778,10 @@ class ReplaySource(BaseSource):
         The frames' pixel size, set as ``meta["pixel_spacing_mm"]`` of every frame in place of
         what the file says (``?pixel_spacing_mm=0.3``): ``venibot segment`` then sees a frame
         of a wider or deeper field than the network's at the network's scale.
+    roi : (x0, y0, x1, y1) or str, optional
+        Keep only this region of every frame (and of masks drawn on whole frames), in pixels of
+        the frame as the file gives it (after a DICOM's own region): ``?roi=40,60,600,460``
+        (:class:`ImageNormalizer`).
 
     Notes
     -----
@@ -752,6 +801,7 @@ class ReplaySource(BaseSource):
         envelope_db: float | None = None,
         rf: bool = False,
         pixel_spacing_mm: Any = None,
+        roi: Any = None,
     ):
         super().__init__(uri)
         self._spacing = check_pixel_spacing(uri, pixel_spacing_mm)
@@ -762,7 +812,7 @@ class ReplaySource(BaseSource):
         self._loop = bool(loop)
         self._start_paused = bool(paused)
         self._normalizer = ImageNormalizer(
-            uri, mask_label=check_mask_label(uri, mask_label), envelope_db=envelope_db, rf=rf
+            uri, mask_label=check_mask_label(uri, mask_label), envelope_db=envelope_db, rf=rf, roi=roi
         )
         self._next = 0
         self._steps = 0
@@ -1004,6 +1054,9 @@ class ReplaySource(BaseSource):
                     ts = self._last_ts  # keep the source clock monotonic whatever the file says
                 self._last_ts = ts
                 meta = {**item.meta, **notes}
+                if "crop_px" in item.meta and "crop_px" in notes:  # a roi inside a DICOM's own region
+                    (fx, fy), (rx, ry) = item.meta["crop_px"], notes["crop_px"]
+                    meta["crop_px"], meta["uncropped_shape"] = (fx + rx, fy + ry), item.meta["uncropped_shape"]
                 if self._spacing is not None:
                     own = meta.get("pixel_spacing_mm")
                     if own is not None:
@@ -1579,6 +1632,9 @@ class CameraSource(BaseSource):
     capture_factory : callable, optional
         Returns an object with the ``VideoCapture`` methods (``isOpened``, ``read``,
         ``release``); tests pass a video file here. Default ``cv2.VideoCapture(index)``.
+    roi : (x0, y0, x1, y1) or str, optional
+        Keep only this region of the picture (``camera:0?roi=40,60,600,460``): a grabber of a
+        scanner's video output sees its whole screen (:class:`ImageNormalizer`).
     """
 
     def __init__(
@@ -1587,6 +1643,7 @@ class CameraSource(BaseSource):
         open_timeout_s: float = 5.0,
         max_backoff_s: float = 5.0,
         capture_factory: Callable[[], Any] | None = None,
+        roi: Any = None,
     ):
         if isinstance(index, bool) or not isinstance(index, int) or index < 0:
             raise SourceError(f"camera:{index}: the camera number must be an integer >= 0")
@@ -1595,7 +1652,7 @@ class CameraSource(BaseSource):
         self.open_timeout_s = float(open_timeout_s)
         self.max_backoff_s = float(max_backoff_s)
         self._factory = capture_factory
-        self._normalizer = ImageNormalizer(self.uri, channel_order="bgr")
+        self._normalizer = ImageNormalizer(self.uri, channel_order="bgr", roi=roi)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._latest: Frame | None = None
@@ -1790,7 +1847,8 @@ def _has_dicom(folder: Path) -> bool:
 def _file_source(uri: str, path: Path, options: dict[str, Any]) -> FrameSource:
     from app.imaging.dicom import DICOM_EXTENSIONS, is_dicom
 
-    replay_keys = {"fps", "loop", "paused", "keep_doubtful", "mask_label", "envelope_db", "rf", "pixel_spacing_mm"}
+    replay_keys = {"fps", "loop", "paused", "keep_doubtful", "mask_label", "envelope_db", "rf", "pixel_spacing_mm",
+                   "roi"}  # fmt: skip
     options = dict(options)
     suffix = split_name(path)[1].lower()  # ``.nii.gz`` whole
     is_mat = suffix == ".mat"
@@ -1890,9 +1948,17 @@ def _make_source(uri_text: str, options: dict[str, Any]) -> FrameSource:
             raise SourceError(f"{uri_text}: camera number {number!r} is not an integer (use camera:0)") from None
         cam_options: dict[str, Any] = {}
         for key, value in _parse_query(uri_text, query).items():
-            if key not in ("open_timeout_s", "max_backoff_s"):
-                raise SourceError(f"{uri_text}: unknown camera option {key!r}; known: open_timeout_s, max_backoff_s")
-            cam_options[key] = float(value)
+            if key not in ("open_timeout_s", "max_backoff_s", "roi"):
+                raise SourceError(
+                    f"{uri_text}: unknown camera option {key!r}; known: open_timeout_s, max_backoff_s, roi"
+                )
+            if key == "roi":
+                cam_options[key] = check_roi(uri_text, value)
+                continue
+            try:
+                cam_options[key] = float(value)
+            except ValueError:
+                raise SourceError(f"{uri_text}: {key}={value!r} is not a number") from None
         return CameraSource(index, **{**cam_options, **options})
     if sep and len(scheme) > 1 and scheme != "file" and "/" not in scheme and "\\" not in scheme:
         raise SourceError(f"{uri_text}: unknown scheme {scheme + ':'!r}; supported sources: {SUPPORTED_URIS}")
