@@ -72,6 +72,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="the frames are RF samples, one scan line a column: take their envelope, then log-compress "
         "(--envelope-db, 60 dB by default)",
     )
+    i.add_argument(
+        "--roi",
+        default=None,
+        metavar="X0,Y0,X1,Y1",
+        help="keep only this region of every frame and mask, in pixels (the picture of a grabbed scanner screen)",
+    )
     i.add_argument("--no-progress", action="store_true", help="no progress bar")
     i.set_defaults(func=_import)
 
@@ -133,7 +139,13 @@ def _import(args: argparse.Namespace) -> int:
 
     show = not args.no_progress and sys.stderr.isatty()
     path = import_folder(
-        args.folder, args.out, progress=show, mask_label=args.mask_label, envelope_db=args.envelope_db, rf=args.rf
+        args.folder,
+        args.out,
+        progress=show,
+        mask_label=args.mask_label,
+        envelope_db=args.envelope_db,
+        rf=args.rf,
+        roi=args.roi,
     )
     ds = load_dataset(path)
     print(f"wrote {path}: {len(ds)} frames, {int(ds.labeled.sum())} labeled, {len(ds.volunteer_names)} volunteers")

@@ -51,6 +51,7 @@ from app.imaging.sources import (
     LabelWatch,
     binarize_mask,
     check_mask_label,
+    check_roi,
     mask_base,
     split_name,
 )
@@ -400,7 +401,12 @@ def _is_stack(path: Path) -> bool:
 
 
 def _stack_frames(
-    path: Path, bar, mask_label: int | None = None, envelope_db: float | None = None, rf: bool = False
+    path: Path,
+    bar,
+    mask_label: int | None = None,
+    envelope_db: float | None = None,
+    rf: bool = False,
+    roi: tuple[int, int, int, int] | None = None,
 ) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
     """``(frame, mask | None)`` for each frame of a multi-frame file, 70 x 70, opened once.
 
@@ -411,7 +417,8 @@ def _stack_frames(
     from app.imaging.sources import open_source
 
     count = 0
-    with open_source(path, fps=0, keep_doubtful=True, mask_label=mask_label, envelope_db=envelope_db, rf=rf) as src:
+    options = {"mask_label": mask_label, "envelope_db": envelope_db, "rf": rf, "roi": roi}
+    with open_source(path, fps=0, keep_doubtful=True, **options) as src:
         n = src.length
         if not isinstance(n, int) or n < 1:
             raise SourceError(f"{path}: holds no frames")
@@ -429,9 +436,14 @@ def _stack_frames(
 
 
 def _read_image(
-    path: Path, mask: bool, intensity: IntensityMap | None = None, mask_label: int | None = None
+    path: Path,
+    mask: bool,
+    intensity: IntensityMap | None = None,
+    mask_label: int | None = None,
+    roi: tuple[int, int, int, int] | None = None,
 ) -> np.ndarray:
-    """One frame (0-255 grey, 70x70) or mask ({0, 1}) from an image file.
+    """One frame (0-255 grey, 70x70) or mask ({0, 1}) from an image file, cut to ``roi``
+    (x0, y0, x1, y1) first when given (a mask already of the region's size is kept).
 
     Frames wider than 8 bits go through ``intensity``, the mapping the frame sources use
     (a 12-bit frame in a 16-bit PNG has full scale 4095), shared over the import so that
@@ -440,6 +452,13 @@ def _read_image(
     data = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if data is None:
         raise SourceError(f"{path}: not a readable image (corrupt or truncated); fix or remove the file")
+    if roi is not None and not (mask and data.shape[:2] == (roi[3] - roi[1], roi[2] - roi[0])):  # not drawn on the cut
+        x0, y0, x1, y1 = roi
+        if x1 > data.shape[1] or y1 > data.shape[0]:
+            raise SourceError(
+                f"{path}: --roi {x0},{y0},{x1},{y1} lies outside its {data.shape[1]} x {data.shape[0]} px"
+            )
+        data = data[y0:y1, x0:x1]
     if data.ndim == 3:
         if data.shape[2] == 4:
             data = cv2.cvtColor(data, cv2.COLOR_BGRA2GRAY)
@@ -499,6 +518,7 @@ def import_folder(
     mask_label: int | None = None,
     envelope_db: float | None = None,
     rf: bool = False,
+    roi: object = None,
 ) -> Path:
     """Convert a folder of real frames into the dataset layout.
 
@@ -511,6 +531,9 @@ def import_folder(
     several labels is logged. ``envelope_db``: the frames are linear envelope amplitudes,
     log-compressed with this dynamic range in dB (:class:`~app.imaging.intensity.IntensityMap`);
     ``rf``: they are RF samples, one scan line a column, whose envelope is taken first.
+    ``roi`` (x0, y0, x1, y1 pixels, or ``"x0,y0,x1,y1"``): keep only that region of every frame
+    and of its mask (the picture of a grabbed scanner screen; a multi-frame file's own region
+    first, as its frame source cuts it).
 
     A file of several frames in a volunteer's folder (a multi-page TIFF, a DICOM loop, a
     ``.mat``, a MetaImage / NRRD sequence, a NIfTI file) gives all its frames, in order, with the masks its
@@ -523,6 +546,7 @@ def import_folder(
         nothing is left at ``out`` then.
     """
     mask_label = check_mask_label(str(root), mask_label)
+    roi = check_roi(str(root), roi)
     try:
         intensity = IntensityMap(envelope_db, rf=rf)
     except ValueError as exc:
@@ -542,15 +566,15 @@ def import_folder(
         labels = LabelWatch()  # among the first mask images
         for vname, fpath, mpath in items:
             if fpath in stacks:
-                pairs = _stack_frames(fpath, bar, mask_label, envelope_db, rf)
+                pairs = _stack_frames(fpath, bar, mask_label, envelope_db, rf, roi)
             else:
                 mask = None
                 if mpath is not None:
                     if mask_label is None and labels.several(cv2.imread(str(mpath), cv2.IMREAD_UNCHANGED)):
                         log.warning("%s: masks hold labels %s; all are counted as vein (--mask-label N takes "
                                     "only the vein's label N)", root, labels.seen)  # fmt: skip
-                    mask = _read_image(mpath, mask=True, mask_label=mask_label)
-                pairs = iter([(_read_image(fpath, mask=False, intensity=intensity), mask)])
+                    mask = _read_image(mpath, mask=True, mask_label=mask_label, roi=roi)
+                pairs = iter([(_read_image(fpath, mask=False, intensity=intensity, roi=roi), mask)])
             for frame, mask in pairs:
                 writer.append("frames", frame[None])
                 writer.append("masks", (empty if mask is None else mask)[None])

@@ -419,3 +419,29 @@ def test_cli_population_flat_deep_and_an_unknown_one(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([*base, "--out", str(tmp_path / "x.npz"), "--population", "thin"])
     assert "invalid choice" in capsys.readouterr().err and not (tmp_path / "x.npz").exists()
+
+
+def test_import_cuts_grabbed_screens_to_the_roi_frames_masks_and_stacks_alike(tmp_path):
+    root = tmp_path / "grabbed"
+    rng = np.random.default_rng(1)
+    screen = np.zeros((120, 160), np.uint8)
+    screen[2:10, 5:150] = 255  # the scanner's text
+    screen[20:90, 30:100] = rng.integers(0, 200, (70, 70), dtype=np.uint8)  # the picture
+    mask = np.zeros_like(screen)
+    mask[40:50, 50:70] = 255
+    _png(root / "v" / "a.png", screen)
+    _png(root / "v" / "a_mask.png", mask)  # drawn on the whole screen
+    _png(root / "v" / "b.png", screen)
+    _png(root / "v" / "b_mask.png", mask[20:90, 30:100])  # drawn on the picture alone
+    assert cv2.imwritemulti(str(root / "v" / "c.tif"), [screen, screen])  # a multi-page stack
+    assert cv2.imwritemulti(str(root / "v" / "c_mask.tif"), [mask, mask])
+    out = tmp_path / "g.npz"
+    assert main(["dataset", "import", str(root), "--out", str(out), "--roi", "30,20,100,90", "--no-progress"]) == 0
+    d = load_dataset(out)
+    assert len(d) == 4 and d.labeled.all()
+    for k in range(4):
+        np.testing.assert_array_equal(d.frames[k], screen[20:90, 30:100])
+        np.testing.assert_array_equal(d.masks[k], (mask[20:90, 30:100] > 0).astype(np.uint8))
+    with pytest.raises(SourceError, match="lies outside its 160 x 120 px"):
+        import_folder(root, tmp_path / "bad.npz", progress=False, roi=(30, 20, 200, 90))
+    assert not (tmp_path / "bad.npz").exists()
