@@ -107,12 +107,42 @@ FIELD_HINT_FOUND = 0.5
 
 
 @dataclass(frozen=True, slots=True)
+class _BoxMask:
+    """A mask kept as its shape and the box around its pixels: a long video's masks at the
+    input size (640 x 480 px each) would not fit in memory, the boxes of its veins do."""
+
+    shape: tuple[int, int]
+    origin_yx: tuple[int, int] = (0, 0)
+    box: Any = None  # (h, w) uint8, or None for an empty mask
+
+    @classmethod
+    def of(cls, mask) -> _BoxMask:
+        import numpy as np
+
+        shape = (int(mask.shape[0]), int(mask.shape[1]))
+        rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+        if rows.size == 0:
+            return cls(shape)
+        y0, y1, x0, x1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        return cls(shape, (y0, x0), np.array(mask[y0:y1, x0:x1], np.uint8))
+
+    def dense(self):
+        import numpy as np
+
+        out = np.zeros(self.shape, np.uint8)
+        if self.box is not None:
+            (y0, x0), (h, w) = self.origin_yx, self.box.shape
+            out[y0 : y0 + h, x0 : x0 + w] = self.box
+        return out
+
+
+@dataclass(frozen=True, slots=True)
 class _Row:
     """What the output keeps of one frame (not the probability maps: a video's would not fit)."""
 
     index: int
     timestamp_s: float
-    mask: Any  # (H, W) uint8 at the input size; None for a doubtful frame (blank at save)
+    mask: Any  # (H, W) uint8 at the input size, or its _BoxMask once kept; None for a doubtful frame
     centroid_px: tuple[float, float] | None
     confidence: float
     accepted: bool
@@ -142,6 +172,12 @@ class _Row:
             unc[y0 : y0 + h, x0 : x0 + w] = self.uncertainty
         c = None if self.centroid_px is None else (self.centroid_px[0] + x0, self.centroid_px[1] + y0)
         return replace(self, mask=mask, centroid_px=c, uncertainty=unc)
+
+    def kept(self) -> _Row:
+        """This row as the output keeps it until it is written: the mask as its box."""
+        return (
+            self if self.mask is None or isinstance(self.mask, _BoxMask) else replace(self, mask=_BoxMask.of(self.mask))
+        )
 
     @classmethod
     def doubtful(cls, frame) -> _Row:
@@ -211,35 +247,32 @@ def _resized(a, shape_hw: tuple[int, int]):
 
 
 def _save(path: Path, rows: list[_Row], backend: str, weights: str, extra: dict | None = None) -> None:
+    """Write the rows as OUT.npz, mask by mask (bounded memory), under a temporary name first."""
     import numpy as np
 
-    from app.errors import RecordingError
+    from app.errors import RecordingError, SourceError
+    from app.imaging.dataset import NpzStreamWriter
     from app.imaging.source import FRAME_SHAPE
 
+    rows = [r.kept() for r in rows]
     shapes = {r.mask.shape for r in rows if r.mask is not None}
     if len(shapes) > 1:
         # Files with frames of several sizes: every mask at the delivered frame size (70 x 70).
         rows = [
-            replace(r, **dict(zip(("mask", "centroid_px"), _rescale(r.mask, r.centroid_px, FRAME_SHAPE), strict=True)),
-                    uncertainty=None if r.uncertainty is None else _resized(r.uncertainty, FRAME_SHAPE))
+            replace(r, **dict(zip(("mask", "centroid_px"), _rescale(r.mask.dense(), r.centroid_px, FRAME_SHAPE),
+                                  strict=True)),
+                    uncertainty=None if r.uncertainty is None else _resized(r.uncertainty, FRAME_SHAPE)).kept()
             if r.mask is not None else r
             for r in rows
         ]  # fmt: skip
     shape = shapes.pop() if len(shapes) == 1 else FRAME_SHAPE
     with_uncertainty = any(r.uncertainty is not None for r in rows)
-    rows = [
-        r if r.mask is not None else
-        replace(r, mask=np.zeros(shape, np.uint8), uncertainty=np.zeros(shape, np.float16) if with_uncertainty else None)
-        for r in rows
-    ]  # fmt: skip
     n = len(rows)
-    masks = np.stack([r.mask for r in rows]).astype(np.uint8) if n else np.zeros((0, *FRAME_SHAPE), np.uint8)
     centroids = np.full((n, 2), np.nan)
     for i, r in enumerate(rows):
         if r.centroid_px is not None:
             centroids[i] = r.centroid_px
     arrays = {
-        "masks": masks,
         "centroids": centroids,
         "confidence": np.array([r.confidence for r in rows], np.float64),
         "accepted": np.array([r.accepted for r in rows], bool),
@@ -247,20 +280,30 @@ def _save(path: Path, rows: list[_Row], backend: str, weights: str, extra: dict 
         "indices": np.array([r.index for r in rows], np.int64),
         "timestamps_s": np.array([r.timestamp_s for r in rows], np.float64),
         "total_ms": np.array([r.total_ms for r in rows], np.float64),
-        "backend": np.array(backend),
-        "weights": np.array(weights),
         **(extra or {}),
     }
-    if rows and all(r.uncertainty is not None for r in rows):
-        # Teacher/student disagreement at the masks' size, float16 to keep files small.
-        arrays["uncertainty"] = np.stack([r.uncertainty for r in rows]).astype(np.float16)
+    # Teacher/student disagreement at the masks' size, float16 to keep files small (a doubtful
+    # frame's is 0, as its mask is).
+    with_uncertainty = with_uncertainty and all(r.uncertainty is not None or r.mask is None for r in rows)
+    members = {"masks": ((n, *shape), np.dtype(np.uint8))}
+    if with_uncertainty:
+        members["uncertainty"] = ((n, *shape), np.dtype(np.float16))
+    members.update({name: (a.shape, a.dtype) for name, a in arrays.items()})
     path = Path(path)
-    tmp = path.with_name(path.name + ".tmp.npz")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(tmp, **arrays)
-        tmp.replace(path)
-    except OSError as exc:
+        with NpzStreamWriter(path, members, compresslevel=6) as writer:  # mostly-empty masks: small, still fast
+            blank = np.zeros(shape, np.uint8)
+            for r in rows:
+                writer.append("masks", (blank if r.mask is None else r.mask.dense())[None])
+                if with_uncertainty:
+                    writer.append("uncertainty", (blank if r.uncertainty is None else r.uncertainty)[None])
+            for name, a in arrays.items():
+                writer.append(name, a)
+            writer.put("backend", np.array(backend))
+            writer.put("weights", np.array(weights))
+            writer.finish()
+    except (OSError, SourceError) as exc:
         raise RecordingError(f"cannot write {path}: {exc}; choose a writable --output") from None
 
 
@@ -361,7 +404,7 @@ def run(args: argparse.Namespace) -> int:
                     _score(scores, len(rows), frame, row)  # on the grid the mask came on (a DICOM's crop)
                     if "crop_px" in meta:  # a frame cut from a larger one (a scanner's DICOM): back onto it
                         row = row.uncropped(tuple(meta["crop_px"]), tuple(meta["uncropped_shape"]))
-                    rows.append(row)
+                    rows.append(row.kept())
                 bar.update(1)
         except (VenibotError, KeyboardInterrupt) as exc:
             error = exc

@@ -155,15 +155,25 @@ class NpzStreamWriter:
     members : dict
         ``name -> (shape, dtype)``; axis 0 is filled by successive :meth:`append` calls. A
         leading size of ``None`` means "as many rows as are appended" (a stream of unknown
-        length); a number is checked.
+        length); a number is checked. Small members of no row axis (a 0-d name) are given
+        whole with :meth:`put`.
+    compresslevel : int
+        DEFLATE level, 1 (fast, the datasets) to 9.
     """
 
-    def __init__(self, path: str | os.PathLike, members: dict[str, tuple[tuple[int | None, ...], np.dtype]]):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        members: dict[str, tuple[tuple[int | None, ...], np.dtype]],
+        compresslevel: int = 1,
+    ):
         self.path = Path(path)
+        self.compresslevel = int(compresslevel)
         if not self.path.parent.is_dir():
             raise SourceError(f"cannot write {self.path}: folder {self.path.parent} does not exist")
         self._tmpdir = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
         self._members: dict[str, dict] = {}
+        self._whole: dict[str, Path] = {}
         try:
             for name, (shape, dtype) in members.items():
                 dtype = np.dtype(dtype)
@@ -188,6 +198,17 @@ class NpzStreamWriter:
             raise SourceError(f"cannot write {self.path}: {exc}") from None
         m["rows"] += rows.shape[0]
 
+    def put(self, name: str, array: np.ndarray) -> None:
+        """Member ``name`` given whole (a 0-d value, a small table), not row by row."""
+        if name in self._members or name in self._whole:
+            raise ValueError(f"member {name}: already declared or given")
+        path = self._tmpdir / f"{name}.npy"
+        try:
+            np.save(path, np.asanyarray(array), allow_pickle=False)
+        except OSError as exc:
+            raise SourceError(f"cannot write {self.path}: {exc}") from None
+        self._whole[name] = path
+
     def finish(self) -> Path:
         """Check completeness, zip, rename into place; returns the final path."""
         for name, m in self._members.items():
@@ -197,13 +218,17 @@ class NpzStreamWriter:
         try:
             for m in self._members.values():
                 m["file"].close()
-            with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=1) as zf:
+            with zipfile.ZipFile(
+                partial, "w", compression=zipfile.ZIP_DEFLATED, compresslevel=self.compresslevel
+            ) as zf:
                 for name, m in self._members.items():
                     header = {"descr": np.lib.format.dtype_to_descr(m["dtype"]), "fortran_order": False,
                               "shape": (m["rows"], *m["shape"][1:])}  # fmt: skip
                     with m["path"].open("rb") as src, zf.open(f"{name}.npy", "w", force_zip64=True) as dst:
                         np.lib.format.write_array_header_2_0(dst, header)
                         shutil.copyfileobj(src, dst, 1 << 20)
+                for name, path in self._whole.items():
+                    zf.write(path, f"{name}.npy")
             os.replace(partial, self.path)
         except OSError as exc:
             partial.unlink(missing_ok=True)

@@ -445,3 +445,15 @@ def test_import_cuts_grabbed_screens_to_the_roi_frames_masks_and_stacks_alike(tm
     with pytest.raises(SourceError, match="lies outside its 160 x 120 px"):
         import_folder(root, tmp_path / "bad.npz", progress=False, roi=(30, 20, 200, 90))
     assert not (tmp_path / "bad.npz").exists()
+
+
+def test_stream_writer_members_given_whole_sit_beside_the_streamed_ones(tmp_path):
+    out = tmp_path / "w.npz"
+    with NpzStreamWriter(out, {"rows": ((None, 3), np.float64)}, compresslevel=6) as w:
+        w.append("rows", np.ones((2, 3)))
+        w.put("name", np.array("openvino-int8"))
+        with pytest.raises(ValueError, match="already declared"):
+            w.put("rows", np.zeros(1))
+        w.finish()
+    d = np.load(out)
+    assert d["rows"].shape == (2, 3) and d["name"].shape == () and str(d["name"]) == "openvino-int8"

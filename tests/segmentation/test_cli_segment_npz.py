@@ -338,3 +338,19 @@ def test_only_frames_with_a_mask_are_scored_and_no_masks_means_no_scores(weights
     assert "scored" not in np.load(out) and not (tmp_path / "r.json").exists()
     assert "carries no masks; nothing to score" in capsys.readouterr().err
     assert main([*_segment(plain, out, weights), "--report", str(tmp_path / "r.txt")]) == 2
+
+
+def test_a_kept_mask_is_its_box_and_gives_back_the_mask_exactly():
+    from app.cli.segment import _BoxMask
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        m = np.zeros((48, 64), np.uint8)
+        y, x = rng.integers(0, 40, 2)
+        m[y : y + rng.integers(1, 8), x : x + rng.integers(1, 20)] = 1
+        m[rng.integers(0, 48), rng.integers(0, 64)] = 1  # a stray pixel widens the box
+        kept = _BoxMask.of(m)
+        np.testing.assert_array_equal(kept.dense(), m)
+        assert kept.box.size < m.size or m.all()
+    empty = _BoxMask.of(np.zeros((480, 640), np.uint8))
+    assert empty.box is None and empty.dense().shape == (480, 640) and not empty.dense().any()
