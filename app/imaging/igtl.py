@@ -228,6 +228,7 @@ class IgtlSource(BaseSource):
         self._received = 0
         self._dropped_queue = 0
         self._bad_messages = 0
+        self._first_bad = ""
         self._last_error = ""
         self._connects = 0
         self._mismatch_logged = False
@@ -420,6 +421,8 @@ class IgtlSource(BaseSource):
 
     def _no_frame_reason(self, timeout_s: float) -> str:
         head = f"{self.uri}: no frame within {timeout_s:g} s"
+        if self._bad_messages:  # messages came, but none could be a frame: that is the news
+            head += f" ({self._bad_messages} message(s) refused, the first: {self._first_bad})"
         if not self._connected:
             return f"{head}: not connected ({self._last_error or 'connecting'}); reconnecting with backoff"
         mismatch = self._mismatch()
@@ -504,6 +507,8 @@ class IgtlSource(BaseSource):
         with self._lock:
             self._bad_messages += 1
             first = self._bad_messages == 1
+            if first:
+                self._first_bad = what
         if first:
             log.warning("%s: %s; skipped (further ones are only counted)", self.uri, what)
 

@@ -466,3 +466,21 @@ def test_the_image_matrix_gives_the_pixel_spacing_and_an_identity_gives_none():
         plain = read_frame(src)
     assert scaled.meta["pixel_spacing_mm"] == pytest.approx((0.3125, 0.3))
     assert "pixel_spacing_mm" not in plain.meta and plain.meta["spacing_mm"] == pytest.approx((1.0, 1.0))
+
+
+def test_a_roi_cuts_a_servers_screens_and_a_roi_that_does_not_fit_is_the_reason_given():
+    screen = np.zeros((120, 160), np.uint8)
+    screen[20:90, 30:100] = image(3)  # the picture inside a grabbed screen
+    port = free_port()
+    with plus_like_server(port) as server, make_source(f"igtl://127.0.0.1:{port}?roi=30,20,100,90") as src:
+        wait_connected(src, server)
+        server.send_message(pyigtl.ImageMessage(screen[np.newaxis], device_name="Image_Reference"), wait=False)
+        f = read_frame(src)
+    np.testing.assert_array_equal(f.image, image(3))
+    assert f.meta["crop_px"] == (30, 20) and f.meta["uncropped_shape"] == (120, 160)
+    port = free_port()
+    with plus_like_server(port) as server, make_source(f"igtl://127.0.0.1:{port}?roi=30,20,200,90") as src:
+        wait_connected(src, server)
+        server.send_message(pyigtl.ImageMessage(screen[np.newaxis], device_name="Image_Reference"), wait=False)
+        with pytest.raises(SourceError, match=r"1 message\(s\) refused, the first: .*roi=30,20,200,90.* lies outside"):
+            src.read(1.0)
