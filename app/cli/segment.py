@@ -92,7 +92,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default=None,
         metavar="R[,C]",
         help="the frames' pixel size in mm (rows, columns), for any source, in place of what it says: a frame of "
-        "another field than the network's 24 x 14.4 mm is then segmented at the trained scale",
+        "another field than the network's 24 x 14.4 mm is then segmented at the trained scale. Give the true size: "
+        "a wrong one is worse than none (it can give an artery a vein's size and shape)",
     )
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for each frame (live sources)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
