@@ -52,6 +52,7 @@ from app.imaging.sources import (
     binarize_mask,
     check_mask_label,
     check_roi,
+    cut_to_roi,
     mask_base,
     split_name,
 )
@@ -478,12 +479,7 @@ def _read_image(
     if data is None:
         raise SourceError(f"{path}: not a readable image (corrupt or truncated); fix or remove the file")
     if roi is not None and not (mask and data.shape[:2] == (roi[3] - roi[1], roi[2] - roi[0])):  # not drawn on the cut
-        x0, y0, x1, y1 = roi
-        if x1 > data.shape[1] or y1 > data.shape[0]:
-            raise SourceError(
-                f"{path}: --roi {x0},{y0},{x1},{y1} lies outside its {data.shape[1]} x {data.shape[0]} px"
-            )
-        data = data[y0:y1, x0:x1]
+        data = cut_to_roi(str(path), data, roi, "mask" if mask else "image")
     if data.ndim == 3:
         if data.shape[2] == 4:
             data = cv2.cvtColor(data, cv2.COLOR_BGRA2GRAY)

@@ -294,15 +294,7 @@ class ImageNormalizer:
         return np.ascontiguousarray(a), meta
 
     def _crop(self, a: np.ndarray, what: str) -> np.ndarray:
-        """``a`` cut to :attr:`roi`; an image or mask too small to hold it is a :class:`SourceError`."""
-        x0, y0, x1, y1 = self.roi
-        h, w = a.shape[:2]
-        if x1 > w or y1 > h:
-            raise SourceError(
-                f"{self.uri}: roi={x0},{y0},{x1},{y1} (x0,y0,x1,y1 in pixels) lies outside the {what} of "
-                f"{w} x {h} px (width x height)"
-            )
-        return a[y0:y1, x0:x1]
+        return cut_to_roi(self.uri, a, self.roi, what)
 
     def binary_mask(self, array: Any) -> np.ndarray:
         """A mask as (H, W) uint8 in {0, 1} at its own size (any non-zero pixel is vein); with a
@@ -457,6 +449,19 @@ def check_roi(uri: str, roi: Any) -> tuple[int, int, int, int] | None:
         )
     x0, y0, x1, y1 = values
     return x0, y0, x1, y1
+
+
+def cut_to_roi(uri: str, a: np.ndarray, roi: tuple[int, int, int, int], what: str = "image") -> np.ndarray:
+    """``a`` (rows, cols[, channels]) cut to ``roi`` (x0, y0, x1, y1, from :func:`check_roi`); an
+    image or mask too small to hold it is a :class:`SourceError`."""
+    x0, y0, x1, y1 = roi
+    h, w = a.shape[:2]
+    if x1 > w or y1 > h:
+        raise SourceError(
+            f"{uri}: roi={x0},{y0},{x1},{y1} (x0,y0,x1,y1 in pixels) lies outside the {what} of "
+            f"{w} x {h} px (width x height)"
+        )
+    return a[y0:y1, x0:x1]
 
 
 #: Two pixel spacings are said to disagree when one is more than this factor of the other on an axis

@@ -442,7 +442,7 @@ def test_import_cuts_grabbed_screens_to_the_roi_frames_masks_and_stacks_alike(tm
     for k in range(4):
         np.testing.assert_array_equal(d.frames[k], screen[20:90, 30:100])
         np.testing.assert_array_equal(d.masks[k], (mask[20:90, 30:100] > 0).astype(np.uint8))
-    with pytest.raises(SourceError, match="lies outside its 160 x 120 px"):
+    with pytest.raises(SourceError, match="lies outside the (image|mask) of 160 x 120 px"):
         import_folder(root, tmp_path / "bad.npz", progress=False, roi=(30, 20, 200, 90))
     assert not (tmp_path / "bad.npz").exists()
 
