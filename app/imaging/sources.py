@@ -254,7 +254,7 @@ class ImageNormalizer:
         a = self._to_planar(a, meta)
         if self.roi is not None:
             meta["crop_px"], meta["uncropped_shape"] = self.roi[:2], (int(a.shape[0]), int(a.shape[1]))
-            a = self._crop(a, "image")
+            a = cut_to_roi(self.uri, a, self.roi, "image")
         if a.ndim == 3 and a.dtype == np.uint8:
             import cv2
 
@@ -293,9 +293,6 @@ class ImageNormalizer:
             )
         return np.ascontiguousarray(a), meta
 
-    def _crop(self, a: np.ndarray, what: str) -> np.ndarray:
-        return cut_to_roi(self.uri, a, self.roi, what)
-
     def binary_mask(self, array: Any) -> np.ndarray:
         """A mask as (H, W) uint8 in {0, 1} at its own size (any non-zero pixel is vein); with a
         :attr:`roi`, a mask of the whole image is cut to it (one already of its size is kept)."""
@@ -309,7 +306,7 @@ class ImageNormalizer:
         if self.roi is not None:
             x0, y0, x1, y1 = self.roi
             if m.shape != (y1 - y0, x1 - x0):
-                m = self._crop(m, "mask")
+                m = cut_to_roi(self.uri, m, self.roi, "mask")
         if self.mask_label is None and self._labels.several(m):
             self.note_once("labels", f"masks hold labels {self._labels.seen}; all are counted as vein "
                                       "(?mask_label=N takes only the vein's label N)")  # fmt: skip
@@ -810,6 +807,7 @@ class ReplaySource(BaseSource):
     ):
         super().__init__(uri)
         self._spacing = check_pixel_spacing(uri, pixel_spacing_mm)
+        self._own_spacing_checked: Any = None  # the file's own spacing last checked against it
         self._reader_factory = reader_factory
         self._keep_doubtful = bool(keep_doubtful)
         self._reader: FrameReader | None = None
@@ -1066,7 +1064,9 @@ class ReplaySource(BaseSource):
                     own = meta.get("pixel_spacing_mm")
                     if own is not None:
                         meta["file_pixel_spacing_mm"] = own
-                        why = spacing_disagreement(self._spacing, own)
+                        key = tuple(np.ravel(own).tolist())
+                        why = None if key == self._own_spacing_checked else spacing_disagreement(self._spacing, own)
+                        self._own_spacing_checked = key  # a file's spacing rarely changes: checked once
                         if why:
                             self._normalizer.note_once(
                                 "spacing", f"{why} (?pixel_spacing_mm=): the option is used; check it"

@@ -740,7 +740,11 @@ class Segmenter:
             meta = getattr(frame, "meta", None)
             meta = meta if isinstance(meta, dict) else {}
             spacing = meta.get("pixel_spacing_mm") if pixel_spacing_mm is None else pixel_spacing_mm
-            if pixel_spacing_mm is not None and meta.get("pixel_spacing_mm") is not None:
+            if (
+                pixel_spacing_mm is not None
+                and meta.get("pixel_spacing_mm") is not None
+                and "spacing-given" not in self._notes_logged  # said once; no check per frame after
+            ):
                 why = spacing_disagreement(pixel_spacing_mm, meta["pixel_spacing_mm"])
                 if why:  # a wrong spacing can show an artery at a vein's size and shape: say it
                     self._note("spacing-given", f"{why}: the given spacing is used; check it")
